@@ -1,0 +1,94 @@
+"""Zenoh key expressions of the INS bus (interface section 4).
+
+Every key string of the project is built here; no service spells a key.
+"""
+
+DEFAULT_VID = "uav0"
+ROOT = "ins"
+
+
+def _key(vid: str, *parts: str) -> str:
+    if not vid or "/" in vid or "*" in vid:
+        raise ValueError(f"invalid vehicle id {vid!r}")
+    return "/".join((ROOT, vid) + parts)
+
+
+def imu_raw(vid: str) -> str:
+    return _key(vid, "imu", "raw")
+
+
+def imu(vid: str) -> str:
+    return _key(vid, "imu")
+
+
+def gps(vid: str) -> str:
+    return _key(vid, "gps")
+
+
+def attitude(vid: str) -> str:
+    return _key(vid, "attitude")
+
+
+def heading(vid: str) -> str:
+    return _key(vid, "heading")
+
+
+def nav(vid: str) -> str:
+    return _key(vid, "nav")
+
+
+def nav_origin(vid: str) -> str:
+    return _key(vid, "nav", "origin")
+
+
+def diag(vid: str, service: str) -> str:
+    return _key(vid, "diag", service)
+
+
+def status(vid: str, service: str) -> str:
+    return _key(vid, "status", service)
+
+
+def alive(vid: str, service: str) -> str:
+    return _key(vid, "alive", service)
+
+
+def truth(vid: str, what: str) -> str:
+    """Simulator ground truth (project extension): ``what`` is ``nav`` or ``imu``."""
+    return _key(vid, "truth", what)
+
+
+def calib_mag(vid: str) -> str:
+    """Queryable holding the magnetometer calibration (get and put)."""
+    return _key(vid, "calib", "mag")
+
+
+def odometry(vid: str) -> str:
+    """Optional speed source for dead reckoning (project extension)."""
+    return _key(vid, "odom")
+
+
+def all_keys(vid: str = "*") -> str:
+    return f"{ROOT}/{vid}/**"
+
+
+def kind_of(key: str) -> str | None:
+    """Message kind (a key of ``shared.messages.SCHEMAS``) for a concrete key.
+
+    Returns None for keys that are not part of the bus vocabulary.
+    """
+    parts = key.split("/")
+    if len(parts) < 3 or parts[0] != ROOT:
+        return None
+    rest = parts[2:]
+    if rest == ["imu", "raw"]:
+        return "imu_raw"
+    if len(rest) == 1 and rest[0] in ("imu", "gps", "attitude", "heading", "nav", "odom"):
+        return rest[0]
+    if rest == ["nav", "origin"]:
+        return "nav_origin"
+    if len(rest) == 2 and rest[0] in ("diag", "status", "truth"):
+        return rest[0] if rest[0] != "truth" else f"truth_{rest[1]}"
+    if rest == ["calib", "mag"]:
+        return "calib_mag"
+    return None

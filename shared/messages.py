@@ -1,0 +1,169 @@
+"""Bus messages (interface sections 2-4) as code: encode, decode, validate.
+
+A message is a plain ``dict`` with string keys.  Every message carries
+``v`` (= 1), ``t`` (s, host monotonic timeline) and ``src_ns`` (int ns).
+Vectors are lists of floats; a missing optional value is ``None`` (msgpack
+nil), never NaN.  Publishers may add fields; validation checks the fields
+named in the schema and passes the others through untouched.
+
+``decode`` raises ``MessageError`` with a human-readable reason for anything
+it cannot accept: undecodable bytes, a missing field, a wrong type or a
+non-finite number.  Receivers count and drop those (the runtime does).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import msgpack
+
+VERSION = 1
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid message of its kind."""
+
+
+@dataclass(frozen=True)
+class Field:
+    """Type of one message field.
+
+    kind: "float", "int", "bool", "str", "any"; ``length`` makes it a list of
+    that many elements (``-1``: a list of any length); ``optional`` allows nil.
+    """
+
+    kind: str
+    length: int | None = None
+    optional: bool = False
+
+
+F = Field("float")
+I = Field("int")
+B = Field("bool")
+S = Field("str")
+V3 = Field("float", 3)
+V4 = Field("float", 4)
+I3 = Field("int", 3)
+OF = Field("float", optional=True)
+OV3 = Field("float", 3, optional=True)
+OS = Field("str", optional=True)
+OI = Field("int", optional=True)
+VN = Field("float", -1)
+
+COMMON = {"v": I, "t": F, "src_ns": I}
+
+SCHEMAS: dict[str, dict[str, Field]] = {
+    "imu_raw": {
+        "seq": I, "t_us": I, "acc_counts": I3, "gyr_counts": I3, "mag_counts": I3, "flags": I,
+    },
+    "imu": {"seq": I, "acc": V3, "gyr": V3, "mag": OV3},
+    # lat, lon, alt, hdop, speed are nil while the receiver has no fix (extension).
+    "gps": {
+        "utc": OS, "lat": OF, "lon": OF, "alt": OF, "geoid_sep": OF, "fix": I, "sats": OI,
+        "hdop": OF, "speed": OF, "course": OF,
+    },
+    "attitude": {
+        "seq": I, "roll": F, "pitch": F, "yaw": F, "q": V4, "std": V3, "gyro_bias": V3,
+    },
+    "heading": {"heading": F, "heading_true": OF, "calibrated": B, "field": F},
+    "nav": {
+        "source": S, "pos_ned": V3, "vel_ned": V3, "lat": OF, "lon": OF, "alt": OF,
+        "pos_std": OV3,
+    },
+    "nav_origin": {"lat0": F, "lon0": F, "alt0": F},
+    "diag": {
+        "source": S, "innov": VN, "innov_var": VN, "test_ratio": F, "fused": B, "reason": OS,
+    },
+    "status": {
+        "service": S, "host": S, "pid": I, "uptime_s": F, "rx": I, "tx": I, "dropped": I,
+        "errors": I, "last_error": OS,
+    },
+    # Project extensions (not in the public interface, documented in README).
+    "truth_nav": {"pos_ned": V3, "vel_ned": V3, "q": V4, "roll": F, "pitch": F, "yaw": F},
+    "truth_imu": {"seq": I, "acc": V3, "gyr": V3, "mag": V3},
+    "odom": {"speed": F},
+}
+
+
+def _check_scalar(name: str, kind: str, value):
+    if kind == "float":
+        # bool is an int subclass in Python: never accept it as a number.
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise MessageError(f"field {name!r}: expected a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise MessageError(f"field {name!r}: non-finite number {value!r}")
+        return value
+    if kind == "int":
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise MessageError(f"field {name!r}: expected an integer, got {type(value).__name__}")
+        return value
+    if kind == "bool":
+        if not isinstance(value, bool):
+            raise MessageError(f"field {name!r}: expected a bool, got {type(value).__name__}")
+        return value
+    if kind == "str":
+        if not isinstance(value, str):
+            raise MessageError(f"field {name!r}: expected a string, got {type(value).__name__}")
+        return value
+    return value
+
+
+def _check_field(name: str, spec: Field, value):
+    if value is None:
+        if spec.optional:
+            return None
+        raise MessageError(f"field {name!r}: required, got nil")
+    if spec.length is None:
+        return _check_scalar(name, spec.kind, value)
+    if not isinstance(value, (list, tuple)):
+        raise MessageError(f"field {name!r}: expected a list, got {type(value).__name__}")
+    if spec.length >= 0 and len(value) != spec.length:
+        raise MessageError(f"field {name!r}: expected {spec.length} elements, got {len(value)}")
+    return [_check_scalar(f"{name}[{i}]", spec.kind, x) for i, x in enumerate(value)]
+
+
+def validate(kind: str, msg) -> dict:
+    """Check ``msg`` against the schema of ``kind``; return it normalised.
+
+    Normalised means ints accepted where floats are expected come back as
+    floats and vectors come back as lists.  Fields outside the schema are
+    kept as they are.
+    """
+    if not isinstance(msg, dict):
+        raise MessageError(f"expected a map, got {type(msg).__name__}")
+    schema = SCHEMAS.get(kind)
+    if schema is None:
+        raise MessageError(f"unknown message kind {kind!r}")
+    out = dict(msg)
+    for name, spec in (COMMON | schema).items():
+        if name not in msg:
+            raise MessageError(f"field {name!r}: missing")
+        out[name] = _check_field(name, spec, msg[name])
+    if out["v"] != VERSION:
+        raise MessageError(f"unsupported version v={out['v']!r}")
+    return out
+
+
+def make(kind: str, t: float, src_ns: int, **fields) -> dict:
+    """Build and validate a message of ``kind``."""
+    return validate(kind, {"v": VERSION, "t": t, "src_ns": src_ns, **fields})
+
+
+def encode(kind: str, msg: dict) -> bytes:
+    """Validate and pack; raises MessageError rather than put a bad message on the bus."""
+    return msgpack.packb(validate(kind, msg), use_bin_type=True)
+
+
+def unpack(payload: bytes):
+    """Unpack msgpack bytes without schema checks (for tools)."""
+    try:
+        return msgpack.unpackb(payload, raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated types
+        raise MessageError(f"undecodable payload: {exc}") from None
+
+
+def decode(kind: str, payload: bytes) -> dict:
+    """Unpack and validate a payload of ``kind``."""
+    return validate(kind, unpack(bytes(payload)))

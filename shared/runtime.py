@@ -1,0 +1,336 @@
+"""The service runtime: one Zenoh session, callbacks that only enqueue, one loop.
+
+Zenoh forbids calling Zenoh or blocking inside a subscriber callback, and one
+slow callback stalls every subscriber of its session.  So callbacks here do
+nothing but put ``(handler, payload)`` on one queue; ``Service.run`` drains
+that queue on the main thread, decodes, validates and calls the handlers in
+arrival order.  That loop is the only place a core is called from, which
+keeps a service deterministic for a given input order.
+
+Two kinds of subscription:
+
+* FIFO (sensor streams): every sample is handled, in order.  If the queue
+  overflows the sample is counted as dropped, never blocked on.
+* latest (slow "latest value" inputs such as GPS velocity for attitude): a
+  one-slot mailbox; a newer sample replaces one not yet handled.
+
+Every service holds the liveliness token ``ins/{vid}/alive/{service}``,
+publishes ``ins/{vid}/status/{service}`` once a second, and shuts down cleanly
+on SIGTERM or SIGINT (the session is closed: a session left open hangs the
+interpreter at exit).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import queue
+import signal
+import socket
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Callable
+
+import zenoh
+
+from shared import keys, messages
+from shared.config import load_toml, section
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+
+
+@dataclass(frozen=True)
+class BusSettings:
+    """How a process joins the bus.
+
+    router: endpoint of the Zenoh router (connect to it, or listen on it when
+        ``mode`` is "router").
+    mode: "client" (the default for services and tools), "peer" or "router".
+    multicast_scouting: off by default so that nothing leaves the host
+        unasked; the router endpoint is all that is needed.
+    vid: vehicle id in every key.
+    status_period_s: period of ``status/{service}``.
+    queue_len: bound of the inbound queue (samples beyond it are dropped and
+        counted, never blocked on inside a Zenoh callback).
+    """
+
+    router: str = DEFAULT_ROUTER
+    mode: str = "client"
+    multicast_scouting: bool = False
+    vid: str = keys.DEFAULT_VID
+    status_period_s: float = 1.0
+    queue_len: int = 20000
+
+    def __post_init__(self):
+        if self.mode not in ("client", "peer", "router"):
+            raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
+        if self.status_period_s <= 0:
+            raise ValueError("status_period_s must be > 0")
+
+
+def zenoh_config(bus: BusSettings) -> zenoh.Config:
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(bus.mode))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
+    if bus.mode == "router":
+        conf.insert_json5("listen/endpoints", json.dumps([bus.router]))
+    else:
+        conf.insert_json5("connect/endpoints", json.dumps([bus.router]))
+    return conf
+
+
+def open_session(bus: BusSettings, timeout_s: float | None = 10.0,
+                 stop: threading.Event | None = None) -> zenoh.Session:
+    """Open a Zenoh session, retrying while the router is not up yet.
+
+    Raises the last error once ``timeout_s`` has passed (None: retry until
+    ``stop`` is set).
+    """
+    deadline = None if timeout_s is None else time.monotonic() + timeout_s
+    while True:
+        try:
+            return zenoh.open(zenoh_config(bus))
+        except zenoh.ZError:
+            if (deadline is not None and time.monotonic() > deadline) or (stop and stop.is_set()):
+                raise
+            time.sleep(0.2)
+
+
+class Publisher:
+    """Encodes, validates and puts messages of one kind on one key."""
+
+    def __init__(self, service: "Service", key: str, kind: str, sensor_stream: bool):
+        self._service = service
+        self.key = key
+        self.kind = kind
+        # Blocking congestion control loses nothing on sensor streams and
+        # costs no latency at these rates (measured); status can drop.
+        cc = zenoh.CongestionControl.BLOCK if sensor_stream else zenoh.CongestionControl.DROP
+        self._pub = service.session.declare_publisher(key, congestion_control=cc)
+
+    def put(self, msg: dict) -> bool:
+        try:
+            payload = messages.encode(self.kind, msg)
+        except messages.MessageError as exc:
+            self._service.count_error(f"not published on {self.key}: {exc}")
+            return False
+        self._pub.put(payload)
+        self._service.tx += 1
+        return True
+
+    def undeclare(self):
+        self._pub.undeclare()
+
+
+class _Latest:
+    """One-slot mailbox for 'latest value' subscriptions."""
+
+    __slots__ = ("payload", "pending", "lock")
+
+    def __init__(self):
+        self.payload = None
+        self.pending = False
+        self.lock = threading.Lock()
+
+    def take(self):
+        with self.lock:
+            self.pending = False
+            return self.payload
+
+
+class Service:
+    """A service process on the bus. See the module docstring."""
+
+    def __init__(self, name: str, bus: BusSettings, session: zenoh.Session | None = None):
+        self.name = name
+        self.bus = bus
+        self.vid = bus.vid
+        self.started_monotonic_s = time.monotonic()
+        self.rx = self.tx = self.dropped = self.errors = 0
+        self.last_error: str | None = None
+        self._queue: queue.Queue = queue.Queue(maxsize=bus.queue_len)
+        self._stop = threading.Event()
+        self._timers: list[list] = []  # [period_s, next_s, fn]
+        self._declared: list = []
+        self._owns_session = session is None
+        self.session = session if session is not None else open_session(bus, stop=self._stop)
+        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, name))
+        self._status_pub = Publisher(self, keys.status(self.vid, name), "status",
+                                     sensor_stream=False)
+        self.every(bus.status_period_s, self.publish_status)
+
+    # ---- inputs -------------------------------------------------------
+    def subscribe(self, key: str, kind: str | None, handler: Callable, latest: bool = False):
+        """Call ``handler(msg)`` from the loop for each valid sample on ``key``.
+
+        kind: message kind to validate against (see ``shared.messages``), or
+            None to let the handler take the raw ``(key, payload)`` itself.
+        latest: one-slot mailbox instead of FIFO (see module docstring).
+        """
+        item = (kind, handler)
+        if latest:
+            box = _Latest()
+
+            def on_sample(sample, box=box):
+                with box.lock:
+                    box.payload = (str(sample.key_expr), sample.payload.to_bytes())
+                    notify = not box.pending
+                    box.pending = True
+                if notify:
+                    self._enqueue((item, box))
+        else:
+            def on_sample(sample):
+                self._enqueue((item, (str(sample.key_expr), sample.payload.to_bytes())))
+        sub = self.session.declare_subscriber(key, on_sample)
+        self._declared.append(sub)
+        return sub
+
+    def queryable(self, key: str, handler: Callable):
+        """Call ``handler(query)`` from the loop for each query on ``key``."""
+        q = self.session.declare_queryable(key, lambda query: self._enqueue(("query", handler,
+                                                                              query)))
+        self._declared.append(q)
+        return q
+
+    def post(self, handler: Callable, *args):
+        """Run ``handler(*args)`` on the loop (for I/O threads such as a serial reader)."""
+        self._enqueue(("call", handler, args))
+
+    def _enqueue(self, item):
+        try:
+            self._queue.put_nowait(item)
+        except queue.Full:
+            self.dropped += 1
+            self.last_error = "inbound queue full"
+
+    # ---- outputs ------------------------------------------------------
+    def publisher(self, key: str, kind: str, sensor_stream: bool = True) -> Publisher:
+        pub = Publisher(self, key, kind, sensor_stream)
+        self._declared.append(pub)
+        return pub
+
+    def every(self, period_s: float, fn: Callable[[], None]):
+        """Call ``fn()`` from the loop every ``period_s`` seconds."""
+        self._timers.append([period_s, time.monotonic() + period_s, fn])
+
+    def count_error(self, reason: str):
+        self.errors += 1
+        self.last_error = reason
+
+    def count_dropped(self, reason: str, n: int = 1):
+        self.dropped += n
+        self.last_error = reason
+
+    def status_message(self) -> dict:
+        now_s = time.monotonic()
+        return messages.make(
+            "status", t=now_s, src_ns=time.monotonic_ns(), service=self.name,
+            host=socket.gethostname(), pid=os.getpid(),
+            uptime_s=now_s - self.started_monotonic_s, rx=self.rx, tx=self.tx,
+            dropped=self.dropped, errors=self.errors, last_error=self.last_error)
+
+    def publish_status(self):
+        self._status_pub.put(self.status_message())
+
+    # ---- loop ---------------------------------------------------------
+    def stop(self):
+        self._stop.set()
+
+    @property
+    def stopping(self) -> bool:
+        return self._stop.is_set()
+
+    def _dispatch(self, item):
+        if item[0] == "call":
+            item[1](*item[2])
+            return
+        if item[0] == "query":
+            item[1](item[2])
+            return
+        (kind, handler), data = item
+        if isinstance(data, _Latest):
+            data = data.take()
+        key, payload = data
+        self.rx += 1
+        if kind is None:
+            handler(key, payload)
+            return
+        try:
+            msg = messages.decode(kind, payload)
+        except messages.MessageError as exc:
+            self.count_dropped(f"{key}: {exc}")
+            return
+        handler(msg)
+
+    def run_once(self, timeout_s: float) -> bool:
+        """Handle at most one queued item, waiting up to ``timeout_s``; run due timers."""
+        now_s = time.monotonic()
+        for timer in self._timers:
+            if now_s >= timer[1]:
+                timer[1] = max(timer[1] + timer[0], now_s)
+                self._guard(timer[2])
+        next_s = min((t[1] for t in self._timers), default=now_s + timeout_s)
+        try:
+            item = self._queue.get(timeout=max(0.0, min(timeout_s, next_s - now_s)))
+        except queue.Empty:
+            return False
+        self._guard(self._dispatch, item)
+        return True
+
+    def _guard(self, fn, *args):
+        # A handler that raises must not take the service down: count it.
+        try:
+            fn(*args)
+        except Exception as exc:  # noqa: BLE001 - the boundary of every handler
+            self.count_error(f"{type(exc).__name__}: {exc}")
+            traceback.print_exc()
+
+    def run(self):
+        """Drive the loop until SIGTERM, SIGINT or ``stop()``; then close."""
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGTERM, signal.SIGINT):
+                signal.signal(sig, lambda *_: self._stop.set())
+        try:
+            while not self._stop.is_set():
+                self.run_once(0.1)
+        finally:
+            self.close()
+
+    def close(self):
+        for d in reversed(self._declared):
+            try:
+                d.undeclare()
+            except zenoh.ZError:
+                pass
+        self._declared.clear()
+        try:
+            self._token.undeclare()
+        except zenoh.ZError:
+            pass
+        if self._owns_session:
+            self.session.close()
+
+
+def service_args(description: str) -> argparse.ArgumentParser:
+    """Argument parser with the options every service takes."""
+    p = argparse.ArgumentParser(description=description)
+    p.add_argument("--config", help="TOML config file (tables per service, [bus])")
+    p.add_argument("--router", help=f"Zenoh router endpoint (default {DEFAULT_ROUTER})")
+    p.add_argument("--vid", help=f"vehicle id (default {keys.DEFAULT_VID})")
+    return p
+
+
+def load_service_config(args: argparse.Namespace, name: str, settings_cls):
+    """(BusSettings, settings of service ``name``) from --config plus CLI overrides."""
+    doc = load_toml(args.config)
+    bus_table = dict(doc.get("bus", {}))
+    if args.router:
+        bus_table["router"] = args.router
+    if args.vid:
+        bus_table["vid"] = args.vid
+    bus = section({"bus": bus_table}, "bus", BusSettings)
+    settings = section(doc, name, settings_cls) if settings_cls is not None else None
+    return bus, settings
