@@ -41,6 +41,11 @@ def nav_origin(vid: str) -> str:
     return _key(vid, "nav", "origin")
 
 
+def nav_claim(vid: str) -> str:
+    """A navigator taking over ``nav`` (project extension, see shared.navigator)."""
+    return _key(vid, "nav", "claim")
+
+
 def diag(vid: str, service: str) -> str:
     return _key(vid, "diag", service)
 
@@ -87,6 +92,8 @@ def kind_of(key: str) -> str | None:
         return rest[0]
     if rest == ["nav", "origin"]:
         return "nav_origin"
+    if rest == ["nav", "claim"]:
+        return "nav_claim"
     if len(rest) == 2 and rest[0] in ("diag", "status", "truth"):
         return rest[0] if rest[0] != "truth" else f"truth_{rest[1]}"
     if rest == ["calib", "mag"]:

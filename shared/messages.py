@@ -83,6 +83,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
     "truth_nav": {"pos_ned": V3, "vel_ned": V3, "q": V4, "roll": F, "pitch": F, "yaw": F},
     "truth_imu": {"seq": I, "acc": V3, "gyr": V3, "mag": V3},
     "odom": {"speed": F},
+    "nav_claim": {"source": S},
 }
 
 
