@@ -26,7 +26,8 @@ def test_service_publishes_status_and_counts_bad_payloads_given_garbage_on_its_i
                              mag=None)
         # publish until the subscription is matched, then the bad ones, then a good one
         wait_for(lambda: (pub.put(msgpack.packb(good)), handled)[1], what="first sample")
-        bad = [b"\xc1\xff", msgpack.packb({"v": 1}), msgpack.packb(good | {"acc": [0.0, float("nan"), 1.0]}),
+        nan_acc = good | {"acc": [0.0, float("nan"), 1.0]}
+        bad = [b"\xc1\xff", msgpack.packb({"v": 1}), msgpack.packb(nan_acc),
                msgpack.packb(good | {"seq": "x"}), msgpack.packb(good | {"v": 2})]
         for payload in bad:
             pub.put(payload)

@@ -1,0 +1,291 @@
+"""``ins``: the command-line tool for anyone on the bus, on the vehicle or not.
+
+    ins tap KEYEXPR [--router EP] [--json] [--count N] [--duration S]
+    ins status [--router EP] [--vid ID]
+    ins record FILE [KEYEXPR ...] [--router EP] [--duration S]
+    ins replay FILE [--speed X] [--only KEYEXPR] [--router EP]
+
+Connecting to the router endpoint is all any of them needs, so they work
+from a laptop on the ground as well as on the vehicle.  Zenoh callbacks only
+enqueue; the main thread decodes and prints.
+
+A recording is a file of msgpack records ``[key, recv_ns, payload]`` after a
+header map ``{"format": "ins-recording", "v": 1}``; ``recv_ns`` is the
+recorder's ``time.monotonic_ns()`` at receipt, ``payload`` the bytes exactly
+as they were on the bus, so a replay is bit for bit what the services saw.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import queue
+import signal
+import sys
+import threading
+import time
+from collections import deque
+
+import msgpack
+import zenoh
+
+from shared import keys, messages
+from shared.runtime import DEFAULT_ROUTER, BusSettings, open_session
+
+RECORDING_HEADER = {"format": "ins-recording", "v": 1}
+
+
+class RateMeter:
+    """Samples per second over a sliding window of arrival times."""
+
+    def __init__(self, window_s: float = 2.0):
+        self.window_s = window_s
+        self._arrivals: dict[str, deque] = {}
+
+    def tick(self, key: str, now_s: float) -> float:
+        d = self._arrivals.setdefault(key, deque())
+        d.append(now_s)
+        while d and now_s - d[0] > self.window_s:
+            d.popleft()
+        if len(d) < 2 or d[-1] <= d[0]:
+            return 0.0
+        return (len(d) - 1) / (d[-1] - d[0])
+
+
+def decode_any(key: str, payload: bytes) -> tuple[dict | None, str | None]:
+    """(message, None) when valid for its key's kind, (raw map or None, reason) otherwise."""
+    kind = keys.kind_of(key)
+    try:
+        if kind in messages.SCHEMAS:
+            return messages.decode(kind, payload), None
+        return messages.unpack(payload), None if kind else "key outside the bus vocabulary"
+    except messages.MessageError as exc:
+        try:
+            raw = messages.unpack(payload)
+        except messages.MessageError:
+            raw = None
+        return raw if isinstance(raw, dict) else None, str(exc)
+
+
+def _fmt(value) -> str:
+    if isinstance(value, float):
+        return f"{value:.6g}"
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    return json.dumps(value) if isinstance(value, str) else str(value)
+
+
+def _session(router: str) -> zenoh.Session:
+    return open_session(BusSettings(router=router))
+
+
+def _stop_event() -> threading.Event:
+    stop = threading.Event()
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stop.set())
+    return stop
+
+
+def cmd_tap(args) -> int:
+    stop = _stop_event()
+    inbox: queue.Queue = queue.Queue()
+    session = _session(args.router)
+    sub = session.declare_subscriber(
+        args.keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(),
+                                           time.monotonic_ns())))
+    rates = RateMeter()
+    n = 0
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    try:
+        while not stop.is_set() and (args.count is None or n < args.count):
+            if deadline is not None and time.monotonic() > deadline:
+                break
+            try:
+                key, payload, recv_ns = inbox.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            n += 1
+            rate_hz = rates.tick(key, recv_ns * 1e-9)
+            msg, error = decode_any(key, payload)
+            latency_ms = None
+            if msg and isinstance(msg.get("src_ns"), int) and msg["src_ns"] > 0:
+                latency_ms = (recv_ns - msg["src_ns"]) * 1e-6
+            if args.json:
+                out = {"key": key, "rate_hz": round(rate_hz, 2), "latency_ms": latency_ms,
+                       "msg": msg, "error": error}
+                print(json.dumps(out, allow_nan=False, default=repr), flush=True)
+            else:
+                body = " ".join(f"{k}={_fmt(v)}" for k, v in (msg or {}).items()
+                                if k not in ("v",))
+                flag = f" INVALID({error})" if error else ""
+                print(f"{key} {rate_hz:7.1f} Hz{flag} {body}", flush=True)
+    except BrokenPipeError:
+        pass
+    finally:
+        sub.undeclare()
+        session.close()
+    return 0
+
+
+def cmd_status(args) -> int:
+    session = _session(args.router)
+    inbox: queue.Queue = queue.Queue()
+    sub = session.declare_subscriber(keys.status(args.vid, "*"),
+                                     lambda s: inbox.put(s.payload.to_bytes()))
+    try:
+        alive = set()
+        for reply in session.liveliness().get(keys.alive(args.vid, "*"), timeout=2.0):
+            if reply.ok is not None:
+                alive.add(str(reply.ok.key_expr).rsplit("/", 1)[-1])
+        latest: dict[str, dict] = {}
+        deadline = time.monotonic() + args.wait
+        while time.monotonic() < deadline:
+            try:
+                msg = messages.decode("status", inbox.get(timeout=0.05))
+            except queue.Empty:
+                continue
+            except messages.MessageError:
+                continue
+            latest[msg["service"]] = msg
+    finally:
+        sub.undeclare()
+        session.close()
+    names = sorted(alive | set(latest))
+    print(f"{'service':<14}{'alive':<7}{'host':<14}{'pid':>8}{'uptime_s':>10}{'rx':>10}"
+          f"{'tx':>10}{'dropped':>9}{'errors':>8}  last_error")
+    for name in names:
+        s = latest.get(name, {})
+        print(f"{name:<14}{('yes' if name in alive else 'NO'):<7}{s.get('host', '-'):<14}"
+              f"{s.get('pid', '-'):>8}{s.get('uptime_s', math.nan):>10.1f}{s.get('rx', '-'):>10}"
+              f"{s.get('tx', '-'):>10}{s.get('dropped', '-'):>9}{s.get('errors', '-'):>8}  "
+              f"{s.get('last_error') or ''}")
+    if not names:
+        print(f"no service of vehicle {args.vid!r} answered on {args.router}")
+        return 1
+    return 0 if alive >= set(latest) and alive else 1
+
+
+def cmd_record(args) -> int:
+    stop = _stop_event()
+    inbox: queue.Queue = queue.Queue()
+    session = _session(args.router)
+    subs = [session.declare_subscriber(
+        k, lambda s: inbox.put((str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
+        for k in args.keyexpr]
+    n = 0
+    deadline = None if args.duration is None else time.monotonic() + args.duration
+    with open(args.file, "wb") as f:
+        packer = msgpack.Packer(use_bin_type=True)
+        f.write(packer.pack(RECORDING_HEADER))
+        try:
+            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
+                try:
+                    record = inbox.get(timeout=0.1)
+                except queue.Empty:
+                    continue
+                f.write(packer.pack(list(record)))
+                n += 1
+        finally:
+            for s in subs:
+                s.undeclare()
+            session.close()
+            while not inbox.empty():
+                f.write(packer.pack(list(inbox.get_nowait())))
+                n += 1
+    print(f"recorded {n} samples to {args.file}", file=sys.stderr)
+    return 0
+
+
+def read_recording(path: str):
+    """Yield ``(key, recv_ns, payload)`` from a recording; raise ValueError if not one."""
+    with open(path, "rb") as f:
+        unpacker = msgpack.Unpacker(f, raw=False)
+        header = next(unpacker, None)
+        if header != RECORDING_HEADER:
+            raise ValueError(f"{path} is not an ins recording")
+        for record in unpacker:
+            if (not isinstance(record, list) or len(record) != 3
+                    or not isinstance(record[0], str) or not isinstance(record[2], bytes)):
+                raise ValueError(f"{path}: malformed record {record!r:.80}")
+            yield record[0], record[1], record[2]
+
+
+def cmd_replay(args) -> int:
+    if args.speed <= 0:
+        print("--speed must be > 0", file=sys.stderr)
+        return 2
+    stop = _stop_event()
+    only = [zenoh.KeyExpr(k) for k in args.only]
+    session = _session(args.router)
+    pubs: dict[str, zenoh.Publisher] = {}
+    n = 0
+    try:
+        t0_rec = t0_host = None
+        for key, recv_ns, payload in read_recording(args.file):
+            if stop.is_set():
+                break
+            if only and not any(o.intersects(zenoh.KeyExpr(key)) for o in only):
+                continue
+            if t0_rec is None:
+                t0_rec, t0_host = recv_ns, time.monotonic_ns()
+            due_ns = t0_host + (recv_ns - t0_rec) / args.speed
+            wait_s = (due_ns - time.monotonic_ns()) * 1e-9
+            if wait_s > 0:
+                time.sleep(wait_s)
+            pub = pubs.get(key)
+            if pub is None:
+                pub = pubs[key] = session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub.put(payload)
+            n += 1
+    finally:
+        for p in pubs.values():
+            p.undeclare()
+        session.close()
+    print(f"replayed {n} samples from {args.file}", file=sys.stderr)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="ins", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="cmd", required=True)
+
+    def common(p):
+        p.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
+        return p
+
+    tap = common(sub.add_parser("tap", help="print samples of a key expression live"))
+    tap.add_argument("keyexpr", nargs="?", default="ins/**")
+    tap.add_argument("--json", action="store_true", help="one JSON object per sample")
+    tap.add_argument("--count", type=int, help="stop after N samples")
+    tap.add_argument("--duration", type=float, help="stop after S seconds")
+    tap.set_defaults(func=cmd_tap)
+
+    st = common(sub.add_parser("status", help="health of every service of a vehicle"))
+    st.add_argument("--vid", default=keys.DEFAULT_VID)
+    st.add_argument("--wait", type=float, default=1.5, help="seconds to collect status")
+    st.set_defaults(func=cmd_status)
+
+    rec = common(sub.add_parser("record", help="record key expressions to a file"))
+    rec.add_argument("file")
+    rec.add_argument("keyexpr", nargs="*", default=["ins/**"])
+    rec.add_argument("--duration", type=float, help="stop after S seconds")
+    rec.set_defaults(func=cmd_record)
+
+    rep = common(sub.add_parser("replay", help="publish a recording again"))
+    rep.add_argument("file")
+    rep.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    rep.add_argument("--only", action="append", default=[], help="replay only these keys")
+    rep.set_defaults(func=cmd_replay)
+
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (zenoh.ZError, OSError, ValueError) as exc:
+        print(f"ins {args.cmd}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
