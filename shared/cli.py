@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import queue
 import signal
 import sys
@@ -167,6 +168,8 @@ def cmd_status(args) -> int:
 
 
 def cmd_record(args) -> int:
+    if os.path.isdir(args.file):  # a folder: one new file per run, named by its start
+        args.file = os.path.join(args.file, time.strftime("%Y%m%d-%H%M%S.insrec"))
     stop = _stop_event()
     inbox: queue.Queue = queue.Queue()
     session = _session(args.router)
@@ -268,7 +271,7 @@ def main(argv: list[str] | None = None) -> int:
     st.set_defaults(func=cmd_status)
 
     rec = common(sub.add_parser("record", help="record key expressions to a file"))
-    rec.add_argument("file")
+    rec.add_argument("file", help="file, or folder for a new timestamped file")
     rec.add_argument("keyexpr", nargs="*", default=["ins/**"])
     rec.add_argument("--duration", type=float, help="stop after S seconds")
     rec.set_defaults(func=cmd_record)

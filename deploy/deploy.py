@@ -1,0 +1,389 @@
+"""deploy/up, down, swap, status and systemd: the INS's processes under supervisord.
+
+Each service runs as its own process, supervised by supervisord (restarted
+when it dies, logs in ``<run dir>/logs``).  The run dir is ``.run`` in the
+checkout, or ``$INS_RUN_DIR``.  A profile (``deploy/profiles/NAME.toml``)
+names the services to start and configures each of them in its own table;
+the generated config (profile plus command-line choices) is written to
+``<run dir>/config.toml`` and handed to every service with ``--config``.
+
+Navigators (``dr`` and ``smoother``) always start with ``--standby``: a
+navigator stays silent until its core is ready, then claims the nav key
+(``shared.navigator``).  The profile's navigator is started by ``up``; the
+other one is defined but not started, and ``swap nav NAME`` starts it, waits
+until it publishes ``nav``, then stops the old one.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+import xmlrpc.client
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+PROFILES = REPO / "deploy" / "profiles"
+PYTHON = REPO / ".venv" / "bin" / "python"
+NAVIGATORS = ("dr", "smoother")
+KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
+                  "recorder")
+# Lower starts first; supervisord stops in the reverse order.
+PRIORITY = {"router": 10, "sim": 20, "acquisition": 30, "attitude": 40, "heading": 50,
+            "dr": 60, "smoother": 60, "recorder": 70}
+
+
+class DeployError(RuntimeError):
+    pass
+
+
+def run_dir() -> Path:
+    return Path(os.environ.get("INS_RUN_DIR", REPO / ".run")).resolve()
+
+
+def local_endpoint(router: str) -> str:
+    """The endpoint local clients connect to when the router listens on every interface."""
+    return router.replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")
+
+
+def load_profile(name: str) -> dict:
+    path = PROFILES / f"{name}.toml"
+    if not path.is_file():
+        names = ", ".join(sorted(p.stem for p in PROFILES.glob("*.toml")))
+        raise DeployError(f"no profile {name!r} (profiles: {names})")
+    with open(path, "rb") as f:
+        return tomllib.load(f)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise DeployError(f"cannot write {v!r} to TOML")
+
+
+def dump_toml(doc: dict) -> str:
+    """TOML text of a document of tables of scalars, arrays and nested tables."""
+    out = []
+
+    def table(prefix: str, tbl: dict):
+        scalars = {k: v for k, v in tbl.items() if not isinstance(v, dict)}
+        out.append(f"[{prefix}]")
+        out.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        out.append("")
+        for k, v in tbl.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}", v)
+
+    for name, tbl in doc.items():
+        table(name, tbl)
+    return "\n".join(out)
+
+
+def plan(args) -> dict:
+    """What to run: services, the navigator, the generated config, endpoints."""
+    profile = load_profile(args.profile)
+    meta = profile.get("profile", {})
+    services = [s for s in meta.get("services", []) if s not in args.without]
+    unknown = sorted(set(services) - set(KNOWN_SERVICES))
+    if unknown:
+        raise DeployError(f"profile {args.profile}: unknown services {unknown}")
+    doc = {k: dict(v) for k, v in profile.items() if k != "profile"}
+    bus = doc.setdefault("bus", {})
+    if args.router:
+        bus["router"] = args.router
+    elif meta.get("requires_router"):
+        raise DeployError(f"profile {args.profile} needs --router ENDPOINT (the vehicle's router)")
+    if args.vid:
+        bus["vid"] = args.vid
+    bus.setdefault("router", "tcp/127.0.0.1:7447")
+    bus.setdefault("vid", "uav0")
+    rd = run_dir()
+    links = {"imu": args.imu_port, "gps": args.gps_port}
+    if meta.get("requires_ports") and "acquisition" in services and not all(links.values()):
+        raise DeployError(f"profile {args.profile} reads real ports: give --imu-port and "
+                          "--gps-port")
+    if "sim" in services and all(links.values()):
+        services.remove("sim")  # both links are real: nothing to simulate
+    for name in links:
+        if links[name] is None:
+            links[name] = str(rd / f"{name}.pty")
+    navigator = meta.get("navigator", "dr")
+    if navigator not in services:
+        navigator = next((s for s in services if s in NAVIGATORS), None)
+    # One navigator runs; the other is defined, stopped, for deploy/swap.
+    services = [s for s in services if s not in NAVIGATORS or s == navigator]
+    standby = [] if navigator is None else \
+        [n for n in NAVIGATORS if n != navigator and n not in args.without]
+    return {"profile": args.profile, "services": services, "navigator": navigator,
+            "standby": standby, "doc": doc, "router": bus["router"],
+            "connect": local_endpoint(bus["router"]), "vid": bus["vid"], "links": links}
+
+
+def command(p: dict, name: str) -> list[str]:
+    rd = run_dir()
+    base = [str(PYTHON), "-m", f"services.{name}", "--config", str(rd / "config.toml"),
+            "--router", p["router"] if name == "router" else p["connect"], "--vid", p["vid"]]
+    if name == "sim":
+        return base + ["--imu-link", p["links"]["imu"], "--gps-link", p["links"]["gps"]]
+    if name == "acquisition":
+        return base + ["--imu-port", p["links"]["imu"], "--gps-port", p["links"]["gps"]]
+    if name in NAVIGATORS:
+        return base + ["--standby"]
+    if name == "recorder":
+        return [str(PYTHON), "-m", "shared.cli", "record", str(rd / "recordings"),
+                f"ins/{p['vid']}/**", "--router", p["connect"]]
+    return base
+
+
+def supervisord_conf(p: dict) -> str:
+    rd = run_dir()
+    logs = rd / "logs"
+    lines = [
+        "[unix_http_server]", f"file={rd / 'supervisor.sock'}", "",
+        "[supervisord]", f"logfile={logs / 'supervisord.log'}", f"pidfile={rd / 'supervisord.pid'}",
+        f"directory={REPO}", "logfile_maxbytes=10MB", "", "[rpcinterface:supervisor]",
+        "supervisor.rpcinterface_factory = supervisor.rpcinterface:make_main_rpcinterface", "",
+        "[supervisorctl]", f"serverurl=unix://{rd / 'supervisor.sock'}", "",
+    ]
+    for name in p["services"] + p["standby"]:
+        autostart = name in p["services"]
+        lines += [
+            f"[program:{name}]",
+            "command=" + " ".join(shlex.quote(c) for c in command(p, name)),
+            f"directory={REPO}", f"priority={PRIORITY[name]}",
+            f"autostart={'true' if autostart else 'false'}", "autorestart=true", "startsecs=1",
+            "startretries=100", "stopsignal=TERM", "stopwaitsecs=10", "stopasgroup=true",
+            "killasgroup=true", "redirect_stderr=true", f"stdout_logfile={logs / name}.log",
+            "stdout_logfile_maxbytes=10MB", "environment=PYTHONUNBUFFERED=\"1\"", "",
+        ]
+    return "\n".join(lines)
+
+
+def rpc():
+    from supervisor.xmlrpc import SupervisorTransport
+    sock = run_dir() / "supervisor.sock"
+    return xmlrpc.client.ServerProxy(
+        "http://127.0.0.1", transport=SupervisorTransport(None, None, f"unix://{sock}"))
+
+
+def supervisord_pid() -> int | None:
+    try:
+        pid = int((run_dir() / "supervisord.pid").read_text().strip())
+        os.kill(pid, 0)
+        return pid
+    except (OSError, ValueError):
+        return None
+
+
+def read_state() -> dict:
+    try:
+        return json.loads((run_dir() / "state.json").read_text())
+    except (OSError, ValueError):
+        return {}
+
+
+def write_state(state: dict):
+    (run_dir() / "state.json").write_text(json.dumps(state, indent=1))
+
+
+def alive_services(connect: str, vid: str) -> set[str]:
+    from shared import keys
+    from shared.runtime import BusSettings, open_session
+    session = open_session(BusSettings(router=connect, vid=vid), timeout_s=1.0)
+    try:
+        return {str(r.ok.key_expr).rsplit("/", 1)[-1]
+                for r in session.liveliness().get(keys.alive(vid, "*"), timeout=1.0)
+                if r.ok is not None}
+    finally:
+        session.close()
+
+
+def wait_alive(connect: str, vid: str, names: set[str], timeout_s: float) -> set[str]:
+    deadline = time.monotonic() + timeout_s
+    alive: set[str] = set()
+    while time.monotonic() < deadline:
+        try:
+            alive = alive_services(connect, vid)
+        except Exception:  # noqa: BLE001 - router not up yet
+            alive = set()
+        if names <= alive:
+            return alive
+        time.sleep(0.3)
+    raise DeployError(f"not alive after {timeout_s:.0f} s: {sorted(names - alive)} "
+                      f"(logs in {run_dir() / 'logs'})")
+
+
+def cmd_up(args) -> int:
+    p = plan(args)
+    rd = run_dir()
+    if supervisord_pid():
+        raise DeployError(f"already running (run dir {rd}); deploy/down first")
+    (rd / "logs").mkdir(parents=True, exist_ok=True)
+    (rd / "recordings").mkdir(exist_ok=True)
+    (rd / "config.toml").write_text(dump_toml(p["doc"]))
+    (rd / "supervisord.conf").write_text(supervisord_conf(p))
+    subprocess.run([str(REPO / ".venv" / "bin" / "supervisord"), "-c",
+                    str(rd / "supervisord.conf")], check=True)
+    write_state({"profile": p["profile"], "navigator": p["navigator"], "router": p["router"],
+                 "connect": p["connect"], "vid": p["vid"], "services": p["services"]})
+    try:
+        wait_alive(p["connect"], p["vid"], set(p["services"]) - {"recorder"}, args.timeout)
+    except DeployError:
+        cmd_down(args)
+        raise
+    print(f"router: {p['router']}")
+    print("hmi: none in this profile")
+    print(f"services: {' '.join(p['services'])}")
+    print(f"navigator: {p['navigator']}")
+    print(f"logs: {rd / 'logs'}")
+    return 0
+
+
+def cmd_down(args) -> int:
+    pid = supervisord_pid()
+    if pid is None:
+        print("nothing running")
+        return 0
+    try:
+        rpc().supervisor.shutdown()
+    except (OSError, xmlrpc.client.Fault):
+        os.kill(pid, signal.SIGTERM)
+    deadline = time.monotonic() + 30
+    while supervisord_pid() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    if supervisord_pid():
+        raise DeployError(f"supervisord {pid} did not stop")
+    print("stopped")
+    return 0
+
+
+def cmd_swap(args) -> int:
+    if args.what != "nav" or args.to not in NAVIGATORS:
+        raise DeployError("usage: deploy/swap nav dr|smoother")
+    state = read_state()
+    if not supervisord_pid():
+        raise DeployError("nothing running: deploy/up first")
+    old = state.get("navigator")
+    if old == args.to:
+        print(f"{args.to} is already the navigator")
+        return 0
+    from shared import keys, messages
+    from shared.runtime import BusSettings, open_session
+    session = open_session(BusSettings(router=state["connect"], vid=state["vid"]))
+    seen = []
+    sub = session.declare_subscriber(
+        keys.nav(state["vid"]), lambda s: seen.append(s.payload.to_bytes()))
+    try:
+        server = rpc().supervisor
+        server.startProcess(args.to, True)
+        deadline = time.monotonic() + args.timeout
+        while time.monotonic() < deadline:
+            if any(messages.unpack(b).get("source") == args.to for b in list(seen)):
+                break
+            time.sleep(0.05)
+        else:
+            server.stopProcess(args.to, True)
+            raise DeployError(f"{args.to} did not take over nav within {args.timeout:.0f} s "
+                              f"(log: {run_dir() / 'logs' / args.to}.log); {old} stays")
+        if old:
+            server.stopProcess(old, True)
+    finally:
+        sub.undeclare()
+        session.close()
+    state["navigator"] = args.to
+    write_state(state)
+    print(f"navigator: {args.to} (was {old})")
+    return 0
+
+
+def cmd_status(args) -> int:
+    if not supervisord_pid():
+        print("nothing running")
+        return 1
+    state = read_state()
+    for info in rpc().supervisor.getAllProcessInfo():
+        print(f"{info['name']:<14}{info['statename']:<10}pid {info['pid']:<8}{info['description']}")
+    print(f"navigator: {state.get('navigator')}")
+    from shared import cli
+    return cli.main(["status", "--router", state["connect"], "--vid", state["vid"]])
+
+
+def cmd_systemd(args) -> int:
+    """Write systemd units for a profile (the real-vehicle install path)."""
+    p = plan(args)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    rd = run_dir()
+    (out / "ins-config.toml").write_text(dump_toml(p["doc"]))
+    units = []
+    for name in p["services"] + p["standby"]:
+        cmd = command(p, name)
+        cmd = [str(out / "ins-config.toml") if c == str(rd / "config.toml") else c for c in cmd]
+        after = "" if name == "router" or "router" not in p["services"] else \
+            "After=ins-router.service\nWants=ins-router.service\n"
+        unit = (f"[Unit]\nDescription=INS {name}\nPartOf=ins.target\n{after}\n"
+                f"[Service]\nWorkingDirectory={REPO}\nEnvironment=PYTHONUNBUFFERED=1\n"
+                f"ExecStart={' '.join(shlex.quote(c) for c in cmd)}\nRestart=always\n"
+                "RestartSec=1\nKillSignal=SIGTERM\nTimeoutStopSec=10\n\n"
+                "[Install]\nWantedBy=ins.target\n")
+        (out / f"ins-{name}.service").write_text(unit)
+        if name in p["services"]:
+            units.append(f"ins-{name}.service")
+    (out / "ins.target").write_text(
+        f"[Unit]\nDescription=INS profile {p['profile']}\nWants={' '.join(units)}\n\n"
+        "[Install]\nWantedBy=multi-user.target\n")
+    print(f"wrote {len(units)} units and ins.target to {out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="deploy")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+
+    def profile_opts(p):
+        p.add_argument("profile", nargs="?", default="default")
+        p.add_argument("--imu-port", help="device path or pyserial URL of the sensor board")
+        p.add_argument("--gps-port", help="device path or pyserial URL of the GPS")
+        p.add_argument("--without", action="append", default=[], metavar="SERVICE",
+                       help="leave a service out (repeatable)")
+        p.add_argument("--vid", help="vehicle id (default uav0)")
+        p.add_argument("--router", help="router endpoint (default tcp/127.0.0.1:7447)")
+
+    up = sub.add_parser("up")
+    profile_opts(up)
+    up.add_argument("--timeout", type=float, default=60.0)
+    up.set_defaults(func=cmd_up)
+    sub.add_parser("down").set_defaults(func=cmd_down)
+    sw = sub.add_parser("swap")
+    sw.add_argument("what")
+    sw.add_argument("to")
+    sw.add_argument("--timeout", type=float, default=30.0)
+    sw.set_defaults(func=cmd_swap)
+    sub.add_parser("status").set_defaults(func=cmd_status)
+    sd = sub.add_parser("systemd")
+    profile_opts(sd)
+    sd.add_argument("--out", required=True, help="folder for the unit files")
+    sd.set_defaults(func=cmd_systemd)
+    args = ap.parse_args(argv)
+    sys.path.insert(0, str(REPO))
+    try:
+        return args.func(args)
+    except (DeployError, subprocess.CalledProcessError, xmlrpc.client.Fault, OSError) as exc:
+        print(f"deploy {args.cmd}: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
