@@ -1,0 +1,118 @@
+"""deploy/up, a tap from another process, deploy/swap and deploy/down, for real.
+
+The whole default profile runs under supervisord on a free loopback port in
+a temporary run dir; a separate `ins tap --json` process is the observer.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+from collections import defaultdict
+
+import psutil
+import pytest
+
+from tests.conftest import REPO, free_tcp_port
+
+pytestmark = pytest.mark.timeout(240)
+
+
+def _deploy(env, *args, timeout=120):
+    return subprocess.run([str(REPO / "deploy" / args[0]), *args[1:]], env=env, cwd=REPO,
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def _tap(env, router, keyexpr, duration_s):
+    out = subprocess.run([sys.executable, "-m", "shared.cli", "tap", keyexpr, "--json",
+                          "--router", router, "--duration", str(duration_s)],
+                         env=env, cwd=REPO, capture_output=True, text=True,
+                         timeout=duration_s + 30)
+    return [json.loads(line) for line in out.stdout.splitlines() if line.strip()]
+
+
+def _processes_under(run_dir):
+    """Processes whose command line names the run dir (every service's --config does)."""
+    found = []
+    for p in psutil.process_iter(["pid", "cmdline"]):
+        try:
+            if any(str(run_dir) in (c or "") for c in p.info["cmdline"] or []):
+                found.append(p.info["pid"])
+        except psutil.Error:
+            pass
+    return found
+
+
+@pytest.fixture
+def deployed(tmp_path):
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
+    up = _deploy(env, "up", "--router", router)
+    assert up.returncode == 0, up.stdout + up.stderr
+    yield env, router, up.stdout, tmp_path / "run"
+    _deploy(env, "down")
+
+
+def test_every_key_arrives_at_its_rate_given_default_profile_when_tapped_from_another_process(
+        deployed):
+    env, router, up_out, run_dir = deployed
+    assert f"router: {router}" in up_out
+    samples = _tap(env, router, "ins/**", duration_s=6.0)
+    by_key = defaultdict(list)
+    for s in samples:
+        assert s["error"] is None, s
+        by_key[s["key"]].append(s)
+    rate = {k: len(v) / 6.0 for k, v in by_key.items()}
+    assert rate["ins/uav0/imu"] == pytest.approx(100, rel=0.15), rate
+    assert rate["ins/uav0/imu/raw"] == pytest.approx(100, rel=0.15), rate
+    assert rate["ins/uav0/gps"] == pytest.approx(1, abs=0.4), rate
+    for service in ("router", "sim", "acquisition", "attitude", "heading", "dr"):
+        assert rate[f"ins/uav0/status/{service}"] == pytest.approx(1, abs=0.4), (service, rate)
+    imu = [s["msg"] for s in by_key["ins/uav0/imu"]]
+    seqs = [m["seq"] for m in imu]
+    assert all((b - a) % 65536 == 1 for a, b in zip(seqs, seqs[1:])), "imu samples lost"
+    ts = [m["t"] for m in imu]
+    assert all(b > a for a, b in zip(ts, ts[1:]))
+
+
+def test_nav_continues_and_other_services_stay_given_dr_when_swapped_to_smoother_and_back(
+        deployed):
+    env, router, _, run_dir = deployed
+    status = _deploy(env, "status")
+    pids_before = {line.split()[0]: line.split()[3] for line in status.stdout.splitlines()
+                   if "RUNNING" in line}
+    for target in ("smoother", "dr"):
+        swap = subprocess.Popen([str(REPO / "deploy" / "swap"), "nav", target], env=env,
+                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+        samples = _tap(env, router, "ins/uav0/nav", duration_s=25.0 if target == "smoother"
+                       else 15.0)
+        out = swap.communicate(timeout=60)[0]
+        assert swap.returncode == 0, out
+        times = [s["msg"]["t"] for s in samples]
+        sources = [s["msg"]["source"] for s in samples]
+        assert target in sources, sources[-5:]
+        gaps = [b - a for a, b in zip(times, times[1:])]
+        assert max(gaps) < 1.0, f"nav gap of {max(gaps):.2f} s while swapping to {target}"
+    status = _deploy(env, "status")
+    pids_after = {line.split()[0]: line.split()[3] for line in status.stdout.splitlines()
+                  if "RUNNING" in line}
+    for name in ("router", "sim", "acquisition", "attitude", "heading"):
+        assert pids_after[name] == pids_before[name], f"{name} was restarted by the swap"
+
+
+def test_no_process_is_left_given_a_running_deploy_when_down(tmp_path):
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
+    up = _deploy(env, "up", "--router", router)
+    assert up.returncode == 0, up.stdout + up.stderr
+    assert len(_processes_under(tmp_path / "run")) >= 6
+    down = _deploy(env, "down")
+    assert down.returncode == 0, down.stderr
+    deadline = time.monotonic() + 10
+    while _processes_under(tmp_path / "run") and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert _processes_under(tmp_path / "run") == []
