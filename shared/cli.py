@@ -201,23 +201,33 @@ def cmd_record(args) -> int:
 
 
 def read_recording(path: str):
-    """Yield ``(key, recv_ns, payload)`` from a recording; raise ValueError if not one."""
-    with open(path, "rb") as f:
-        unpacker = msgpack.Unpacker(f, raw=False)
+    """Iterator of ``(key, recv_ns, payload)``; raises ValueError at once if not a recording."""
+    f = open(path, "rb")
+    unpacker = msgpack.Unpacker(f, raw=False)
+    try:
         header = next(unpacker, None)
-        if header != RECORDING_HEADER:
-            raise ValueError(f"{path} is not an ins recording")
-        for record in unpacker:
-            if (not isinstance(record, list) or len(record) != 3
-                    or not isinstance(record[0], str) or not isinstance(record[2], bytes)):
-                raise ValueError(f"{path}: malformed record {record!r:.80}")
-            yield record[0], record[1], record[2]
+    except (ValueError, msgpack.UnpackException):
+        header = None
+    if header != RECORDING_HEADER:
+        f.close()
+        raise ValueError(f"{path} is not an ins recording")
+
+    def records():
+        with f:
+            for record in unpacker:
+                if (not isinstance(record, list) or len(record) != 3
+                        or not isinstance(record[0], str) or not isinstance(record[2], bytes)):
+                    raise ValueError(f"{path}: malformed record {record!r:.80}")
+                yield record[0], record[1], record[2]
+
+    return records()
 
 
 def cmd_replay(args) -> int:
     if args.speed <= 0:
         print("--speed must be > 0", file=sys.stderr)
         return 2
+    records = read_recording(args.file)
     stop = _stop_event()
     only = [zenoh.KeyExpr(k) for k in args.only]
     session = _session(args.router)
@@ -225,7 +235,7 @@ def cmd_replay(args) -> int:
     n = 0
     try:
         t0_rec = t0_host = None
-        for key, recv_ns, payload in read_recording(args.file):
+        for key, recv_ns, payload in records:
             if stop.is_set():
                 break
             if only and not any(o.intersects(zenoh.KeyExpr(key)) for o in only):
