@@ -1,0 +1,421 @@
+"""The simulator's scenarios: smooth analytic motion turned into ``Truth``.
+
+``make_truth(name, seed=0, imu_rate_hz=100.0, duration_s=None)`` for
+``name`` in ``SCENARIOS``:
+
+bench
+    A tilt bench at the origin (position fixed): 12 s at rest and level (the
+    thesis's 1000-sample static calibration fits), +-40 deg roll, +-40 deg
+    pitch, two full yaw turns level (20 s per turn, for a compass
+    calibration), one turn rolled 30 deg and one pitched -30 deg (so a 3-D
+    ellipsoid fit is well determined), rests of 2-3 s in between.  ~140 s.
+bench (continued)
+    With ``duration_s`` longer than one pattern, the tilt-and-turn pattern
+    repeats.
+rover
+    A ground rover on flat ground: 12 s at rest, five legs at 1.5-3 m/s
+    with 3-4 s accelerations and decelerations, turns of 90-180 deg at
+    0.3-0.4 rad/s (yaw follows the course, the rover stays level), four full
+    stops of 4-5 s (``stationary`` true exactly then) and a small vibration
+    while moving (4.1 and 7.3 Hz: 0.3 and 0.2 m/s^2 vertical, 0.1 deg
+    roll/pitch).  ~330 m in ~190 s.
+heli
+    A helicopter: 12 s at rest on the ground with rotor stopped, rotor spin up
+    (vibration: 23 Hz and 11.5 Hz, 0.5 and 0.3 m/s^2, 0.02 deg), vertical
+    climb to 22.5 m, then racetrack circuits at 8-15 m/s with coordinated
+    turns banked 20-30 deg (the specific force stays along body z, so an
+    accelerometer tilt estimate reads level: the thrust direction is the
+    only "down" the accelerometer sees), climbs and descents on some
+    straights (3 m each), then a stop, descent, landing, spin down and 8 s at rest.
+    A 20 s GPS outage and a 40 m, 3 s GPS glitch every 300 s block
+    (``Truth.gps_outages``, ``gps_glitches``).  300 s; ``duration_s`` (up to
+    30 min) adds circuits.
+
+All motion is built from "septic smoothstep" ramps between knots
+(``s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7``: value, rate, acceleration and jerk
+continuous), so positions are C4, attitudes C2 and body rates C1.  The
+``seed`` draws the initial heading and the vibration phases.  Vehicles start
+at the NED origin at ``QUITO_ORIGIN_DEG_M`` with the field
+``QUITO_FIELD_N_UT`` unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from services.sim.truth import (
+    QUITO_FIELD_N_UT,
+    QUITO_ORIGIN_DEG_M,
+    Truth,
+    build_truth,
+    euler_to_quat,
+    quat_mult,
+    rotvec_to_quat,
+)
+from shared import G0_M_S2
+
+SCENARIOS = ("bench", "rover", "heli")
+MAX_DURATION_S = 1800.0
+
+
+def _smoothstep(u):
+    """Septic smoothstep on [0, 1] and its derivative and integral from 0."""
+    u = np.clip(u, 0.0, 1.0)
+    u2 = u * u
+    u4 = u2 * u2
+    s = u4 * (35.0 - 84.0 * u + 70.0 * u2 - 20.0 * u2 * u)
+    ds = 140.0 * u2 * u * (1.0 - u) ** 3
+    integral = u4 * u * (7.0 - 14.0 * u + 10.0 * u2 - 2.5 * u2 * u)
+    return s, ds, integral
+
+
+class Schedule:
+    """x(t) through knots (t_i, x_i): a smoothstep between successive knots,
+    held constant before the first and after the last.
+
+    ``value``, ``rate`` and ``integral`` (from t = 0) are exact and vectorised.
+    """
+
+    def __init__(self, knots: list[tuple[float, float]]):
+        knots = sorted(knots) if knots else [(0.0, 0.0)]
+        self.t = np.array([k[0] for k in knots], dtype=float)
+        self.x = np.array([k[1] for k in knots], dtype=float)
+        span = np.diff(self.t)
+        # integral from t[0] to each knot (each segment's mean is the knots' mean)
+        self._cum = np.concatenate([[0.0], np.cumsum(span * 0.5 * (self.x[:-1] + self.x[1:]))])
+        self._offset = self._integral_from_first(np.array([0.0]))[0]
+
+    def _segment(self, t):
+        i = np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, max(len(self.t) - 2, 0))
+        if len(self.t) == 1:
+            return i, np.zeros_like(t), np.ones_like(t), np.zeros_like(t)
+        span = self.t[i + 1] - self.t[i]
+        u = (t - self.t[i]) / span
+        return i, u, span, self.x[i + 1] - self.x[i]
+
+    def value(self, t):
+        i, u, _, dx = self._segment(t)
+        return self.x[i] + dx * _smoothstep(u)[0]
+
+    def rate(self, t):
+        i, u, span, dx = self._segment(t)
+        return dx * _smoothstep(u)[1] / span
+
+    def _integral_from_first(self, t):
+        t = np.asarray(t, dtype=float)
+        if len(self.t) == 1:
+            return self.x[0] * (t - self.t[0])
+        i, u, span, dx = self._segment(t)
+        inside = np.clip(u, 0.0, 1.0)
+        out = self._cum[i] + span * (self.x[i] * inside + dx * _smoothstep(u)[2])
+        before = t < self.t[0]
+        after = t > self.t[-1]
+        out = np.where(before, self.x[0] * (t - self.t[0]), out)
+        return np.where(after, self._cum[-1] + self.x[-1] * (t - self.t[-1]), out)
+
+    def integral(self, t):
+        return self._integral_from_first(t) - self._offset
+
+
+class Plan:
+    """Builds knots for named channels along one timeline.
+
+    ``ramp(duration_s, **targets)`` moves the named channels to their
+    targets over the duration (the others hold); ``hold(duration_s)``.
+    """
+
+    def __init__(self, **initial: float):
+        self.t_s = 0.0
+        self.now = dict(initial)
+        self.knots = {name: [] for name in initial}
+
+    def hold(self, duration_s: float):
+        self.t_s += duration_s
+
+    def ramp(self, duration_s: float, **targets: float):
+        for name, target in targets.items():
+            if target != self.now[name]:
+                self.knots[name] += [(self.t_s, self.now[name]), (self.t_s + duration_s, target)]
+                self.now[name] = target
+        self.t_s += duration_s
+
+    def turn(self, angle_rad: float, rate_rad_s: float, ramp_s: float = 2.0):
+        """Change the ``turn`` channel (course rate) so the course turns by
+        ``angle_rad`` at a peak ``rate_rad_s``: ramp in, hold, ramp out."""
+        rate = math.copysign(abs(rate_rad_s), angle_rad)
+        hold_s = abs(angle_rad) / abs(rate_rad_s) - ramp_s  # each ramp turns rate * ramp_s / 2
+        if hold_s < 0:
+            raise ValueError("turn too small for its ramps")
+        self.ramp(ramp_s, turn=rate)
+        self.hold(hold_s)
+        self.ramp(ramp_s, turn=0.0)
+
+    def schedule(self, name: str) -> Schedule:
+        knots = self.knots[name] or [(0.0, self.now[name])]
+        # drop duplicate knots where one ramp ends as the next begins
+        unique = {}
+        for t, x in knots:
+            unique[t] = x
+        return Schedule(sorted(unique.items()))
+
+
+class Vibration:
+    """Sinusoidal vibration scaled by an envelope schedule in [0, 1].
+
+    accel_m_s2 / angle_rad: (3,) amplitude vectors per tone (NED linear,
+    body angular); freqs_hz per tone; phases drawn from ``rng``.
+    """
+
+    def __init__(self, envelope: Schedule, freqs_hz, accel_m_s2, angle_rad, rng):
+        self.env = envelope
+        self.w = 2.0 * math.pi * np.asarray(freqs_hz, dtype=float)
+        self.disp_m = np.asarray(accel_m_s2, dtype=float) / (self.w ** 2)[:, None]
+        self.angle_rad = np.asarray(angle_rad, dtype=float)
+        self.phase = rng.uniform(0.0, 2.0 * math.pi, size=(len(self.w), 3))
+
+    def _tones(self, t, amp):
+        arg = self.w[None, :, None] * t[:, None, None] + self.phase[None]
+        return (amp[None] * np.sin(arg)).sum(axis=1), (amp[None] * self.w[None, :, None]
+                                                       * np.cos(arg)).sum(axis=1)
+
+    def linear(self, t):
+        """(displacement (M, 3) m, velocity (M, 3) m/s) in NED."""
+        e, de = self.env.value(t)[:, None], self.env.rate(t)[:, None]
+        s, ds = self._tones(t, self.disp_m)
+        return e * s, de * s + e * ds
+
+    def angular(self, t):
+        """Body rotation vectors (M, 3) rad."""
+        return self.env.value(t)[:, None] * self._tones(t, self.angle_rad)[0]
+
+
+def _duration_samples(plan_end_s: float, imu_rate_hz: float) -> int:
+    return int(math.floor(plan_end_s * imu_rate_hz + 1e-9)) + 1
+
+
+# ---- bench -------------------------------------------------------------------
+
+def _bench(seed, imu_rate_hz, duration_s, mag_n_uT, origin):
+    rng = np.random.default_rng(seed)
+    yaw0 = rng.uniform(0.0, 2.0 * math.pi)
+    p = Plan(roll=0.0, pitch=0.0, yaw=yaw0)
+    d40, d30 = math.radians(40.0), math.radians(30.0)
+    p.hold(12.0)
+    target = duration_s if duration_s is not None else 0.0
+    while True:
+        for axis in ("roll", "pitch"):
+            p.ramp(3.0, **{axis: d40})
+            p.hold(2.0)
+            p.ramp(5.0, **{axis: -d40})
+            p.hold(2.0)
+            p.ramp(3.0, **{axis: 0.0})
+            p.hold(2.0)
+        for _ in range(2):
+            p.ramp(20.0, yaw=p.now["yaw"] + 2.0 * math.pi)
+            p.hold(2.0)
+        p.ramp(3.0, roll=d30)
+        p.ramp(20.0, yaw=p.now["yaw"] + 2.0 * math.pi)
+        p.ramp(3.0, roll=0.0)
+        p.hold(2.0)
+        p.ramp(3.0, pitch=-d30)
+        p.ramp(20.0, yaw=p.now["yaw"] - 2.0 * math.pi)
+        p.ramp(3.0, pitch=0.0)
+        p.hold(3.0)
+        if p.t_s >= target - 1e-9:
+            break
+    end_s = p.t_s if duration_s is None else duration_s
+    roll, pitch, yaw = (p.schedule(n) for n in ("roll", "pitch", "yaw"))
+    zero3 = lambda t: np.zeros((len(t), 3))  # noqa: E731
+    return build_truth(
+        "bench", imu_rate_hz, _duration_samples(end_s, imu_rate_hz),
+        vel_smooth=zero3, vibration=lambda t: (zero3(t), zero3(t)),
+        q_nb=lambda t: euler_to_quat(roll.value(t), pitch.value(t), yaw.value(t)),
+        mag_n_uT=mag_n_uT, origin_deg_m=origin)
+
+
+# ---- rover -------------------------------------------------------------------
+
+def _rover(seed, imu_rate_hz, duration_s, mag_n_uT, origin):
+    rng = np.random.default_rng(seed)
+    p = Plan(speed=0.0, turn=0.0, env=0.0)
+    p.hold(12.0)
+
+    def go(speed, accel_s=4.0):
+        p.ramp(accel_s, speed=speed, env=1.0)
+
+    def stop(decel_s=3.0, rest_s=4.0):
+        p.ramp(decel_s, speed=0.0, env=0.0)
+        p.hold(rest_s)
+
+    target = duration_s if duration_s is not None else 0.0
+    while True:
+        go(2.0)
+        p.hold(20.0)
+        p.turn(math.pi / 2, 0.3)
+        p.hold(10.0)
+        stop()
+        go(3.0)
+        p.hold(8.0)
+        p.turn(-2.0 * math.pi / 3, 0.35)
+        p.hold(6.0)
+        p.ramp(3.0, speed=1.5)
+        p.turn(math.pi, 0.4)
+        p.hold(5.0)
+        stop(rest_s=5.0)
+        go(2.5)
+        p.hold(10.0)
+        p.turn(-math.pi / 2, 0.3)
+        p.hold(8.0)
+        stop(rest_s=4.0)
+        go(2.0, accel_s=3.0)
+        p.hold(6.0)
+        p.turn(math.pi / 2, 0.3)
+        p.hold(4.0)
+        stop(rest_s=5.0)
+        if p.t_s >= target - 1e-9:
+            break
+    end_s = p.t_s if duration_s is None else duration_s
+    speed, turn = p.schedule("speed"), p.schedule("turn")
+    yaw0 = rng.uniform(0.0, 2.0 * math.pi)
+    vib = Vibration(p.schedule("env"), freqs_hz=[4.1, 7.3],
+                    accel_m_s2=[[0.0, 0.0, 0.3], [0.05, 0.05, 0.2]],
+                    angle_rad=np.radians([[0.1, 0.1, 0.0], [0.05, 0.05, 0.02]]), rng=rng)
+
+    def course(t):
+        return yaw0 + turn.integral(t)
+
+    def vel(t):
+        c, v = course(t), speed.value(t)
+        return np.stack([v * np.cos(c), v * np.sin(c), np.zeros_like(t)], axis=-1)
+
+    def q_nb(t):
+        z = np.zeros_like(t)
+        return quat_mult(euler_to_quat(z, z, course(t)), rotvec_to_quat(vib.angular(t)))
+
+    return build_truth("rover", imu_rate_hz, _duration_samples(end_s, imu_rate_hz),
+                       vel_smooth=vel, q_nb=q_nb, vibration=vib.linear,
+                       mag_n_uT=mag_n_uT, origin_deg_m=origin)
+
+
+# ---- heli --------------------------------------------------------------------
+
+HELI_BLOCK_S = 300.0
+HELI_OUTAGE_S = (150.0, 170.0)   # within each 300 s block
+HELI_GLITCH_S = (225.0, 228.0)
+HELI_GLITCH_N_M = (24.0, -32.0, 0.0)  # 40 m
+
+
+def _heli(seed, imu_rate_hz, duration_s, mag_n_uT, origin):
+    rng = np.random.default_rng(seed)
+    total_s = HELI_BLOCK_S if duration_s is None else float(duration_s)
+    closing_s = 8.0 + 3.0 + 3.0 + 9.0 + 3.0 + 3.0 + 4.0 + 8.0  # stop, descend, land, spin down
+    p = Plan(speed=0.0, turn=0.0, vd=0.0, env=0.0)
+    p.hold(12.0)
+    p.ramp(4.0, env=1.0)            # rotor spin up on the ground
+    p.hold(2.0)
+    p.ramp(3.0, vd=-2.5)            # climb 22.5 m
+    p.hold(6.0)
+    p.ramp(3.0, vd=0.0)
+    p.hold(3.0)
+    height_m = 22.5
+    laps = [(12.0, 25.0, 0.0), (15.0, 30.0, -1.5), (8.0, 20.0, 0.0), (12.0, 28.0, 1.5)]
+    p.ramp(8.0, speed=laps[0][0])
+    lap = 0
+    while True:
+        speed_m_s, bank_deg, climb_m_s = laps[lap % len(laps)]
+        lap_s = 2 * (8.0 + math.pi * speed_m_s / (G0_M_S2 * math.tan(math.radians(bank_deg))))
+        if p.t_s + lap_s + 4.0 + closing_s > total_s:
+            break
+        p.ramp(3.0, speed=speed_m_s)
+        rate = G0_M_S2 * math.tan(math.radians(bank_deg)) / speed_m_s  # coordinated turn
+        p.turn(math.pi, rate)
+        if climb_m_s:
+            p.ramp(2.0, vd=climb_m_s)
+            p.ramp(2.0, vd=0.0)       # climbs or descends 2 * |climb| m
+            height_m -= 2.0 * climb_m_s
+            p.hold(4.0)
+        else:
+            p.hold(8.0)
+        p.turn(math.pi, rate)
+        p.hold(5.0)
+        lap += 1
+    p.ramp(8.0, speed=0.0)
+    p.hold(3.0)
+    descent_hold_s = height_m / 2.0 - 3.0  # ramps at 2 m/s cover 3 m
+    p.ramp(3.0, vd=2.0)
+    p.hold(descent_hold_s)
+    p.ramp(3.0, vd=0.0)
+    p.hold(3.0)
+    p.ramp(4.0, env=0.0)            # spin down
+    end_s = max(p.t_s + 8.0, total_s)
+
+    speed, turn, vd = p.schedule("speed"), p.schedule("turn"), p.schedule("vd")
+    yaw0 = rng.uniform(0.0, 2.0 * math.pi)
+    vib = Vibration(p.schedule("env"), freqs_hz=[23.0, 11.5],
+                    accel_m_s2=[[0.1, 0.1, 0.5], [0.3, 0.2, 0.1]],
+                    angle_rad=np.radians([[0.02, 0.02, 0.01], [0.01, 0.02, 0.01]]), rng=rng)
+
+    def course(t):
+        return yaw0 + turn.integral(t)
+
+    def vel(t):
+        c, v = course(t), speed.value(t)
+        return np.stack([v * np.cos(c), v * np.sin(c), vd.value(t)], axis=-1)
+
+    def q_nb(t):
+        # Coordinated flight: body z along -(a - g), yaw = course (Z-Y-X Euler).
+        c, v, dv, dc = course(t), speed.value(t), speed.rate(t), turn.value(t)
+        acc = np.stack([dv * np.cos(c) - v * dc * np.sin(c), dv * np.sin(c) + v * dc * np.cos(c),
+                        vd.rate(t)], axis=-1)
+        z_n = -(acc - np.array([0.0, 0.0, G0_M_S2]))
+        z_n /= np.linalg.norm(z_n, axis=-1, keepdims=True)
+        # u = Rz(-yaw) z_n = [cos(roll) sin(pitch), -sin(roll), cos(roll) cos(pitch)]
+        ux = np.cos(c) * z_n[:, 0] + np.sin(c) * z_n[:, 1]
+        uy = -np.sin(c) * z_n[:, 0] + np.cos(c) * z_n[:, 1]
+        roll, pitch = np.arcsin(-uy), np.arctan2(ux, z_n[:, 2])
+        return quat_mult(euler_to_quat(roll, pitch, c), rotvec_to_quat(vib.angular(t)))
+
+    n_blocks = int(math.ceil(end_s / HELI_BLOCK_S))
+    outages = [(b * HELI_BLOCK_S + HELI_OUTAGE_S[0], b * HELI_BLOCK_S + HELI_OUTAGE_S[1])
+               for b in range(n_blocks) if b * HELI_BLOCK_S + HELI_OUTAGE_S[1] < end_s]
+    glitches = [(b * HELI_BLOCK_S + HELI_GLITCH_S[0], b * HELI_BLOCK_S + HELI_GLITCH_S[1],
+                 HELI_GLITCH_N_M) for b in range(n_blocks)
+                if b * HELI_BLOCK_S + HELI_GLITCH_S[1] < end_s]
+    return build_truth("heli", imu_rate_hz, _duration_samples(end_s, imu_rate_hz),
+                       vel_smooth=vel, q_nb=q_nb, vibration=vib.linear,
+                       mag_n_uT=mag_n_uT, origin_deg_m=origin,
+                       gps_outages=outages, gps_glitches=glitches)
+
+
+_BUILDERS = {"bench": _bench, "rover": _rover, "heli": _heli}
+
+
+def make_truth(name: str, seed: int = 0, imu_rate_hz: float = 100.0,
+               duration_s: float | None = None, mag_n_uT=QUITO_FIELD_N_UT,
+               origin_deg_m=QUITO_ORIGIN_DEG_M) -> Truth:
+    """Ground truth of scenario ``name`` (see the module docstring).
+
+    Parameters
+    ----------
+    name : one of SCENARIOS
+    seed : int
+        Draws the initial heading and vibration phases.
+    imu_rate_hz : float
+        Sample rate of the truth (and of the IMU made from it).
+    duration_s : float or None
+        None: the scenario's own length.  Longer: the pattern repeats
+        (heli: more circuits), at most ``MAX_DURATION_S``.  Shorter: bench
+        and rover are cut off; heli flies fewer circuits.
+    mag_n_uT : (3,) uT
+        Earth field in NED.
+    origin_deg_m : (lat0_deg, lon0_deg, alt0_m MSL)
+    """
+    if name not in _BUILDERS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    if not 10.0 <= imu_rate_hz <= 2000.0:
+        raise ValueError(f"imu_rate_hz must be in [10, 2000], not {imu_rate_hz}")
+    if duration_s is not None and not 0 < duration_s <= MAX_DURATION_S:
+        raise ValueError(f"duration_s must be in (0, {MAX_DURATION_S}], not {duration_s}")
+    return _BUILDERS[name](seed, float(imu_rate_hz), duration_s, mag_n_uT, origin_deg_m)
