@@ -19,6 +19,7 @@ This module is shared by acquisition (which parses) and the simulated board
 
 from __future__ import annotations
 
+import binascii
 import math
 import struct
 from dataclasses import dataclass
@@ -36,25 +37,15 @@ _BODY = struct.Struct("<BBIH3h3h3hB")  # bytes 2..28
 _CRC = struct.Struct("<H")
 
 
-def _crc_table() -> list[int]:
-    table = []
-    for byte in range(256):
-        crc = byte << 8
-        for _ in range(8):
-            crc = ((crc << 1) ^ 0x1021) if crc & 0x8000 else (crc << 1)
-        table.append(crc & 0xFFFF)
-    return table
-
-
-_CRC_TABLE = _crc_table()
-
-
 def crc16_ccitt_false(data: bytes) -> int:
-    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xorout."""
-    crc = 0xFFFF
-    for b in data:
-        crc = ((crc << 8) & 0xFFFF) ^ _CRC_TABLE[((crc >> 8) ^ b) & 0xFF]
-    return crc
+    """CRC-16/CCITT-FALSE: poly 0x1021, init 0xFFFF, no reflection, no xorout.
+
+    ``binascii.crc_hqx`` is exactly this CRC (the XMODEM/CCITT polynomial,
+    unreflected) when seeded with 0xFFFF, computed in C: a table loop in
+    Python was the bottleneck of frame parsing.  Check value: ``b"123456789"``
+    gives 0x29B1.
+    """
+    return binascii.crc_hqx(data, 0xFFFF)
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,149 @@
+"""Mapping the MCU microsecond counter onto the host monotonic timeline.
+
+The board stamps each frame with ``t_us`` (uint32, wraps every 71.6 min) from
+its own oscillator, which drifts by tens of ppm against the host's.  The host
+sees each frame only after a delay that is never negative and jitters (UART,
+USB polling, the OS scheduler), several frames often arriving in one read.
+Using the arrival time as the sample time would put that jitter into every
+integration step downstream, so instead we fit
+
+    t_host = x + a + b * x,        x = unwrapped t_us * 1e-6 (since the anchor)
+
+where ``d = arrival - x`` has the line ``a + b * x`` as its lower envelope:
+latency only adds, so the smallest delays are the ones closest to the true
+send time (the convex-hull / minimum-delay idea of Moon, Skelly and Towsley,
+"Estimation and removal of clock skew from network delay measurements",
+INFOCOM 1999).  The smallest ``d`` of each block of ``block_s`` MCU seconds is
+one envelope point; a least-squares line through the last ``window_blocks``
+points gives offset ``a`` and skew ``b``.  The mapped time is capped at the
+arrival time (a sample cannot be sent after it was received) and forced
+strictly increasing.
+
+A wrap of ``t_us`` is unwrapped.  A step backwards, a sample that would have
+been sent more than ``reanchor_s`` after it arrived, or ``reanchor_blocks``
+consecutive blocks whose smallest delay is ``reanchor_s`` beyond the fit,
+mean the MCU clock jumped (board reset, reconnect): the fit starts over
+from that sample (counted in ``reanchors``).
+
+Pure code: arrival times are inputs.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+_WRAP_US = 1 << 32
+_MIN_STEP_S = 1e-6  # strict increase of the mapped time
+
+
+@dataclass(frozen=True)
+class ClockSettings:
+    """Settings of ``ClockMapper``.
+
+    block_s: MCU seconds whose smallest delay makes one envelope point.
+    window_blocks: envelope points in the line fit (history of
+        ``window_blocks * block_s`` seconds).
+    reanchor_s: size of an offset jump taken as an MCU clock jump.
+    reanchor_blocks: consecutive blocks late by more than ``reanchor_s``
+        taken as an MCU clock jump forwards of less than the elapsed time.
+    """
+
+    block_s: float = 0.5
+    window_blocks: int = 40
+    reanchor_s: float = 0.5
+    reanchor_blocks: int = 3
+
+    def __post_init__(self):
+        if self.block_s <= 0 or self.reanchor_s <= 0:
+            raise ValueError("block_s and reanchor_s must be > 0")
+        if self.window_blocks < 2 or self.reanchor_blocks < 1:
+            raise ValueError("window_blocks must be >= 2 and reanchor_blocks >= 1")
+
+
+class ClockMapper:
+    """Online map from MCU ``t_us`` to host monotonic seconds (module docstring)."""
+
+    def __init__(self, settings: ClockSettings = ClockSettings()):
+        self.settings = settings
+        self.reanchors = 0
+        self._last_raw_us: int | None = None
+        self._last_t_s = -math.inf
+        self._anchor()
+
+    @property
+    def skew(self) -> float:
+        """Fitted host-minus-MCU rate, dimensionless (5e-5 is 50 ppm)."""
+        return self._b
+
+    def _anchor(self):
+        self._x_us = 0
+        self._points: deque[tuple[float, float]] = deque(maxlen=self.settings.window_blocks)
+        self._block_start_s: float | None = None
+        self._block_min: tuple[float, float] | None = None
+        self._late_blocks = 0
+        self._floor_d_s = math.inf  # min delay since the anchor, until the first fit
+        self._a = 0.0
+        self._b = 0.0
+        self._fitted = False
+
+    def _envelope(self, x_s: float) -> float:
+        return self._a + self._b * x_s if self._fitted else self._floor_d_s
+
+    def map(self, t_us: int, arrival_s: float) -> float:
+        """Host monotonic time, s, at which the sample stamped ``t_us`` was sent.
+
+        t_us: the frame's MCU counter, uint32 microseconds.
+        arrival_s: host monotonic time, s, at which the frame was received.
+        """
+        s = self.settings
+        jumped = False
+        if self._last_raw_us is not None:
+            step_us = (t_us - self._last_raw_us) % _WRAP_US
+            jumped = step_us >= _WRAP_US // 2  # a step backwards
+            self._x_us += step_us
+        self._last_raw_us = t_us
+        x_s = self._x_us * 1e-6
+        d_s = arrival_s - x_s
+        if not jumped and self._block_start_s is not None:
+            if x_s - self._block_start_s >= s.block_s:
+                jumped = self._close_block()
+            jumped = jumped or d_s - self._envelope(x_s) < -s.reanchor_s
+        if jumped:
+            self.reanchors += 1
+            self._anchor()
+            x_s, d_s = 0.0, arrival_s
+        if self._block_start_s is None:
+            self._block_start_s, self._block_min = x_s, (x_s, d_s)
+        elif d_s < self._block_min[1]:
+            self._block_min = (x_s, d_s)
+        self._floor_d_s = min(self._floor_d_s, d_s)
+        t_s = x_s + min(self._envelope(x_s), d_s)
+        t_s = max(t_s, self._last_t_s + _MIN_STEP_S)
+        self._last_t_s = t_s
+        return t_s
+
+    def _close_block(self) -> bool:
+        """Fold the finished block into the fit; True when the clock jumped forwards."""
+        bx_s, bd_s = self._block_min
+        self._block_start_s = None
+        if bd_s - self._envelope(bx_s) > self.settings.reanchor_s:
+            self._late_blocks += 1
+            return self._late_blocks >= self.settings.reanchor_blocks
+        self._late_blocks = 0
+        self._points.append((bx_s, bd_s))
+        if len(self._points) >= 2:
+            self._fit()
+        return False
+
+    def _fit(self):
+        """Least-squares line ``d = a + b * x`` through the envelope points."""
+        n = len(self._points)
+        mx = sum(p[0] for p in self._points) / n
+        md = sum(p[1] for p in self._points) / n
+        sxx = sum((p[0] - mx) ** 2 for p in self._points)
+        sxd = sum((p[0] - mx) * (p[1] - md) for p in self._points)
+        self._b = sxd / sxx if sxx > 0 else 0.0
+        self._a = md - self._b * mx
+        self._fitted = True
