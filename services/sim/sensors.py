@@ -66,7 +66,6 @@ MAG_COUNTS_RANGE = (-2048, 2047)     # LSM303DLM 12 bit
 UTC_START = datetime(2026, 3, 20, 15, 0, 0, tzinfo=timezone.utc)
 """UTC of truth time 0 (a fixed, arbitrary date)."""
 DEFAULT_SCALES = SensorScales()
-GPS_PRNS = (2, 5, 6, 9, 12, 13, 17, 19, 20, 24, 25, 29)
 
 
 @dataclass(frozen=True)

@@ -290,3 +290,16 @@ def continued(truth: Truth, after: Truth) -> Truth:
         q_nb=q, mag_b_uT=rotate(np.swapaxes(quat_to_dcm(q), -1, -2), truth.mag_n_uT),
         gps_outages=[(a + t0, b + t0) for a, b in truth.gps_outages],
         gps_glitches=[(a + t0, b + t0, off) for a, b, off in truth.gps_glitches])
+
+
+def at_rest(after: Truth, duration_s: float) -> Truth:
+    """The final state of ``after`` held still for ``duration_s``, continuing
+    its times (what the board sends once a scenario ends without looping)."""
+    q_end = after.q_nb[-1]
+    zero3 = lambda t: np.zeros((len(t), 3))  # noqa: E731
+    rest = build_truth(
+        after.scenario, after.imu_rate_hz, max(1, int(round(duration_s * after.imu_rate_hz))),
+        vel_smooth=zero3, q_nb=lambda t: np.broadcast_to(q_end, (len(t), 4)).copy(),
+        vibration=lambda t: (zero3(t), zero3(t)), mag_n_uT=after.mag_n_uT,
+        origin_deg_m=after.origin_deg_m)
+    return continued(rest, after)

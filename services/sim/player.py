@@ -1,0 +1,196 @@
+"""Plays a scenario onto two pseudo-terminals as the real board and receiver would.
+
+``PtyLink`` is one pty pair in raw mode whose slave device is reachable under
+a symlink; ``Player`` writes the 31-byte IMU frames and the NMEA sentences
+onto two links at their rates, paced by the host monotonic clock, and hands
+truth messages to a callback.
+
+Writes never block: when a link's buffer is full (nobody reads it) its
+pending input is discarded and the write is retried once, the way a UART
+whose receiver is absent simply loses what it sent; a write that still does
+not go through whole is dropped.  Both are counted.  So a reader that opens
+the link late sees fresh data, not a backlog.
+"""
+
+from __future__ import annotations
+
+import os
+import termios
+import threading
+import time
+import tty
+from dataclasses import dataclass
+from typing import Callable
+
+from services.sim.nmea import nmea_sentences
+from services.sim.sensors import SensorErrors, simulate_gps, simulate_imu
+from services.sim.truth import Truth, at_rest, continued, quat_to_euler
+from shared import messages
+from shared.board import encode_frame
+
+HOLD_CHUNK_S = 600.0
+
+
+class PtyLink:
+    """A pty pair in raw mode, its slave device symlinked at ``link_path``.
+
+    The slave stays open here too, so the device lives as long as the link
+    (readers may come and go).
+    """
+
+    def __init__(self, link_path: str):
+        self.link_path = link_path
+        self.master_fd, self.slave_fd = os.openpty()
+        tty.setraw(self.slave_fd)
+        os.set_blocking(self.master_fd, False)
+        self.device = os.ttyname(self.slave_fd)
+        tmp = f"{link_path}.{os.getpid()}.tmp"
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
+        os.symlink(self.device, tmp)
+        os.replace(tmp, link_path)  # atomic: a reader never sees the path missing
+        self.written = 0
+        self.flushed = 0
+        self.dropped = 0
+
+    def write(self, data: bytes) -> bool:
+        """Write all of ``data`` or drop it; never blocks."""
+        for _ in range(2):
+            try:
+                n = os.write(self.master_fd, data)
+            except BlockingIOError:
+                n = 0
+            if n == len(data):
+                self.written += 1
+                return True
+            # Full: discard what nobody read (and the head of a partial write).
+            termios.tcflush(self.slave_fd, termios.TCIFLUSH)
+            self.flushed += 1
+            if n:
+                break
+        self.dropped += 1
+        return False
+
+    def close(self):
+        try:
+            if os.readlink(self.link_path) == self.device:
+                os.unlink(self.link_path)
+        except OSError:
+            pass
+        os.close(self.master_fd)
+        os.close(self.slave_fd)
+
+
+@dataclass(frozen=True)
+class PlayerSettings:
+    """What to play and how.
+
+    loop: when the scenario ends, run it again from where it ended (rotated
+        and moved so nothing jumps; the same board errors and noise, fresh
+        GPS noise, whose slow wander restarts at each lap); False: hold the
+        final state still, forever (in 600 s pieces, GPS noise restarting at
+        each).
+    truth_nav_rate_hz: rate of truth_nav messages (truth_imu goes at the IMU
+        rate).
+    """
+
+    scenario: str = "rover"
+    seed: int = 0
+    imu_rate_hz: float = 100.0
+    gps_rate_hz: float = 1.0
+    duration_s: float | None = None
+    loop: bool = True
+    truth: bool = True
+    truth_nav_rate_hz: float = 20.0
+    errors: SensorErrors = SensorErrors()
+
+    def __post_init__(self):
+        if not 0 < self.truth_nav_rate_hz <= self.imu_rate_hz:
+            raise ValueError("truth_nav_rate_hz must be in (0, imu_rate_hz]")
+
+
+def truth_nav_message(truth: Truth, k: int, t: float) -> dict:
+    roll, pitch, yaw = quat_to_euler(truth.q_nb[k])
+    return messages.make(
+        "truth_nav", t=t, src_ns=int(round(t * 1e9)), pos_ned=truth.pos_n_m[k].tolist(),
+        vel_ned=truth.vel_n_m_s[k].tolist(), q=truth.q_nb[k].tolist(), roll=float(roll),
+        pitch=float(pitch), yaw=float(yaw), stationary=bool(truth.stationary[k]),
+        scenario=truth.scenario)
+
+
+def truth_imu_message(truth: Truth, samples, k: int, t: float) -> dict:
+    """True body rate, specific force and field of sample k, and the board's
+    true errors (``acc_bias``, ``gyr_bias`` body, ``mag_hard_iron`` uT,
+    ``mag_soft_iron`` row-major 3x3)."""
+    return messages.make(
+        "truth_imu", t=t, src_ns=int(round(t * 1e9)), seq=int(samples.seq[k]),
+        acc=truth.f_b_m_s2[k].tolist(), gyr=truth.gyr_b_rad_s[k].tolist(),
+        mag=truth.mag_b_uT[k].tolist(), acc_bias=samples.acc_bias_b_m_s2.tolist(),
+        gyr_bias=(samples.gyr_bias_b_rad_s + samples.gyr_bias_walk_b_rad_s[k]).tolist(),
+        mag_hard_iron=samples.mag_hard_iron_b_uT.tolist(),
+        mag_soft_iron=samples.mag_soft_iron.ravel().tolist())
+
+
+class Player:
+    """Writes a scenario onto the IMU and GPS links in real time.
+
+    Sample k of the run is written at ``start + t_s[k]`` on the host
+    monotonic clock (sleeping until then, so the schedule never drifts);
+    the NMEA sentences of a GPS epoch go out at its fix time, CRLF
+    terminated.  ``on_truth(kind, msg)`` (if given) receives truth_nav and
+    truth_imu messages whose ``t`` is that scheduled write time; it is
+    called from the writer thread and must only hand them on (e.g.
+    ``Service.post``).
+    """
+
+    def __init__(self, base: Truth, settings: PlayerSettings, imu_link: PtyLink,
+                 gps_link: PtyLink, on_truth: Callable[[str, dict], None] | None = None):
+        self.base = base
+        self.settings = settings
+        self.imu_link = imu_link
+        self.gps_link = gps_link
+        self.on_truth = on_truth
+        self.laps = 0
+        self.late_s = 0.0
+        self._stop = threading.Event()
+
+    def stop(self):
+        self._stop.set()
+
+    def _segments(self):
+        truth = self.base
+        yield truth
+        while True:
+            if self.settings.loop:
+                truth = continued(self.base, truth)
+            else:
+                truth = at_rest(truth, HOLD_CHUNK_S)
+            yield truth
+
+    def run(self, start_s: float | None = None):
+        """Play until ``stop()``; ``start_s``: monotonic time of sample 0."""
+        s = self.settings
+        start_s = time.monotonic() + 0.05 if start_s is None else start_s
+        nav_every = max(1, int(round(s.imu_rate_hz / s.truth_nav_rate_hz)))
+        for lap, truth in enumerate(self._segments()):
+            samples = simulate_imu(truth, s.errors, s.seed)
+            gps = {}
+            for msg in simulate_gps(truth, s.errors, s.seed + lap, s.gps_rate_hz):
+                k = int(round((msg["t"] - truth.t_s[0]) * truth.imu_rate_hz))
+                gps[k] = "".join(line + "\r\n" for line in nmea_sentences(msg)).encode("ascii")
+            for k in range(len(truth)):
+                due_s = start_s + float(truth.t_s[k])
+                wait_s = due_s - time.monotonic()
+                if wait_s > 0 and self._stop.wait(wait_s):
+                    return
+                if self._stop.is_set():
+                    return
+                self.late_s = max(self.late_s, -wait_s)
+                self.imu_link.write(encode_frame(samples.frame(k)))
+                if k in gps:
+                    self.gps_link.write(gps[k])
+                if self.on_truth is not None and s.truth:
+                    self.on_truth("truth_imu", truth_imu_message(truth, samples, k, due_s))
+                    if int(round(truth.t_s[k] * truth.imu_rate_hz)) % nav_every == 0:
+                        self.on_truth("truth_nav", truth_nav_message(truth, k, due_s))
+            self.laps = lap + 1
