@@ -84,6 +84,20 @@ SCHEMAS: dict[str, dict[str, Field]] = {
     "truth_imu": {"seq": I, "acc": V3, "gyr": V3, "mag": V3},
     "odom": {"speed": F},
     "nav_claim": {"source": S},
+    # Magnetometer calibration of the heading service (queryable and updates
+    # on keys.calib_mag): m_cal = soft_iron @ (m_raw - hard_iron_uT), soft_iron
+    # row-major 3x3; method "ellipsoid" | "planar" | "sphere" | "minmax" |
+    # "manual" | "none"; source "auto" | "manual" | "file" | "none"; field_uT
+    # expected calibrated magnitude (planar: horizontal); inclination rad
+    # (dip, down positive) or nil; planar_* the thesis's ellipse (semi-axes
+    # A, B and centre h, k in uT, axis angle rad) when method is "planar";
+    # quality figures of the fit or nil (see services/heading/calib.py).
+    "calib_mag": {
+        "method": S, "source": S, "hard_iron_uT": V3, "soft_iron": Field("float", 9),
+        "field_uT": OF, "inclination": OF, "planar_a_uT": OF, "planar_b_uT": OF,
+        "planar_h_uT": OF, "planar_k_uT": OF, "planar_angle": OF, "coverage": OF,
+        "heading_coverage": OF, "residual_rms_uT": OF, "cond": OF, "n_samples": OI,
+    },
 }
 
 

@@ -1,0 +1,137 @@
+"""Settings of the heading service (TOML table ``[heading]``).
+
+Defaults are sized for the seed's sensors (thesis annex B): LSM303DLM
+magnetometer at +-1.3 gauss (~0.1 uT per count), ITG-3200 gyro (zero-rate
+offset up to +-40 deg/s, 0.03 deg/s/sqrt(Hz) noise), the LS20031 GPS.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+CALIB_METHODS = ("ellipsoid", "planar")
+
+
+@dataclass(frozen=True)
+class HeadingSettings:
+    """Frozen settings of the heading core.
+
+    Earth field
+        declination_deg: magnetic declination (east of true north positive);
+            None: unknown, ``heading_true`` is nil and GPS course (true) is
+            taken as magnetic.
+        expected_field_uT: earth-field strength here (from a geomagnetic
+            model); None: the fit learns it (its scale then comes from the
+            soft-iron prior).
+
+    Calibration
+        calib_path: JSON file the calibration is loaded from at start and
+            saved to on every change; None: not persisted.
+        auto_calibrate: collect samples while moving and fit.
+        calib_method: "ellipsoid" (3D, with the down direction) or "planar"
+            (the thesis's x-y ellipse, for vehicles that only turn flat).
+        calib_sample_period_s: at most one sample kept per this period.
+        calib_min_step_deg: a sample is kept only once the field direction
+            has turned by this much since the last one (the vehicle moves).
+        calib_max_samples: sliding buffer of kept samples.
+        calib_min_samples: no fit below this many samples.
+        calib_fit_period_s: a fit is tried at most this often.
+        calib_min_heading_coverage: fraction of 10-degree heading sectors
+            the samples must cover before a fit is tried and accepted.
+        calib_max_residual_uT: a fit is accepted only below this rms.
+        calib_max_hard_iron_uT, calib_max_soft_iron_ratio: plausibility of a
+            fit (largest offset; largest over smallest singular value of A).
+        calib_replace_residual_uT: an auto fit replaces a calibration in
+            force only if that one's rms on the current samples exceeds this
+            (it has gone bad: new environment, moved sensor).
+
+    Disturbance
+        field_gate_frac: a calibrated magnitude off the expected one by more
+            than this fraction marks the sample disturbed (rejected).
+        dip_gate_deg: same for the dip of the field below the horizontal,
+            when the calibration knows the inclination and roll and pitch
+            are known.
+
+    Filter (states: magnetic heading, residual vertical gyro bias)
+        mag_heading_std_deg: 1 sigma of a calibrated compass heading.
+        uncal_heading_std_deg: 1 sigma of a compass heading without any
+            calibration.
+        gate_sigma: innovation gate; ``test_ratio = innov^2 / (gate^2 S)``,
+            fused when <= 1.
+        mag_reset_s: mag rejected by the gate (not disturbed) this long: the
+            filter resets onto the compass.
+        gyr_arw_rad_rt_s: yaw-rate white noise density.
+        gyr_bias_rw_rad_s_rt_s: random walk of the vertical gyro bias.
+        gyr_bias_init_std_rad_s: 1 sigma of the residual bias at start
+            (the attitude service removes most of it; without attitude the
+            raw ITG-3200 offset can reach 40 deg/s).
+        dt_max_s: a larger step between IMU samples restarts the time base
+            (no prediction across the gap, heading variance inflated).
+        attitude_max_age_s: roll and pitch older than this are not used; the
+            accelerometer's level estimate is used instead.
+
+    GPS course fallback
+        gps_min_speed_m_s: course over ground is used above this speed.
+        gps_course_std_m_s: velocity noise; the course 1 sigma is this over
+            the speed (plus ``gps_course_min_std_deg``).
+        gps_max_age_s: a fix older than this (against IMU time) is ignored.
+        gps_reset_s: course rejected by the gate this long: reset onto it.
+        mag_timeout_s: no compass fused for this long means the compass is
+            absent or disturbed: GPS course takes over.
+    """
+
+    declination_deg: float | None = None
+    expected_field_uT: float | None = None
+
+    calib_path: str | None = None
+    auto_calibrate: bool = True
+    calib_method: str = "ellipsoid"
+    calib_sample_period_s: float = 0.1
+    calib_min_step_deg: float = 3.0
+    calib_max_samples: int = 600
+    calib_min_samples: int = 60
+    calib_fit_period_s: float = 5.0
+    calib_min_heading_coverage: float = 0.8
+    calib_max_residual_uT: float = 1.5
+    calib_max_hard_iron_uT: float = 300.0
+    calib_max_soft_iron_ratio: float = 1.6
+    calib_replace_residual_uT: float = 3.0
+
+    field_gate_frac: float = 0.15
+    dip_gate_deg: float = 8.0
+
+    mag_heading_std_deg: float = 2.0
+    uncal_heading_std_deg: float = 20.0
+    gate_sigma: float = 4.0
+    mag_reset_s: float = 2.0
+    gyr_arw_rad_rt_s: float = 2e-3
+    gyr_bias_rw_rad_s_rt_s: float = 1e-4
+    gyr_bias_init_std_rad_s: float = 0.1
+    dt_max_s: float = 0.5
+    attitude_max_age_s: float = 0.5
+
+    gps_min_speed_m_s: float = 1.5
+    gps_course_std_m_s: float = 0.15
+    gps_course_min_std_deg: float = 1.0
+    gps_max_age_s: float = 1.5
+    gps_reset_s: float = 10.0
+    mag_timeout_s: float = 1.0
+
+    def __post_init__(self):
+        if self.calib_method not in CALIB_METHODS:
+            raise ValueError(f"calib_method must be one of {CALIB_METHODS}, "
+                             f"not {self.calib_method!r}")
+        for name in ("calib_sample_period_s", "calib_fit_period_s", "mag_heading_std_deg",
+                     "uncal_heading_std_deg", "gate_sigma", "dt_max_s", "gps_course_std_m_s",
+                     "mag_timeout_s", "field_gate_frac"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.expected_field_uT is not None and not self.expected_field_uT > 0:
+            raise ValueError("expected_field_uT must be > 0")
+        if self.calib_min_samples < 12 or self.calib_max_samples < self.calib_min_samples:
+            raise ValueError("need 12 <= calib_min_samples <= calib_max_samples")
+
+    @property
+    def declination_rad(self) -> float | None:
+        return None if self.declination_deg is None else math.radians(self.declination_deg)
