@@ -1,0 +1,57 @@
+"""Shell of the attitude service: bus in, core, bus out.
+
+``python -m services.attitude --config FILE --router EP --vid ID [--mode MODE]``
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+from shared import keys
+from shared.runtime import Service, load_service_config, service_args
+
+from .core import SampleRejected, make_core
+from .settings import AttitudeSettings
+
+SERVICE = "attitude"
+
+
+class AttitudeShell:
+    """Feeds the core from the bus and publishes what it returns."""
+
+    def __init__(self, service: Service, settings: AttitudeSettings):
+        self.service = service
+        self.core = make_core(settings)
+        vid = service.vid
+        self._att = service.publisher(keys.attitude(vid), "attitude")
+        self._diag = service.publisher(keys.diag(vid, SERVICE), "diag")
+        service.subscribe(keys.imu(vid), "imu", self.on_imu)
+        if settings.mode == "eskf":
+            service.subscribe(keys.gps(vid), "gps", self.core.on_gps, latest=True)
+            service.subscribe(keys.nav(vid), "nav", self.core.on_nav, latest=True)
+
+    def on_imu(self, msg: dict):
+        try:
+            att, diag = self.core.on_imu(msg)
+        except SampleRejected as exc:
+            self.service.count_dropped(str(exc))
+            return
+        self._att.put(att)
+        if diag is not None:
+            self._diag.put(diag)
+
+
+def main():
+    parser = service_args("Attitude: quaternion ESKF (default) or the thesis's EKF")
+    parser.add_argument("--mode", choices=("eskf", "seed"), help="override [attitude] mode")
+    args = parser.parse_args()
+    bus, settings = load_service_config(args, SERVICE, AttitudeSettings)
+    if args.mode:
+        settings = dataclasses.replace(settings, mode=args.mode)
+    service = Service(SERVICE, bus)
+    AttitudeShell(service, settings)
+    service.run()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,369 @@
+"""Default attitude core: quaternion error-state (multiplicative) Kalman filter.
+
+Nominal state: ``q_nb`` (body FRD to NED) and the gyro bias ``b_g`` (rad/s).
+Error state (6): ``eps`` the attitude error as a small rotation in NED,
+``q_true = dq(eps) * q_est`` (Groves eq. 14.x psi-angle form; Sola,
+"Quaternion kinematics for the error-state Kalman filter", 2017, global
+error sec. 7), and ``db`` with ``b_true = b_est + db``.  No Euler angles in
+the state, so nothing is singular at pitch +-90 deg.
+
+Propagation (rates bias-corrected, integrated with the exact quaternion
+exponential per sample)::
+
+    d(eps)/dt = -C_nb (db + n_g),   d(db)/dt = n_b
+    Phi = [[I, -sum(C_nb dt)], [0, I]],  Q = diag(arw^2 T I, bias_rw^2 T I)
+
+The covariance is propagated once per accelerometer window of length T
+(``acc_update_period_s``): the transition of the window is exact because
+its attitude block is the identity, so the windowed sum of ``C_nb dt`` is
+all it needs.
+
+Correction (gravity direction): the accelerometer, minus the centripetal
+term ``omega x v`` (thesis eq. 2.20, velocity along body x) and the
+along-track acceleration, is rotated into NED and averaged over the window;
+its direction ``u`` would be ``[0, 0, -1]`` with no error.  To first order
+``u = [eps_y, -eps_x, -1]``, so the measurement is ``z = u[:2]``, predicted
+``[0, 0]``, with the constant ``H = [[0, 1, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0]]``:
+yaw error and gyro bias are reached only through their correlations.
+``R`` grows smoothly with ``| |f| - g |`` (trust drops in manoeuvres and
+vibration); beyond ``acc_reject_m_s2`` the step is rejected ("|f| far from
+g"), and a test ratio above 1 rejects it too ("gate").
+
+The hot path is plain Python floats (the 6x6 covariance as a list of rows):
+on 3x3 work that is several times faster than numpy.  The update is the
+Joseph form, symmetrised; tests check it against ``shared.kalman``.
+"""
+
+from __future__ import annotations
+
+import math
+
+from shared import G0_M_S2
+
+from .core import (
+    RestAverage,
+    TimeGuard,
+    attitude_message,
+    diag_message,
+    euler_to_quat,
+    level_from_acc,
+)
+from .settings import AttitudeSettings
+
+N_STATES = 6
+EPS = slice(0, 3)  # attitude error in NED, rad
+BG = slice(3, 6)   # gyro bias error, rad/s
+_EPS0 = EPS.start
+_BG0 = BG.start
+
+_PI = math.pi
+
+
+def quat_to_dcm(qw: float, qx: float, qy: float, qz: float) -> tuple:
+    """C_nb as a row-major 9-tuple from a unit q_nb."""
+    xx, yy, zz = qx * qx, qy * qy, qz * qz
+    xy, xz, yz = qx * qy, qx * qz, qy * qz
+    wx, wy, wz = qw * qx, qw * qy, qw * qz
+    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
+
+
+def rotvec_quat(rx: float, ry: float, rz: float) -> tuple:
+    """Quaternion of the rotation vector (rad), exact (series below 1e-4 rad)."""
+    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
+    if angle < 1e-4:
+        k = 0.5 - angle * angle / 48.0
+        return (1.0 - angle * angle / 8.0, k * rx, k * ry, k * rz)
+    k = math.sin(0.5 * angle) / angle
+    return (math.cos(0.5 * angle), k * rx, k * ry, k * rz)
+
+
+def euler_std(P: list, pitch: float, yaw: float) -> tuple[float, float, float]:
+    """1 sigma of (roll, pitch, yaw) from the NED attitude-error block of P.
+
+    With ``e' = Rz(yaw)^T eps``: ``d roll = e'_x / cos(pitch)``,
+    ``d pitch = e'_y``, ``d yaw = e'_z + tan(pitch) e'_x`` (perturbing
+    ``C_nb = Rz Ry Rx``).  Roll and yaw lose their meaning at pitch +-90 deg:
+    their sigma is capped at pi there.
+    """
+    c, s = math.cos(yaw), math.sin(yaw)
+    P0, P1, P2 = P[_EPS0], P[_EPS0 + 1], P[_EPS0 + 2]
+    pxx, pxy, pxz = P0[_EPS0], P0[_EPS0 + 1], P0[_EPS0 + 2]
+    pyy, pyz, pzz = P1[_EPS0 + 1], P1[_EPS0 + 2], P2[_EPS0 + 2]
+    exx = c * c * pxx + 2.0 * c * s * pxy + s * s * pyy
+    eyy = s * s * pxx - 2.0 * c * s * pxy + c * c * pyy
+    exz = c * pxz + s * pyz
+    cp = math.cos(pitch)
+    cp2 = max(cp * cp, 1e-12)
+    tp = math.sin(pitch) / math.sqrt(cp2)
+    roll_var = exx / cp2
+    yaw_var = pzz + 2.0 * tp * exz + tp * tp * exx
+    return (min(math.sqrt(max(roll_var, 0.0)), _PI), math.sqrt(max(eyy, 0.0)),
+            min(math.sqrt(max(yaw_var, 0.0)), _PI))
+
+
+class VelocityInput:
+    """Best velocity at hand for the centripetal and along-track terms.
+
+    The smoother's ``nav`` (source "smoother") wins while it is fresh; else
+    GPS speed.  Dead reckoning's ``nav`` (source "dr") drifts too fast to help
+    and is ignored.  A sample older than ``velocity_stale_s`` is not used.
+    """
+
+    __slots__ = ("stale_s", "min_speed_m_s", "source", "t_s", "speed_m_s", "rate_m_s2",
+                 "_smoother_t_s")
+
+    def __init__(self, settings: AttitudeSettings):
+        self.stale_s = settings.velocity_stale_s
+        self.min_speed_m_s = settings.min_speed_m_s
+        self.source: str | None = None
+        self.t_s = -math.inf
+        self.speed_m_s = 0.0
+        self.rate_m_s2 = 0.0
+        self._smoother_t_s = -math.inf
+
+    def on_gps(self, gps: dict):
+        if gps["fix"] <= 0 or gps["speed"] is None:
+            return
+        if gps["t"] - self._smoother_t_s <= self.stale_s:
+            return
+        self._set("gps", gps["t"], gps["speed"])
+
+    def on_nav(self, nav: dict):
+        if nav["source"] != "smoother":
+            return
+        vn, ve, vd = nav["vel_ned"]
+        self._smoother_t_s = nav["t"]
+        self._set("smoother", nav["t"], math.sqrt(vn * vn + ve * ve + vd * vd))
+
+    def _set(self, source: str, t_s: float, speed_m_s: float):
+        if speed_m_s < self.min_speed_m_s:
+            speed_m_s = 0.0
+        if source == self.source:
+            dt = t_s - self.t_s
+            if dt <= 0.0:
+                return
+            moving = speed_m_s > 0.0 and self.speed_m_s > 0.0
+            self.rate_m_s2 = ((speed_m_s - self.speed_m_s) / dt
+                              if moving and dt <= self.stale_s else 0.0)
+        else:
+            self.rate_m_s2 = 0.0
+        self.source = source
+        self.t_s = t_s
+        self.speed_m_s = speed_m_s
+
+
+class EskfCore:
+    """Quaternion ESKF attitude core (see the module docstring).
+
+    ``on_imu(imu) -> (attitude, diag or None)``; raises ``SampleRejected``.
+    ``on_gps(gps)``, ``on_nav(nav)`` feed the velocity used for compensation.
+    """
+
+    def __init__(self, settings: AttitudeSettings):
+        self.settings = settings
+        self._time = TimeGuard(settings)
+        self._rest = RestAverage(settings)
+        self.velocity = VelocityInput(settings)
+        self.aligned = False
+        self.q = (1.0, 0.0, 0.0, 0.0)
+        self.bias_b_rad_s = (0.0, 0.0, 0.0)
+        self.acc_bias_b_m_s2 = (0.0, 0.0, 0.0)
+        self.P = [[0.0] * N_STATES for _ in range(N_STATES)]
+        self.std = (settings.tilt_init_std_rad, settings.tilt_init_std_rad, 0.0)
+        self._qa = settings.gyr_arw_rad_rt_s ** 2
+        self._qb = settings.gyr_bias_rw_rad_s_rt_s ** 2
+        self._acc_noise2 = settings.acc_noise_m_s2_rt_hz ** 2
+        self._acc_dyn2 = settings.acc_dyn_std_m_s2 ** 2
+        self._dev_gain2 = settings.acc_dev_gain ** 2
+        self._period_s = settings.acc_update_period_s
+        self._reset_window()
+
+    # ---- inputs -------------------------------------------------------
+    def on_gps(self, gps: dict):
+        self.velocity.on_gps(gps)
+
+    def on_nav(self, nav: dict):
+        self.velocity.on_nav(nav)
+
+    def on_imu(self, imu: dict):
+        dt = self._time.step(imu["t"])
+        acc = imu["acc"]
+        gyr = imu["gyr"]
+        if not self.aligned:
+            return self._align(imu, acc, gyr), None
+        bx, by, bz = self.bias_b_rad_s
+        wx = gyr[0] - bx
+        wy = gyr[1] - by
+        wz = gyr[2] - bz
+        # q <- q * exp(w dt): body rates, exact over the sample (rate held constant).
+        dw, dx, dy, dz = rotvec_quat(wx * dt, wy * dt, wz * dt)
+        qw, qx, qy, qz = self.q
+        nw = qw * dw - qx * dx - qy * dy - qz * dz
+        nx = qw * dx + qx * dw + qy * dz - qz * dy
+        ny = qw * dy - qx * dz + qy * dw + qz * dx
+        nz = qw * dz + qx * dy - qy * dx + qz * dw
+        k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        qw, qx, qy, qz = nw * k, nx * k, ny * k, nz * k
+        self.q = (qw, qx, qy, qz)
+        C = quat_to_dcm(qw, qx, qy, qz)
+        A = self._A
+        for i in range(9):
+            A[i] += C[i] * dt
+        self._T += dt
+        # Specific force minus the kinematic acceleration a_b = dv/dt + omega x v
+        # (thesis eq. 2.20, v_b = [V, 0, 0]): a_b = [dV/dt, wz V, -wy V].
+        ab = self.acc_bias_b_m_s2
+        fx, fy, fz = acc[0] - ab[0], acc[1] - ab[1], acc[2] - ab[2]
+        vel = self.velocity
+        if imu["t"] - vel.t_s <= vel.stale_s:
+            speed = vel.speed_m_s
+            if self.settings.centripetal:
+                fy -= wz * speed
+                fz += wy * speed
+            if self.settings.along_track:
+                fx -= vel.rate_m_s2
+        fn = self._fn
+        fn[0] += C[0] * fx + C[1] * fy + C[2] * fz
+        fn[1] += C[3] * fx + C[4] * fy + C[5] * fz
+        fn[2] += C[6] * fx + C[7] * fy + C[8] * fz
+        self._n += 1
+        diag = None
+        if self._T + 0.5 * dt >= self._period_s:
+            diag = self._correct(imu)
+            qw, qx, qy, qz = self.q
+        roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
+        sp = 2.0 * (qw * qy - qz * qx)
+        pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        q_out = (qw, qx, qy, qz) if qw >= 0.0 else (-qw, -qx, -qy, -qz)
+        return attitude_message(imu, roll, pitch, yaw, q_out, self.std, self.bias_b_rad_s,
+                                True), diag
+
+    # ---- start-up -----------------------------------------------------
+    def _align(self, imu: dict, acc, gyr) -> dict:
+        done = self._rest.add(acc, gyr)
+        roll, pitch = level_from_acc(self._rest.acc_mean_b_m_s2() if self._rest.n else acc)
+        self.bias_b_rad_s = tuple(self._rest.gyr_mean_b_rad_s())
+        self.q = euler_to_quat(roll, pitch, 0.0)
+        if done:
+            self.aligned = True
+            s = self.settings
+            if s.acc_level_at_rest:
+                fx, fy, fz = self._rest.acc_mean_b_m_s2()
+                self.acc_bias_b_m_s2 = (fx, fy, fz + G0_M_S2)
+                roll = pitch = 0.0
+                self.q = (1.0, 0.0, 0.0, 0.0)
+            P = [[0.0] * N_STATES for _ in range(N_STATES)]
+            for i in range(2):
+                P[_EPS0 + i][_EPS0 + i] = s.tilt_init_std_rad ** 2
+            for i in range(3):
+                P[_BG0 + i][_BG0 + i] = s.gyr_bias_init_std_rad_s ** 2
+            self.P = P
+            self.std = euler_std(P, pitch, 0.0)
+            self._reset_window()
+        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s,
+                                self.aligned)
+
+    # ---- correction ---------------------------------------------------
+    def _reset_window(self):
+        self._A = [0.0] * 9  # sum of C_nb dt over the window
+        self._T = 0.0
+        self._fn = [0.0, 0.0, 0.0]  # sum of C_nb f_b
+        self._n = 0
+
+    def _propagate(self):
+        """P <- Phi P Phi^T + Q for the window; Phi = [[I, B], [0, I]], B = -sum(C_nb dt).
+
+        In blocks: ``Z = Ptb + B Pbb`` is the new ``Ptb``; the new ``Ptt`` is
+        ``Ptt + Z B^T + (Ptb B^T)^T`` (symmetric: upper triangle mirrored).
+        """
+        P, T = self.P, self._T
+        b00, b01, b02, b10, b11, b12, b20, b21, b22 = (-x for x in self._A)
+        e = _EPS0
+        t0, t1, t2 = P[e][_BG0:], P[e + 1][_BG0:], P[e + 2][_BG0:]      # Ptb rows
+        p0, p1, p2 = P[_BG0][_BG0:], P[_BG0 + 1][_BG0:], P[_BG0 + 2][_BG0:]  # Pbb rows
+        z = []
+        for bi0, bi1, bi2, ti in ((b00, b01, b02, t0), (b10, b11, b12, t1), (b20, b21, b22, t2)):
+            z.append([t + bi0 * x + bi1 * y + bi2 * w for t, x, y, w in zip(ti, p0, p1, p2)])
+        # W[i][j] = Ptb_i . B_j ; V[i][j] = Z_i . B_j
+        Bs = ((b00, b01, b02), (b10, b11, b12), (b20, b21, b22))
+        W = [[ti[0] * c0 + ti[1] * c1 + ti[2] * c2 for c0, c1, c2 in Bs] for ti in (t0, t1, t2)]
+        V = [[zi[0] * c0 + zi[1] * c1 + zi[2] * c2 for c0, c1, c2 in Bs] for zi in z]
+        qa, qb = self._qa * T, self._qb * T
+        for i in range(3):
+            Pi = P[e + i]
+            for j in range(i, 3):
+                v = Pi[e + j] + V[i][j] + W[j][i]
+                if i == j:
+                    v += qa
+                Pi[e + j] = P[e + j][e + i] = v
+            zi = z[i]
+            for j in range(3):
+                Pi[_BG0 + j] = P[_BG0 + j][e + i] = zi[j]
+            P[_BG0 + i][_BG0 + i] += qb
+
+    def _correct(self, imu: dict) -> dict:
+        self._propagate()
+        s = self.settings
+        P = self.P
+        nrm = 1.0 / self._n
+        mx, my, mz = self._fn[0] * nrm, self._fn[1] * nrm, self._fn[2] * nrm
+        T = self._T
+        self._reset_window()
+        f_m_s2 = math.sqrt(mx * mx + my * my + mz * mz)
+        dev_m_s2 = abs(f_m_s2 - G0_M_S2)
+        # Direction noise (rad^2): white noise averaged over T, unmodelled
+        # acceleration, and a term growing with | |f| - g |.
+        r = (self._acc_noise2 / T + self._acc_dyn2 + self._dev_gain2 * dev_m_s2 * dev_m_s2) / (
+            G0_M_S2 * G0_M_S2)
+        # Innovation predicted - measured: h(0) = [0, 0], z = u[:2].
+        inv_f = 1.0 / f_m_s2 if f_m_s2 > 0.0 else 0.0
+        v0, v1 = -mx * inv_f, -my * inv_f
+        P0, P1 = P[0], P[1]
+        s00 = P1[1] + r
+        s01 = -P1[0]
+        s11 = P0[0] + r
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+        ratio = (v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)) / s.gate_chi2
+        if dev_m_s2 > s.acc_reject_m_s2:
+            self._refresh_std()
+            return diag_message(imu, (v0, v1), (s00, s11), ratio, False, "|f| far from g")
+        if ratio > 1.0 or mz >= 0.0:  # mz >= 0: gravity seen upwards, a gross error
+            self._refresh_std()
+            return diag_message(imu, (v0, v1), (s00, s11), ratio, False, "gate")
+        # K = P H^T S^-1 with P H^T = [P[:, 1], -P[:, 0]].
+        K0 = [a * i00 - b * i01 for a, b in zip(P1, P0)]
+        K1 = [a * i01 - b * i11 for a, b in zip(P1, P0)]
+        # Joseph form: M = (I - K H) P, N = M (I - K H)^T + r K K^T, with
+        # (K H)[:, 0] = -K1 and (K H)[:, 1] = K0; then symmetrised.
+        N = []
+        for Pi, k0i, k1i in zip(P, K0, K1):
+            Mi = [p + k1i * p0 - k0i * p1 for p, p0, p1 in zip(Pi, P0, P1)]
+            mi0, mi1 = Mi[0], Mi[1]
+            rk0, rk1 = r * k0i, r * k1i
+            N.append([m + (mi0 + rk1) * k1 + (rk0 - mi1) * k0 for m, k0, k1 in zip(Mi, K0, K1)])
+        self.P = P = [[0.5 * (a + b) for a, b in zip(row, col)] for row, col in zip(N, zip(*N))]
+        # Correction dx = -K innov, injected into the nominal state.
+        dx = [-(k0 * v0 + k1 * v1) for k0, k1 in zip(K0, K1)]
+        ew, ex, ey, ez = rotvec_quat(dx[_EPS0], dx[_EPS0 + 1], dx[_EPS0 + 2])
+        qw, qx, qy, qz = self.q
+        nw = ew * qw - ex * qx - ey * qy - ez * qz
+        nx = ew * qx + ex * qw + ey * qz - ez * qy
+        ny = ew * qy - ex * qz + ey * qw + ez * qx
+        nz = ew * qz + ex * qy - ey * qx + ez * qw
+        k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        self.q = (nw * k, nx * k, ny * k, nz * k)
+        b = self.bias_b_rad_s
+        self.bias_b_rad_s = (b[0] + dx[_BG0], b[1] + dx[_BG0 + 1], b[2] + dx[_BG0 + 2])
+        self._refresh_std()
+        return diag_message(imu, (v0, v1), (s00, s11), ratio, True, None)
+
+    def _refresh_std(self):
+        qw, qx, qy, qz = self.q
+        sp = 2.0 * (qw * qy - qz * qx)
+        pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        self.std = euler_std(self.P, pitch, yaw)

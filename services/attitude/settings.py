@@ -1,0 +1,119 @@
+"""Settings of the attitude service (TOML table ``[attitude]``).
+
+Defaults are sized for the seed's sensors (thesis annex B): ITG-3200 gyro
+(0.03 deg/s/sqrt(Hz) noise density), ADXL345 accelerometer (under 1 LSB =
+1/256 g rms at 100 Hz output rate).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+MODES = ("eskf", "seed")
+
+
+@dataclass(frozen=True)
+class AttitudeSettings:
+    """Frozen settings of the attitude cores.
+
+    Both modes
+        mode: "eskf" (default: quaternion error-state Kalman filter) or
+            "seed" (the thesis's method, to compare with and reproduce it).
+        rest_samples: IMU samples averaged at rest at start-up (thesis
+            fig. 3.2 uses 1000): gyro bias and levelling (eskf), the thesis's
+            static calibration of both sensors (seed).
+        acc_level_at_rest: the vehicle stands level during the start-up rest
+            (the thesis's calibration assumption, sec. 3.1): the rest average
+            minus ``[0, 0, -g]`` is the accelerometer bias and is subtracted
+            from then on.  This removes the bias a 6-state filter cannot
+            observe (up to 3 deg of tilt with the ADXL345's offsets) but puts
+            any real tilt at rest into every later estimate: set it false when
+            the start-up pose is not level.  Seed mode always calibrates so.
+        rest_acc_tol_m_s2: a sample whose specific force is farther than this
+            from the running start-up mean means the vehicle is not at rest:
+            the start-up average restarts.
+        dt_min_s, dt_max_s: bounds on the step between IMU samples; a sample
+            out of them (or out of order) is dropped and counted.  After a gap
+            longer than ``dt_max_s`` the next sample restarts the time base.
+        gate_chi2: chi-square gate of the accelerometer correction
+            (13.82: 2 dof at 99.9 %); the test ratio is NIS over it.  Seed
+            mode reports its test ratio (3 dof) against it but never rejects,
+            as in the thesis.
+
+    eskf (6 error states: attitude in NED, gyro bias)
+        gyr_arw_rad_rt_s: gyro angle random walk (white rate noise density).
+        gyr_bias_rw_rad_s_rt_s: gyro bias random walk.
+        gyr_bias_init_std_rad_s: gyro bias 1 sigma after the rest average.
+        tilt_init_std_rad: roll/pitch 1 sigma after levelling (covers an
+            accelerometer bias of ~20 mg, which no 6-state filter observes).
+        acc_noise_m_s2_rt_hz: accelerometer white noise density.
+        acc_dyn_std_m_s2: unmodelled non-gravitational acceleration left
+            after compensation (vibration, lever arm, speed error), 1 sigma.
+        acc_dev_gain: extra 1 sigma (m/s^2) per m/s^2 of ``| |f| - g |``: the
+            accelerometer's trust drops smoothly as the specific force departs
+            from g.
+        acc_reject_m_s2: beyond this ``| |f| - g |`` the correction is
+            rejected outright ("|f| far from g").
+        acc_update_period_s: the accelerometer is averaged (in NED) over this
+            window and fused once per window; the covariance is propagated at
+            the same rate.  Diagnostics come out once per window.
+        centripetal: subtract ``omega x v`` (thesis eq. 2.20) with the
+            velocity taken along body x (no sideslip).
+        along_track: also subtract the along-track acceleration (speed
+            derivative between velocity samples).
+        velocity_stale_s: a velocity sample older than this is not used.
+        min_speed_m_s: a speed below this is taken as zero: at a standstill
+            GPS speed is noise (|v + n| has a non-zero mean), which would
+            otherwise turn into false centripetal and along-track terms.
+
+    seed (thesis eqs. 2.14, 3.1-3.13)
+        lwma_samples: N of the linear weighted moving average (eq. 3.1).
+        seed_gyr_bias_floor_rad_s, seed_acc_bias_floor_g: floors on the
+            calibration biases that make Q (eq. 3.12) and R (eq. 3.13): a
+            bias that happens to average to zero would otherwise freeze the
+            filter or make it trust one axis absolutely (project guard).
+    """
+
+    mode: str = "eskf"
+    rest_samples: int = 1000
+    acc_level_at_rest: bool = True
+    rest_acc_tol_m_s2: float = 0.5
+    dt_min_s: float = 1.0e-4
+    dt_max_s: float = 0.1
+    gate_chi2: float = 13.82
+
+    gyr_arw_rad_rt_s: float = math.radians(0.03)
+    gyr_bias_rw_rad_s_rt_s: float = 2.0e-5
+    gyr_bias_init_std_rad_s: float = 3.0e-4
+    tilt_init_std_rad: float = 0.02
+    acc_noise_m_s2_rt_hz: float = 0.0055
+    acc_dyn_std_m_s2: float = 0.1
+    acc_dev_gain: float = 1.0
+    acc_reject_m_s2: float = 2.0
+    acc_update_period_s: float = 0.1
+    centripetal: bool = True
+    along_track: bool = True
+    velocity_stale_s: float = 2.0
+    min_speed_m_s: float = 0.5
+
+    lwma_samples: int = 10
+    seed_gyr_bias_floor_rad_s: float = 1.0e-4
+    seed_acc_bias_floor_g: float = 1.0e-3
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {', '.join(MODES)}, not {self.mode!r}")
+        if self.rest_samples < 1 or self.lwma_samples < 1:
+            raise ValueError("rest_samples and lwma_samples must be >= 1")
+        if not 0.0 < self.dt_min_s < self.dt_max_s:
+            raise ValueError("need 0 < dt_min_s < dt_max_s")
+        positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
+                    "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_noise_m_s2_rt_hz",
+                    "acc_reject_m_s2", "acc_update_period_s", "velocity_stale_s",
+                    "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2")
+        for name in positive:
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0")
+        if self.acc_dyn_std_m_s2 < 0.0 or self.acc_dev_gain < 0.0:
+            raise ValueError("acc_dyn_std_m_s2 and acc_dev_gain must be >= 0")
