@@ -1,0 +1,2 @@
+"""Heading service: tilt-compensated compass with automatic hard/soft-iron
+calibration and a GPS-course fallback (see ``core`` and ``calib``)."""
