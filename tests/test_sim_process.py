@@ -1,0 +1,172 @@
+"""The board on real ptys, and ``python -m services.sim`` against a real router."""
+
+import dataclasses
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pynmea2
+import pytest
+import serial
+
+from services.sim.__main__ import parse_args
+from services.sim.player import Player, PlayerSettings, PtyLink
+from services.sim.scenarios import make_truth
+from services.sim.sensors import SensorErrors, simulate_imu
+from shared import keys, messages
+from shared.board import FRAME_LEN, SYNC, FrameError, decode_frame, encode_frame
+from shared.config import section
+from tests.conftest import REPO, wait_for
+
+
+def frames_in(data: bytes):
+    """Valid frames in a byte stream (resyncing on the sync word)."""
+    out, i = [], data.find(SYNC)
+    while 0 <= i <= len(data) - FRAME_LEN:
+        try:
+            out.append(decode_frame(data[i:i + FRAME_LEN]))
+            i += FRAME_LEN
+        except FrameError:
+            i = data.find(SYNC, i + 1)
+    return out
+
+
+def read_for(fd: int, seconds: float) -> bytes:
+    data, end = b"", time.monotonic() + seconds
+    while time.monotonic() < end:
+        try:
+            data += os.read(fd, 4096)
+        except BlockingIOError:
+            time.sleep(0.005)
+    return data
+
+
+def test_frames_on_the_pty_decode_to_the_simulated_counts_given_a_playing_board(tmp_path):
+    settings = PlayerSettings(scenario="bench", seed=3)
+    truth = make_truth("bench", seed=3)
+    imu_link, gps_link = PtyLink(str(tmp_path / "imu")), PtyLink(str(tmp_path / "gps"))
+    fd = os.open(tmp_path / "imu", os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    gps_fd = os.open(tmp_path / "gps", os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    got_truth = []
+    player = Player(truth, settings, imu_link, gps_link, lambda kind, m: got_truth.append(kind))
+    thread = threading.Thread(target=player.run)
+    thread.start()
+    try:
+        data = read_for(fd, 1.3)
+        gps = read_for(gps_fd, 0.1)
+    finally:
+        player.stop()
+        thread.join()
+        os.close(fd)
+        os.close(gps_fd)
+        imu_link.close()
+        gps_link.close()
+    frames = frames_in(data)
+    assert len(frames) * FRAME_LEN == len(data) and 110 <= len(frames) <= 140
+    samples = simulate_imu(truth, settings.errors, settings.seed)
+    for f in frames:
+        k = f.seq
+        assert f == samples.frame(k)
+    assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + len(frames)))
+    lines = gps.decode("ascii").split("\r\n")
+    assert lines[-1] == "" and len(lines) - 1 == 8  # epochs at 0 s and 1 s
+    assert all(pynmea2.parse(s, check=True) for s in lines[:-1])
+    assert got_truth.count("truth_imu") >= len(frames)
+    assert got_truth.count("truth_nav") == pytest.approx(got_truth.count("truth_imu") / 5, abs=1)
+    assert not (tmp_path / "imu").exists()
+
+
+def test_link_drops_instead_of_blocking_given_nobody_reads(tmp_path):
+    link = PtyLink(str(tmp_path / "imu"))
+    try:
+        truth = make_truth("rover", imu_rate_hz=100.0, duration_s=30.0)
+        samples = simulate_imu(truth)
+        t0 = time.monotonic()
+        for k in range(len(truth)):
+            link.write(encode_frame(samples.frame(k)))
+        assert time.monotonic() - t0 < 2.0
+        assert link.flushed >= 1 and link.written + link.dropped == len(truth)
+        fd = os.open(tmp_path / "imu", os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            backlog = frames_in(read_for(fd, 0.2))
+        finally:
+            os.close(fd)
+        # a late reader finds recent frames, not the first ones
+        assert backlog and backlog[-1].seq == len(truth) - 1 and backlog[0].seq > 0
+        old = os.readlink(tmp_path / "imu")
+        second = PtyLink(str(tmp_path / "imu"))  # replaces the symlink atomically
+        assert os.readlink(tmp_path / "imu") == second.device != old
+        second.close()
+    finally:
+        link.close()
+
+
+def test_settings_come_from_the_sim_table_given_a_config_with_error_overrides():
+    doc = {"sim": {"scenario": "heli", "gps_rate_hz": 5.0,
+                   "errors": {"clock_start_us": 4284967296, "gyr_bias_limit_rad_s": [0.7] * 3}}}
+    s = section(doc, "sim", PlayerSettings)
+    assert s.scenario == "heli" and s.gps_rate_hz == 5.0
+    assert s.errors == dataclasses.replace(SensorErrors(), clock_start_us=4284967296,
+                                           gyr_bias_limit_rad_s=(0.7, 0.7, 0.7))
+    args = parse_args(["--imu-link", "a", "--gps-link", "b", "--no-loop"])
+    assert args.loop is False and args.truth is None
+
+
+def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, session, tmp_path):
+    vid = "simtest"
+    config = tmp_path / "sim.toml"
+    config.write_text("[sim]\nscenario = \"rover\"\n[sim.errors]\n"
+                      f"clock_start_us = {2 ** 32 - 1_500_000}\n")
+    nav, imu_truth = [], []
+    session.declare_subscriber(keys.truth(vid, "nav"), lambda s: nav.append(
+        (time.monotonic(), messages.decode("truth_nav", s.payload.to_bytes()))))
+    session.declare_subscriber(keys.truth(vid, "imu"), lambda s: imu_truth.append(
+        messages.decode("truth_imu", s.payload.to_bytes())))
+    status = []
+    session.declare_subscriber(keys.status(vid, "sim"), lambda s: status.append(
+        s.payload.to_bytes()))
+    imu_path, gps_path = tmp_path / "imu", tmp_path / "gps"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.sim", "--config", str(config), "--router", router,
+         "--vid", vid, "--imu-link", str(imu_path), "--gps-link", str(gps_path)],
+        cwd=REPO, env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_for(lambda: imu_path.is_symlink() and gps_path.is_symlink(), what="links")
+        wait_for(lambda: any(r.ok for r in session.liveliness().get(keys.alive(vid, "sim"))),
+                 what="liveliness token")
+        port = serial.Serial(str(imu_path), 57600, timeout=0.05)
+        gps = serial.Serial(str(gps_path), 4800, timeout=0.05)
+        port.reset_input_buffer()
+        t0, data = time.monotonic(), b""
+        while time.monotonic() - t0 < 2.5:
+            data += port.read(4096)
+        elapsed = time.monotonic() - t0
+        nmea = bytearray()
+        wait_for(lambda: nmea.extend(gps.read(4096)) or b"RMC" in nmea, timeout_s=3, what="NMEA")
+        port.close()
+        gps.close()
+        frames = frames_in(data)
+        assert abs(len(frames) / elapsed - 100.0) < 6.0  # Hz
+        seqs = [f.seq for f in frames]
+        assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+        t_us = [f.t_us for f in frames]
+        assert any(b < a for a, b in zip(t_us, t_us[1:]))  # wrapped 1.5 s after start
+        wait_for(lambda: len(nav) > 30, what="truth_nav")
+        arrival, first = nav[-1]
+        assert abs(arrival - first["t"]) < 0.5  # t is on this host's monotonic clock
+        assert first["stationary"] and first["vel_ned"] == [0.0, 0.0, 0.0]
+        wait_for(lambda: len(imu_truth) > 100, what="truth_imu")
+        assert imu_truth[-1]["acc"][2] == pytest.approx(-9.80665)
+        wait_for(lambda: status, what="status")
+        assert messages.decode("status", status[-1])["tx"] > 0
+        gga = next(line for line in nmea.decode("ascii").split("\r\n") if "GGA" in line)
+        assert pynmea2.parse(gga, check=True).gps_qual == 1
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out = proc.communicate(timeout=10)[0]
+    assert proc.returncode == 0, out
+    assert not imu_path.exists() and not gps_path.exists()
