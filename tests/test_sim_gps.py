@@ -151,3 +151,27 @@ def test_fixes_are_interface_messages_and_repeatable_given_a_seed(heli):
     ideal = _fixed(simulate_gps(clean, SensorErrors.ideal()))
     err = ned_of(ideal, heli) - truth_at(ideal, heli, "pos_n_m")
     assert np.abs(err).max() < 1e-6  # m: no noise, the truth
+
+
+def test_acquisition_parser_recovers_the_fixes_given_our_nmea(heli):
+    """Our sentences through acquisition's own NMEA merger give our messages back."""
+    from services.acquisition.core_gps import GpsMerger
+
+    fixes = simulate_gps(heli, seed=4)
+    merger, parsed = GpsMerger(), []
+    for m in fixes:
+        for s in nmea_sentences(m):
+            out, reason = merger.feed(s, m["t"], m["src_ns"])
+            assert reason is None
+            parsed += out
+    parsed += merger.flush()
+    assert len(parsed) == len(fixes)
+    tolerance = {"lat": 1e-6, "lon": 1e-6, "alt": 0.051, "speed": 0.003, "course": 1e-4,
+                 "hdop": 0.0, "geoid_sep": 0.051}
+    for a, b in zip(fixes, parsed):
+        assert (a["fix"], a["sats"], a["utc"], a["t"]) == (b["fix"], b["sats"], b["utc"], b["t"])
+        for name, tol in tolerance.items():
+            if a[name] is None:
+                assert b[name] is None
+            else:
+                assert b[name] == pytest.approx(a[name], abs=tol)

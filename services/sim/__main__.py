@@ -76,6 +76,9 @@ def main(argv=None):
         settings = dataclasses.replace(settings, **overrides)
         truth = make_truth(settings.scenario, settings.seed, settings.imu_rate_hz,
                            settings.duration_s)
+        if not truth.stationary[-1]:
+            raise ValueError(f"{settings.duration_s} s cuts the {settings.scenario} scenario "
+                             "short of its final rest; the board can neither loop nor hold it")
     except (ConfigError, ValueError) as exc:
         sys.exit(f"sim: {exc}")
 
