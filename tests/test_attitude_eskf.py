@@ -1,0 +1,323 @@
+"""Default attitude core (quaternion ESKF) against synthetic truth and numpy oracles.
+
+Synthetic motion here is the test's own: body rates as functions of time,
+integrated finely (10 sub-steps per IMU sample) into the true q_nb; the gyro
+reports the mean rate over each sample interval, the accelerometer the
+specific force ``C_nb^T (a_n - g_n)`` at the sample time.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from services.attitude.core import SampleRejected
+from services.attitude.core_eskf import BG, EPS, EskfCore, euler_std, quat_to_dcm
+from services.attitude.replay import replay
+from services.attitude.settings import AttitudeSettings
+from shared import G0_M_S2, frames, kalman
+
+DEG = math.pi / 180.0
+G_N = np.array([0.0, 0.0, G0_M_S2])
+FS_HZ = 100.0
+REST_S = 5.0
+SETTINGS = AttitudeSettings(rest_samples=int(REST_S * FS_HZ), acc_level_at_rest=False)
+
+
+def synthetic(rate_b_rad_s, duration_s, *, q0=(1.0, 0.0, 0.0, 0.0), accel_n_m_s2=None,
+              gyr_bias_b_rad_s=(0.0, 0.0, 0.0), acc_noise_m_s2=0.0, gyr_noise_rad_s=0.0,
+              seed=0, fs_hz=FS_HZ):
+    """IMU messages and true q_nb (N, 4) for body rates ``rate_b_rad_s(t, q) -> (3,)``.
+
+    accel_n_m_s2(t) -> (3,) kinematic acceleration in NED (default none).
+    """
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / fs_hz
+    n = int(round(duration_s * fs_hz))
+    q = np.asarray(q0, dtype=float)
+    msgs, qs = [], []
+    sub = 10
+    for k in range(n):
+        t = k * dt
+        w_mean = np.zeros(3)
+        if k:
+            for j in range(sub):
+                w = np.asarray(rate_b_rad_s(t - dt + (j + 0.5) * dt / sub, q), dtype=float)
+                q = frames.quat_mult(q, frames.rotvec_to_quat(w * dt / sub))
+                w_mean += w / sub
+            q = q / np.linalg.norm(q)
+        a_n = np.zeros(3) if accel_n_m_s2 is None else np.asarray(accel_n_m_s2(t))
+        f_b = frames.quat_to_dcm(q).T @ (a_n - G_N)
+        acc = f_b + rng.normal(0.0, acc_noise_m_s2, 3)
+        gyr = w_mean + np.asarray(gyr_bias_b_rad_s) + rng.normal(0.0, gyr_noise_rad_s, 3)
+        msgs.append({"v": 1, "t": 100.0 + t, "src_ns": k, "seq": k, "acc": acc.tolist(),
+                     "gyr": gyr.tolist(), "mag": None})
+        qs.append(q.copy())
+    return msgs, np.array(qs)
+
+
+def tumbling(t, q):
+    if t < REST_S:
+        return (0.0, 0.0, 0.0)
+    return (0.6 * math.sin(0.9 * t), 0.5 * math.cos(0.7 * t), 0.4 * math.sin(0.5 * t))
+
+
+def inclination_err_rad(q_est, q_true):
+    """Angle between estimated and true body z axes seen in NED (BROAD's inclination)."""
+    z_est = np.array([frames.quat_to_dcm(q)[2] for q in q_est])
+    z_true = np.array([frames.quat_to_dcm(q)[2] for q in q_true])
+    return np.arccos(np.clip(np.sum(z_est * z_true, axis=1), -1.0, 1.0))
+
+
+NOISY = dict(gyr_bias_b_rad_s=(0.02, -0.015, 0.01), acc_noise_m_s2=0.04,
+             gyr_noise_rad_s=math.radians(0.3))
+
+
+@pytest.fixture(scope="module")
+def tumble_run():
+    msgs, q_true = synthetic(tumbling, 70.0, q0=frames.euler_to_quat(0.1, -0.05, 0.3), **NOISY)
+    return replay(EskfCore(SETTINGS), msgs), q_true
+
+
+def test_tilt_within_tolerance_given_tumbling_motion_when_filtering(tumble_run):
+    run, q_true = tumble_run
+    moving = run.t_s >= 100.0 + REST_S + 5.0
+    tilt = inclination_err_rad(run.q_nb[moving], q_true[moving])
+    assert np.sqrt(np.mean(tilt ** 2)) < 0.15 * DEG
+    assert tilt.max() < 0.6 * DEG
+    true_euler = np.array([frames.quat_to_euler(q) for q in q_true[moving]])
+    away = np.abs(true_euler[:, 1]) < 60 * DEG  # roll is ill-defined near pitch +-90
+    err = frames.wrap_pi(run.euler_rad[moving][away, :2] - true_euler[away, :2])
+    rms_deg = np.degrees(np.sqrt(np.mean(err ** 2, axis=0)))
+    assert rms_deg[0] < 0.2 and rms_deg[1] < 0.15, rms_deg  # roll, pitch (deg)
+    bias_err = run.gyro_bias_rad_s[-1] - np.array(NOISY["gyr_bias_b_rad_s"])
+    assert np.all(np.abs(bias_err) < 3e-4), bias_err  # rad/s, all axes observable tumbling
+
+
+def test_sigma_is_consistent_given_tumbling_motion_when_filtering(tumble_run):
+    run, q_true = tumble_run
+    moving = run.t_s >= 100.0 + REST_S + 5.0
+    true_euler = np.array([frames.quat_to_euler(q) for q in q_true[moving]])
+    away = np.abs(true_euler[:, 1]) < 60 * DEG
+    err = frames.wrap_pi(run.euler_rad[moving][away, :2] - true_euler[away, :2])
+    ratio = np.sqrt(np.mean((err / run.std_rad[moving][away, :2]) ** 2, axis=0))
+    assert np.all((0.3 < ratio) & (ratio < 3.0)), ratio
+
+
+def test_quaternion_invariants_hold_given_tumbling_motion_when_filtering(tumble_run):
+    run, _ = tumble_run
+    np.testing.assert_allclose(np.linalg.norm(run.q_nb, axis=1), 1.0, atol=1e-12)
+    assert np.all(run.q_nb[:, 0] >= 0.0)
+    for (roll, pitch, yaw), q in zip(run.euler_rad[::97], run.q_nb[::97]):
+        np.testing.assert_allclose(frames.euler_to_quat(roll, pitch, yaw), q, atol=1e-9)
+    assert not run.aligned[0] and run.aligned[-1]
+    assert np.count_nonzero(~run.aligned) == SETTINGS.rest_samples - 1
+
+
+def test_stays_correct_given_pitch_through_90_deg_when_looping():
+    def loop(t, q):  # pitch about body y by up to 344 deg: through +90 and -90, and back
+        if t < REST_S:
+            return (0.0, 0.0, 0.0)
+        return (0.0, 1.2 * math.sin(0.4 * (t - REST_S)), 0.0)
+    msgs, q_true = synthetic(loop, 30.0, **NOISY)
+    run = replay(EskfCore(SETTINGS), msgs)
+    pitch_true = np.array([frames.quat_to_euler(q)[1] for q in q_true])
+    assert pitch_true.max() > 89.7 * DEG and pitch_true.min() < -89.7 * DEG
+    assert np.all(np.isfinite(run.euler_rad)) and np.all(np.isfinite(run.std_rad))
+    assert np.all(run.std_rad <= math.pi)
+    after = run.t_s >= 100.0 + REST_S
+    tilt = inclination_err_rad(run.q_nb[after], q_true[after])
+    assert tilt.max() < 0.5 * DEG
+    # The full attitude (yaw included) too: the gyro carries it through.
+    total = [frames.angle_between(a, b) for a, b in zip(run.q_nb[after], q_true[after])]
+    assert max(total) < 1.0 * DEG
+
+
+def test_roll_holds_bank_given_gps_speed_when_turning_coordinated():
+    speed, turn = 12.0, 0.3  # m/s, rad/s: bank atan(V w / g) = 20 deg
+    bank = math.atan(speed * turn / G0_M_S2)
+
+    def attitude(t):
+        ramp = min(max((t - REST_S) / 4.0, 0.0), 1.0)
+        return ramp * bank, turn * max(t - REST_S - 2.0, 0.0) * ramp
+
+    def rate(t, q):  # body rates of roll(t) and yaw(t) by finite differences
+        h = 1e-4
+        (r0, y0), (r1, y1) = attitude(t - h), attitude(t + h)
+        roll, yaw_rate, roll_rate = 0.5 * (r0 + r1), (y1 - y0) / (2 * h), (r1 - r0) / (2 * h)
+        return (roll_rate, yaw_rate * math.sin(roll), yaw_rate * math.cos(roll))
+
+    def accel(t):  # centripetal: a = w x v in the turn's level frame
+        roll, yaw = attitude(t)
+        ramp = math.tan(roll) / math.tan(bank)
+        return G0_M_S2 * math.tan(bank) * ramp * np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+
+    msgs, q_true = synthetic(rate, 40.0, accel_n_m_s2=accel, **NOISY)
+    gps = [{"v": 1, "t": 100.0 + t, "src_ns": 0, "utc": None, "lat": 0.0, "lon": 0.0,
+            "alt": 0.0, "geoid_sep": None, "fix": 1, "sats": 8, "hdop": 1.0,
+            "speed": speed if t >= REST_S else 0.0, "course": None} for t in np.arange(40.0)]
+    true_roll = np.array([frames.quat_to_euler(q)[0] for q in q_true])
+    errs = {}
+    for centripetal in (True, False):
+        core = EskfCore(dataclasses.replace(SETTINGS, centripetal=centripetal, along_track=False))
+        run = replay(core, msgs, gps)
+        turning = run.t_s > 100.0 + REST_S + 8.0
+        e = frames.wrap_pi(run.euler_rad[turning, 0] - true_roll[turning])
+        errs[centripetal] = np.degrees(np.sqrt(np.mean(e ** 2)))
+    assert errs[True] < 0.3, errs  # deg
+    assert errs[False] > 5 * errs[True], errs
+
+
+def _aligned_core(**overrides):
+    core = EskfCore(dataclasses.replace(SETTINGS, rest_samples=1, **overrides))
+    core.on_imu({"v": 1, "t": 0.0, "src_ns": 0, "seq": 0, "acc": [0.0, 0.0, -G0_M_S2],
+                 "gyr": [0.0, 0.0, 0.0], "mag": None})
+    return core
+
+
+def _imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=(0.0, 0.0, 0.0)):
+    return {"v": 1, "t": t, "src_ns": 0, "seq": int(t * 100), "acc": list(acc),
+            "gyr": list(gyr), "mag": None}
+
+
+def test_sample_dropped_and_stream_goes_on_given_bad_timing_when_receiving():
+    core = _aligned_core()
+    core.on_imu(_imu(0.01))
+    for bad in (0.01, 0.005, 0.01 + 1e-6):  # repeated, out of order, dt below dt_min_s
+        with pytest.raises(SampleRejected):
+            core.on_imu(_imu(bad))
+    with pytest.raises(SampleRejected, match="gap"):
+        core.on_imu(_imu(5.0))
+    att, _ = core.on_imu(_imu(5.01))  # the time base restarted at the gap
+    assert att["t"] == 5.01 and att["aligned"]
+
+
+def test_correction_rejected_with_reason_given_large_accelerations_when_fusing():
+    core = _aligned_core()
+    t, diags = 0.0, []
+    for acc in ((0.0, 0.0, -1.5 * G0_M_S2), (0.0, 0.35 * G0_M_S2, -G0_M_S2)):
+        for _ in range(10):
+            t += 0.01
+            _, diag = core.on_imu(_imu(t, acc=acc))
+            if diag:
+                diags.append(diag)
+    assert [(d["fused"], d["reason"]) for d in diags] == [(False, "|f| far from g"),
+                                                          (False, "gate")]
+    assert diags[1]["test_ratio"] > 1.0
+    assert diags[1]["innov"][1] == pytest.approx(-0.35 / math.hypot(1.0, 0.35), rel=1e-9)
+
+
+# ---- Jacobians and the float hot path against numpy -------------------------
+
+def _h(eps):
+    """Exact gravity direction model: measured u[:2] for a true error eps (NED rad)."""
+    C_err = frames.quat_to_dcm(frames.rotvec_to_quat(eps))  # C_true = C_err @ C_est
+    u = C_err.T @ np.array([0.0, 0.0, -1.0])
+    return u[:2]
+
+
+H = np.zeros((2, 6))
+H[0, EPS.start + 1] = 1.0
+H[1, EPS.start] = -1.0
+
+
+def test_measurement_jacobian_matches_central_differences():
+    h = 1e-6
+    J = np.zeros((2, 6))
+    for i in range(3):
+        d = np.zeros(3)
+        d[i] = h
+        J[:, EPS.start + i] = (_h(d) - _h(-d)) / (2 * h)
+    np.testing.assert_allclose(J, H, atol=1e-9)
+
+
+def test_transition_matches_central_differences_given_gyro_bias_error():
+    rng = np.random.default_rng(3)
+    q0 = frames.euler_to_quat(0.3, -0.4, 1.0)
+    rates = rng.normal(0.0, 0.8, (50, 3))
+    dt = 0.01
+
+    def eps_after(db):  # true error after 50 samples when the bias estimate is off by db
+        q_est, q_true = q0.copy(), q0.copy()
+        for w in rates:
+            q_true = frames.quat_mult(q_true, frames.rotvec_to_quat(w * dt))
+            q_est = frames.quat_mult(q_est, frames.rotvec_to_quat((w + db) * dt))
+        return frames.quat_to_rotvec(frames.quat_mult(q_true, frames.quat_conj(q_est)))
+
+    h = 1e-6
+    J = np.column_stack([(eps_after(h * e) - eps_after(-h * e)) / (2 * h) for e in np.eye(3)])
+    core = _aligned_core(acc_update_period_s=10.0)
+    core.q = tuple(q0)
+    t = 0.0
+    for w in rates:
+        t += dt
+        core.on_imu(_imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=w))
+    # Phi_eps,bg = -sum(C_nb dt) is d eps / d(db), db = b_true - b_est (the estimate
+    # integrates w + db).  The core sums C at the end of each sample: good to O(w dt).
+    np.testing.assert_allclose(J, -np.reshape(core._A, (3, 3)), atol=5e-4)
+
+
+def test_euler_sigma_matches_numerical_jacobian_given_attitude_covariance():
+    rng = np.random.default_rng(4)
+    roll, pitch, yaw = 0.4, -0.7, 2.0
+    q = frames.euler_to_quat(roll, pitch, yaw)
+    h = 1e-6
+    cols = []
+    for e in np.eye(3):
+        qp = frames.quat_mult(frames.rotvec_to_quat(h * e), q)
+        qm = frames.quat_mult(frames.rotvec_to_quat(-h * e), q)
+        cols.append(frames.wrap_pi(np.subtract(frames.quat_to_euler(qp),
+                                               frames.quat_to_euler(qm))) / (2 * h))
+    J = np.column_stack(cols)
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T * 1e-4
+    expected = np.sqrt(np.diag(J @ P[EPS, EPS] @ J.T))
+    np.testing.assert_allclose(euler_std(P.tolist(), pitch, yaw), expected, rtol=1e-6)
+
+
+def test_float_filter_matches_numpy_kalman_given_random_covariance():
+    rng = np.random.default_rng(5)
+    core = _aligned_core()
+    A = rng.normal(size=(6, 6))
+    P = A @ A.T * 1e-5 + np.eye(6) * 1e-6
+    core.P = P.tolist()
+    q0 = np.array(frames.euler_to_quat(0.2, 0.1, -0.5))
+    core.q = tuple(q0)
+    core.bias_b_rad_s = (0.0, 0.0, 0.0)
+    # one window: 10 samples, constant rate, slightly tilted gravity
+    w = np.array([0.1, -0.2, 0.3])
+    f_n = np.array([0.02, -0.01, -1.0]) * G0_M_S2
+    Asum, fsum, q = np.zeros((3, 3)), np.zeros(3), q0
+    for k in range(1, 11):
+        q = frames.quat_mult(q, frames.rotvec_to_quat(w * 0.01))
+        C = np.array(quat_to_dcm(*q)).reshape(3, 3)
+        Asum += C * 0.01
+        f_b = C.T @ f_n
+        fsum += C @ f_b
+        _, diag = core.on_imu(_imu(k * 0.01, acc=f_b, gyr=w))
+    assert diag["fused"]
+    # numpy oracle: Phi P Phi^T + Q, then the Joseph update
+    Phi = np.eye(6)
+    Phi[EPS, BG] = -Asum
+    s = SETTINGS
+    Q = np.diag([s.gyr_arw_rad_rt_s ** 2 * 0.1] * 3 + [s.gyr_bias_rw_rad_s_rt_s ** 2 * 0.1] * 3)
+    P_pred = Phi @ P @ Phi.T + Q
+    r = diag["innov_var"][0] - P_pred[1, 1]
+    R = np.eye(2) * r
+    u = fsum / 10 / np.linalg.norm(fsum / 10)
+    innov = -u[:2]
+    S = kalman.innovation_covariance(P_pred, H, R)
+    np.testing.assert_allclose(np.diag(S), diag["innov_var"], rtol=1e-9)
+    np.testing.assert_allclose(innov, diag["innov"], rtol=1e-9)
+    K = kalman.gain(P_pred, H, S)
+    np.testing.assert_allclose(core.P, kalman.joseph_update(P_pred, K, H, R), rtol=1e-7,
+                               atol=1e-15)
+    dx = -K @ innov
+    q_expected = frames.quat_mult(frames.rotvec_to_quat(dx[EPS]), q)
+    np.testing.assert_allclose(frames.quat_normalize(core.q), frames.quat_normalize(q_expected),
+                               atol=1e-12)
+    np.testing.assert_allclose(core.bias_b_rad_s, dx[BG], atol=1e-15)
+    assert diag["test_ratio"] == pytest.approx(kalman.test_ratio(innov, S, s.gate_chi2))
