@@ -158,14 +158,17 @@ def imu_messages(frame: ImuFrame, t: float, src_ns: int,
         ``mag`` (3,) uT or None when flag bit 0 (fresh) is clear, all in the
         body frame FRD, ``v_b = M @ (scale * counts)``; biases are not removed.
     """
-    raw = messages.make("imu_raw", t=t, src_ns=src_ns, seq=frame.seq, t_us=frame.t_us,
-                        acc_counts=list(frame.acc_counts), gyr_counts=list(frame.gyr_counts),
-                        mag_counts=list(frame.mag_counts), flags=frame.flags)
+    # Plain dicts: the publisher validates every message it encodes, once.
+    raw = {"v": messages.VERSION, "t": t, "src_ns": src_ns, "seq": frame.seq,
+           "t_us": frame.t_us, "acc_counts": list(frame.acc_counts),
+           "gyr_counts": list(frame.gyr_counts), "mag_counts": list(frame.mag_counts),
+           "flags": frame.flags}
     mag_b_uT = (counts_to_body(frame.mag_counts, scales.mag_uT_per_count, scales.mag_axis_map)
                 if frame.flags & FLAG_MAG_FRESH else None)
-    imu = messages.make(
-        "imu", t=t, src_ns=src_ns, seq=frame.seq,
-        acc=counts_to_body(frame.acc_counts, scales.acc_m_s2_per_count, scales.acc_axis_map),
-        gyr=counts_to_body(frame.gyr_counts, scales.gyr_rad_s_per_count, scales.gyr_axis_map),
-        mag=mag_b_uT)
+    imu = {"v": messages.VERSION, "t": t, "src_ns": src_ns, "seq": frame.seq,
+           "acc": counts_to_body(frame.acc_counts, scales.acc_m_s2_per_count,
+                                 scales.acc_axis_map),
+           "gyr": counts_to_body(frame.gyr_counts, scales.gyr_rad_s_per_count,
+                                 scales.gyr_axis_map),
+           "mag": mag_b_uT}
     return raw, imu
