@@ -34,8 +34,16 @@ def frames_in(data: bytes):
     return out
 
 
-def read_for(fd: int, seconds: float) -> bytes:
-    data, end = b"", time.monotonic() + seconds
+def read_for(fd: int, seconds: float, first_within_s: float = 0.0) -> bytes:
+    """Bytes read for ``seconds`` (counted from the first byte if it comes
+    within ``first_within_s``)."""
+    data, end = b"", time.monotonic() + first_within_s
+    while not data and time.monotonic() < end:
+        try:
+            data = os.read(fd, 4096)
+        except BlockingIOError:
+            time.sleep(0.002)
+    end = time.monotonic() + seconds
     while time.monotonic() < end:
         try:
             data += os.read(fd, 4096)
@@ -55,7 +63,7 @@ def test_frames_on_the_pty_decode_to_the_simulated_counts_given_a_playing_board(
     thread = threading.Thread(target=player.run)
     thread.start()
     try:
-        data = read_for(fd, 1.3)
+        data = read_for(fd, 1.2, first_within_s=5.0)
         gps = read_for(gps_fd, 0.1)
     finally:
         player.stop()
@@ -65,7 +73,7 @@ def test_frames_on_the_pty_decode_to_the_simulated_counts_given_a_playing_board(
         imu_link.close()
         gps_link.close()
     frames = frames_in(data)
-    assert len(frames) * FRAME_LEN == len(data) and 110 <= len(frames) <= 140
+    assert len(frames) * FRAME_LEN == len(data) and 110 <= len(frames) <= 130
     samples = simulate_imu(truth, settings.errors, settings.seed)
     for f in frames:
         k = f.seq
@@ -140,8 +148,8 @@ def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, sess
                  what="liveliness token")
         port = serial.Serial(str(imu_path), 57600, timeout=0.05)
         gps = serial.Serial(str(gps_path), 4800, timeout=0.05)
-        port.reset_input_buffer()
-        t0, data = time.monotonic(), b""
+        data = wait_for(lambda: port.read(4096), what="first frame bytes")
+        t0 = time.monotonic()
         while time.monotonic() - t0 < 2.5:
             data += port.read(4096)
         elapsed = time.monotonic() - t0
@@ -150,7 +158,7 @@ def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, sess
         port.close()
         gps.close()
         frames = frames_in(data)
-        assert abs(len(frames) / elapsed - 100.0) < 6.0  # Hz
+        assert abs((len(frames) - 1) / elapsed - 100.0) < 6.0  # Hz
         seqs = [f.seq for f in frames]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
         t_us = [f.t_us for f in frames]

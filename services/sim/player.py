@@ -14,11 +14,13 @@ the link late sees fresh data, not a backlog.
 
 from __future__ import annotations
 
+import itertools
 import os
 import termios
 import threading
 import time
 import tty
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
@@ -152,6 +154,7 @@ class Player:
         self.on_truth = on_truth
         self.laps = 0
         self.late_s = 0.0
+        self.start_s: float | None = None
         self._stop = threading.Event()
 
     def stop(self):
@@ -167,30 +170,47 @@ class Player:
                 truth = at_rest(truth, HOLD_CHUNK_S)
             yield truth
 
-    def run(self, start_s: float | None = None):
-        """Play until ``stop()``; ``start_s``: monotonic time of sample 0."""
+    def _prepare(self, segments, lap: int):
+        """Next segment with its samples and NMEA bytes by sample index."""
         s = self.settings
-        start_s = time.monotonic() + 0.05 if start_s is None else start_s
+        truth = next(segments)
+        samples = simulate_imu(truth, s.errors, s.seed)
+        gps = {}
+        for msg in simulate_gps(truth, s.errors, s.seed + lap, s.gps_rate_hz):
+            k = int(round((msg["t"] - truth.t_s[0]) * truth.imu_rate_hz))
+            gps[k] = "".join(line + "\r\n" for line in nmea_sentences(msg)).encode("ascii")
+        return truth, samples, gps
+
+    def run(self, start_s: float | None = None):
+        """Play until ``stop()``; ``start_s``: monotonic time of sample 0
+        (default: as soon as the first segment is ready).
+
+        The next segment is prepared on a helper thread while the current
+        one plays, so a lap boundary costs no lateness.
+        """
+        s = self.settings
         nav_every = max(1, int(round(s.imu_rate_hz / s.truth_nav_rate_hz)))
-        for lap, truth in enumerate(self._segments()):
-            samples = simulate_imu(truth, s.errors, s.seed)
-            gps = {}
-            for msg in simulate_gps(truth, s.errors, s.seed + lap, s.gps_rate_hz):
-                k = int(round((msg["t"] - truth.t_s[0]) * truth.imu_rate_hz))
-                gps[k] = "".join(line + "\r\n" for line in nmea_sentences(msg)).encode("ascii")
-            for k in range(len(truth)):
-                due_s = start_s + float(truth.t_s[k])
-                wait_s = due_s - time.monotonic()
-                if wait_s > 0 and self._stop.wait(wait_s):
-                    return
-                if self._stop.is_set():
-                    return
-                self.late_s = max(self.late_s, -wait_s)
-                self.imu_link.write(encode_frame(samples.frame(k)))
-                if k in gps:
-                    self.gps_link.write(gps[k])
-                if self.on_truth is not None and s.truth:
-                    self.on_truth("truth_imu", truth_imu_message(truth, samples, k, due_s))
-                    if int(round(truth.t_s[k] * truth.imu_rate_hz)) % nav_every == 0:
-                        self.on_truth("truth_nav", truth_nav_message(truth, k, due_s))
-            self.laps = lap + 1
+        segments = self._segments()
+        with ThreadPoolExecutor(max_workers=1) as pool:
+            upcoming = pool.submit(self._prepare, segments, 0)
+            for lap in itertools.count():
+                truth, samples, gps = upcoming.result()
+                upcoming = pool.submit(self._prepare, segments, lap + 1)
+                if start_s is None:
+                    start_s = time.monotonic() + 0.01
+                self.start_s = start_s
+                for k in range(len(truth)):
+                    due_s = start_s + float(truth.t_s[k])
+                    wait_s = due_s - time.monotonic()
+                    if (wait_s > 0 and self._stop.wait(wait_s)) or self._stop.is_set():
+                        upcoming.cancel()
+                        return
+                    self.late_s = max(self.late_s, -wait_s)
+                    self.imu_link.write(encode_frame(samples.frame(k)))
+                    if k in gps:
+                        self.gps_link.write(gps[k])
+                    if self.on_truth is not None and s.truth:
+                        self.on_truth("truth_imu", truth_imu_message(truth, samples, k, due_s))
+                        if int(round(truth.t_s[k] * truth.imu_rate_hz)) % nav_every == 0:
+                            self.on_truth("truth_nav", truth_nav_message(truth, k, due_s))
+                self.laps = lap + 1
