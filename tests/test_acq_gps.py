@@ -4,6 +4,8 @@ import json
 import math
 
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from services.acquisition.core_gps import (
     BAD_CHECKSUM,
@@ -223,3 +225,20 @@ def test_splitter_finds_every_sentence_given_garbage_and_lost_line_ends():
         got += splitter.feed(stream[i:i + 7])
     assert got == [gga, rmc, gga]
     assert splitter.garbled == 1
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.binary(max_size=300), st.integers(1, 40))
+def test_gps_path_never_raises_given_arbitrary_bytes_around_a_valid_epoch(junk, chunk):
+    gga = nmea("GPGGA,123519,4807.038,N,01131.000,E,1,08,0.9,545.4,M,46.9,M,,")
+    rmc = nmea("GPRMC,123519,A,4807.038,N,01131.000,E,022.4,084.4,230394,,")
+    stream = junk + b"\r\n" + gga.encode() + rmc.encode() + junk
+    splitter, merger = NmeaSplitter(), GpsMerger()
+    out = []
+    for i in range(0, len(stream), chunk):
+        for sentence in splitter.feed(stream[i:i + chunk]):
+            out += merger.feed(sentence, 1.0, 1)[0]
+    out += merger.flush()
+    assert any(m["alt"] == 545.4 and m["speed"] is not None for m in out)
+    for m in out:
+        messages.validate("gps", m)

@@ -146,3 +146,28 @@ def test_service_publishes_imu_and_gps_and_resumes_given_ptys_when_one_is_replug
         for tap in (imu, raw, gps, status):
             tap.sub.undeclare()
     assert proc.returncode == 0, out
+
+
+def test_settings_come_from_the_acquisition_table_given_a_toml_with_scales_and_maps(tmp_path):
+    from services.acquisition.settings import AcquisitionSettings
+    from shared.config import ConfigError, load_toml, section
+
+    path = tmp_path / "c.toml"
+    path.write_text('[acquisition]\nimu_port = "socket://127.0.0.1:5000"\ngps_baud = 9600\n'
+                    "[acquisition.scales]\n"
+                    "gyr_axis_map = [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]\n"
+                    "acc_m_s2_per_count = [0.04, 0.04, 0.04]\n"
+                    "[acquisition.clock]\nblock_s = 1.0\n")
+    s = section(load_toml(path), "acquisition", AcquisitionSettings)
+    assert (s.imu_port, s.imu_baud, s.gps_port, s.gps_baud) == (
+        "socket://127.0.0.1:5000", 57600, None, 9600)
+    assert s.scales.gyr_axis_map == ((0.0, 1.0, 0.0), (1.0, 0.0, 0.0), (0.0, 0.0, -1.0))
+    assert s.scales.acc_m_s2_per_count == (0.04, 0.04, 0.04)
+    assert s.scales.mag_axis_map == SensorScales().mag_axis_map  # default kept
+    assert s.clock.block_s == 1.0
+    for bad in ("[acquisition]\nimu_buad = 1\n",  # typo
+                "[acquisition.scales]\nacc_axis_map = [[1.0, 0.0], [0.0, 1.0]]\n",
+                "[acquisition]\nreconnect_period_s = 0\n"):
+        path.write_text(bad)
+        with pytest.raises(ConfigError):
+            section(load_toml(path), "acquisition", AcquisitionSettings)
