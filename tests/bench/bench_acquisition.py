@@ -16,6 +16,9 @@ Prints the figures and writes ``tests/bench/results/acquisition.json``.
    being read by the service to the message in another process.  This
    process plays the board, writing frames into the pty master at 200 Hz
    and at 1 kHz.  p50, p99, max in ms, and the messages lost.
+3. NMEA: field-by-field agreement with gpsd's decoding of its own
+   regression logs (when the real data folder is present): lat, lon (deg),
+   alt (m), speed (m/s), track (deg); tolerances in ``tests/test_acq_gps.py``.
 """
 
 from __future__ import annotations
@@ -261,6 +264,19 @@ def run_latency(seconds: float) -> list[dict]:
         os.rmdir(tmp)
 
 
+# ---- 3. NMEA against gpsd ----------------------------------------------------
+
+def gpsd_agreement() -> dict | None:
+    """Per log: epochs, matched to gpsd's reports, and per field n/agree/max error."""
+    from tests.conftest import DATA
+    from tests.test_acq_gps import agreement
+
+    folder = DATA / "gpsd_nmea"
+    if not folder.is_dir():
+        return None
+    return {log.name: agreement(log) for log in sorted(folder.glob("*.log"))}
+
+
 def main():
     if len(sys.argv) > 1 and sys.argv[1] == "--tap":
         router, vid, first, last, timeout = sys.argv[2:7]
@@ -278,7 +294,7 @@ def main():
     result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "processor": platform.processor() or platform.machine(),
                           "load_avg_1min_at_end": round(os.getloadavg()[0], 2)},
-              "parsing": parsing, "latency": latency}
+              "parsing": parsing, "latency": latency, "gpsd_agreement": gpsd_agreement()}
     print(json.dumps(result, indent=2))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")
