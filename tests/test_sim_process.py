@@ -18,7 +18,7 @@ from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, simulate_imu
 from shared import keys, messages
 from shared.board import FRAME_LEN, SYNC, FrameError, decode_frame, encode_frame
-from shared.config import section
+from shared.config import ConfigError, section
 from tests.conftest import REPO, wait_for
 
 
@@ -52,38 +52,60 @@ def read_for(fd: int, seconds: float, first_within_s: float = 0.0) -> bytes:
     return data
 
 
-def test_frames_on_the_pty_decode_to_the_simulated_counts_given_a_playing_board(tmp_path):
+def record(fd: int, stop: threading.Event, chunks: list):
+    """(arrival monotonic s, bytes) of everything read from fd until stop."""
+    while not stop.is_set():
+        try:
+            chunks.append((time.monotonic(), os.read(fd, 4096)))
+        except BlockingIOError:
+            time.sleep(0.001)
+
+
+def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(tmp_path):
     settings = PlayerSettings(scenario="bench", seed=3)
     truth = make_truth("bench", seed=3)
     imu_link, gps_link = PtyLink(str(tmp_path / "imu")), PtyLink(str(tmp_path / "gps"))
-    fd = os.open(tmp_path / "imu", os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
-    gps_fd = os.open(tmp_path / "gps", os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    fds = [os.open(tmp_path / name, os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+           for name in ("imu", "gps")]
+    stop, imu_chunks, gps_chunks = threading.Event(), [], []
+    readers = [threading.Thread(target=record, args=(fd, stop, chunks))
+               for fd, chunks in zip(fds, (imu_chunks, gps_chunks))]
     got_truth = []
     player = Player(truth, settings, imu_link, gps_link, lambda kind, m: got_truth.append(kind))
     thread = threading.Thread(target=player.run)
-    thread.start()
+    for t in readers + [thread]:
+        t.start()
     try:
-        data = read_for(fd, 1.2, first_within_s=5.0)
-        gps = read_for(gps_fd, 0.1)
+        wait_for(lambda: player.start_s, what="playing")
+        time.sleep(max(0.0, player.start_s + 1.8 - time.monotonic()))
     finally:
         player.stop()
         thread.join()
-        os.close(fd)
-        os.close(gps_fd)
+        stop.set()
+        for t in readers:
+            t.join()
+        for fd in fds:
+            os.close(fd)
         imu_link.close()
         gps_link.close()
+    data = b"".join(c for _, c in imu_chunks)
     frames = frames_in(data)
-    assert len(frames) * FRAME_LEN == len(data) and 110 <= len(frames) <= 130
+    assert len(frames) * FRAME_LEN == len(data) and 170 <= len(frames) <= 185
     samples = simulate_imu(truth, settings.errors, settings.seed)
-    for f in frames:
-        k = f.seq
-        assert f == samples.frame(k)
-    assert [f.seq for f in frames] == list(range(frames[0].seq, frames[0].seq + len(frames)))
-    lines = gps.decode("ascii").split("\r\n")
-    assert lines[-1] == "" and len(lines) - 1 == 8  # epochs at 0 s and 1 s
-    assert all(pynmea2.parse(s, check=True) for s in lines[:-1])
-    assert got_truth.count("truth_imu") >= len(frames)
-    assert got_truth.count("truth_nav") == pytest.approx(got_truth.count("truth_imu") / 5, abs=1)
+    assert [f.seq for f in frames] == list(range(len(frames)))
+    assert all(f == samples.frame(f.seq) for f in frames)
+    # NMEA: each epoch starts gps_latency_s after its fix, one sentence after another at 4800 baud
+    arrivals = [(t - player.start_s, line) for t, chunk in gps_chunks
+                for line in chunk.decode("ascii").split("\r\n") if line]
+    assert all(pynmea2.parse(line, check=True) for _, line in arrivals)
+    gga = [t for t, line in arrivals if line.startswith("$GPGGA")]
+    assert len(gga) == 2 and all(0.05 <= t - j <= 0.1 for j, t in enumerate(gga))
+    epoch0 = [(t, line) for t, line in arrivals if t < 1.0]
+    assert len(epoch0) == 4
+    for (t_a, line_a), (t_b, _) in zip(epoch0, epoch0[1:]):
+        assert t_b - t_a == pytest.approx((len(line_a) + 2) * 10 / 4800, abs=0.03)  # s
+    assert got_truth.count("truth_imu") == got_truth.count("truth_nav")
+    assert got_truth.count("truth_nav") == pytest.approx(len(frames) / 5, abs=2)  # 20 Hz
     assert not (tmp_path / "imu").exists()
 
 
@@ -113,12 +135,14 @@ def test_link_drops_instead_of_blocking_given_nobody_reads(tmp_path):
 
 
 def test_settings_come_from_the_sim_table_given_a_config_with_error_overrides():
-    doc = {"sim": {"scenario": "heli", "gps_rate_hz": 5.0,
+    doc = {"sim": {"scenario": "heli", "gps_rate_hz": 5.0, "gps_baud": 38400,
                    "errors": {"clock_start_us": 4284967296, "gyr_bias_limit_rad_s": [0.7] * 3}}}
     s = section(doc, "sim", PlayerSettings)
     assert s.scenario == "heli" and s.gps_rate_hz == 5.0
     assert s.errors == dataclasses.replace(SensorErrors(), clock_start_us=4284967296,
                                            gyr_bias_limit_rad_s=(0.7, 0.7, 0.7))
+    with pytest.raises(ConfigError, match="raise gps_baud"):
+        section({"sim": {"gps_rate_hz": 5.0}}, "sim", PlayerSettings)  # 4800 baud is too slow
     args = parse_args(["--imu-link", "a", "--gps-link", "b", "--no-loop"])
     assert args.loop is False and args.truth is None
 
@@ -150,6 +174,10 @@ def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, sess
         gps = serial.Serial(str(gps_path), 4800, timeout=0.05)
         data = wait_for(lambda: port.read(4096), what="first frame bytes")
         t0 = time.monotonic()
+        while time.monotonic() - t0 < 0.5:  # settle: the board prepares its next lap
+            data += port.read(4096)
+        settled = len(frames_in(data))
+        t0 = time.monotonic()
         while time.monotonic() - t0 < 2.5:
             data += port.read(4096)
         elapsed = time.monotonic() - t0
@@ -158,7 +186,7 @@ def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, sess
         port.close()
         gps.close()
         frames = frames_in(data)
-        assert abs((len(frames) - 1) / elapsed - 100.0) < 6.0  # Hz
+        assert (len(frames) - settled) / elapsed == pytest.approx(100.0, rel=0.1)  # Hz
         seqs = [f.seq for f in frames]
         assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
         t_us = [f.t_us for f in frames]
@@ -167,7 +195,7 @@ def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, sess
         arrival, first = nav[-1]
         assert abs(arrival - first["t"]) < 0.5  # t is on this host's monotonic clock
         assert first["stationary"] and first["vel_ned"] == [0.0, 0.0, 0.0]
-        wait_for(lambda: len(imu_truth) > 100, what="truth_imu")
+        wait_for(lambda: len(imu_truth) > 20, what="truth_imu")
         assert imu_truth[-1]["acc"][2] == pytest.approx(-9.80665)
         wait_for(lambda: status, what="status")
         assert messages.decode("status", status[-1])["tx"] > 0

@@ -15,7 +15,7 @@ of interface section 5 at the IMU rate, the GPS link the NMEA sentences
 monotonic clock.  It is the ``sim`` service: status, liveliness and, unless
 ``--no-truth``, the truth on ``ins/{vid}/truth/nav`` (kind truth_nav, 20 Hz:
 pos_ned, vel_ned, q, roll, pitch, yaw, plus stationary and scenario) and
-``ins/{vid}/truth/imu`` (kind truth_imu, every sample: true acc, gyr, mag in
+``ins/{vid}/truth/imu`` (kind truth_imu, 20 Hz: true acc, gyr, mag in
 body, plus the board's true acc_bias, gyr_bias, mag_hard_iron,
 mag_soft_iron).  Truth ``t`` is the host monotonic time the sample was
 scheduled for writing, so estimates can be scored live.
@@ -25,7 +25,7 @@ it ended (rotated about the vertical and moved, so nothing jumps);
 ``--no-loop`` holds the final state still.  The links stay open either way.
 
 Config: table ``[sim]`` (``PlayerSettings``: scenario, seed, imu_rate_hz,
-gps_rate_hz, duration_s, loop, truth, truth_nav_rate_hz) with a sub-table
+gps_rate_hz, duration_s, loop, truth, truth_rate_hz) with a sub-table
 ``[sim.errors]`` overriding any ``SensorErrors`` setting, e.g.::
 
     [sim]

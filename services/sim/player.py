@@ -15,6 +15,7 @@ the link late sees fresh data, not a backlog.
 from __future__ import annotations
 
 import itertools
+import math
 import os
 import termios
 import threading
@@ -31,6 +32,7 @@ from shared import messages
 from shared.board import encode_frame
 
 HOLD_CHUNK_S = 600.0
+EPOCH_CHARS_MAX = 300  # GGA + RMC + VTG + GSA with CRLF are about 260 characters
 
 
 class PtyLink:
@@ -92,8 +94,14 @@ class PlayerSettings:
         GPS noise, whose slow wander restarts at each lap); False: hold the
         final state still, forever (in 600 s pieces, GPS noise restarting at
         each).
-    truth_nav_rate_hz: rate of truth_nav messages (truth_imu goes at the IMU
-        rate).
+    truth_rate_hz: rate of the truth_nav and truth_imu messages (a
+        decimation of the samples; 20 Hz is plenty to score estimates and
+        keeps the board's own load small).
+    gps_latency_s: from the fix to the first NMEA byte (the receiver's
+        computing time).
+    gps_baud: the GPS link's rate; each sentence goes out when the one
+        before it has been transmitted at this rate (10 bits a character),
+        on the next IMU tick.  An epoch must fit into one GPS period.
     """
 
     scenario: str = "rover"
@@ -103,12 +111,19 @@ class PlayerSettings:
     duration_s: float | None = None
     loop: bool = True
     truth: bool = True
-    truth_nav_rate_hz: float = 20.0
+    truth_rate_hz: float = 20.0
+    gps_latency_s: float = 0.05
+    gps_baud: int = 4800
     errors: SensorErrors = SensorErrors()
 
     def __post_init__(self):
-        if not 0 < self.truth_nav_rate_hz <= self.imu_rate_hz:
-            raise ValueError("truth_nav_rate_hz must be in (0, imu_rate_hz]")
+        if not 0 < self.truth_rate_hz <= self.imu_rate_hz:
+            raise ValueError("truth_rate_hz must be in (0, imu_rate_hz]")
+        epoch_s = self.gps_latency_s + EPOCH_CHARS_MAX * 10.0 / self.gps_baud
+        if self.gps_latency_s < 0 or epoch_s >= 1.0 / self.gps_rate_hz:
+            raise ValueError(f"an epoch of NMEA takes up to {epoch_s:.2f} s at {self.gps_baud} "
+                             f"baud with {self.gps_latency_s} s latency: more than a GPS period "
+                             f"at {self.gps_rate_hz} Hz (raise gps_baud)")
 
 
 def truth_nav_message(truth: Truth, k: int, t: float) -> dict:
@@ -175,10 +190,14 @@ class Player:
         s = self.settings
         truth = next(segments)
         samples = simulate_imu(truth, s.errors, s.seed)
-        gps = {}
+        gps: dict[int, bytes] = {}
         for msg in simulate_gps(truth, s.errors, s.seed + lap, s.gps_rate_hz):
-            k = int(round((msg["t"] - truth.t_s[0]) * truth.imu_rate_hz))
-            gps[k] = "".join(line + "\r\n" for line in nmea_sentences(msg)).encode("ascii")
+            due_s = msg["t"] - truth.t_s[0] + s.gps_latency_s
+            for line in nmea_sentences(msg):
+                data = (line + "\r\n").encode("ascii")
+                k = min(int(math.ceil(due_s * truth.imu_rate_hz - 1e-9)), len(truth) - 1)
+                gps[k] = gps.get(k, b"") + data
+                due_s += len(data) * 10.0 / s.gps_baud
         return truth, samples, gps
 
     def run(self, start_s: float | None = None):
@@ -189,7 +208,7 @@ class Player:
         one plays, so a lap boundary costs no lateness.
         """
         s = self.settings
-        nav_every = max(1, int(round(s.imu_rate_hz / s.truth_nav_rate_hz)))
+        truth_every = max(1, int(round(s.imu_rate_hz / s.truth_rate_hz)))
         segments = self._segments()
         with ThreadPoolExecutor(max_workers=1) as pool:
             upcoming = pool.submit(self._prepare, segments, 0)
@@ -209,8 +228,8 @@ class Player:
                     self.imu_link.write(encode_frame(samples.frame(k)))
                     if k in gps:
                         self.gps_link.write(gps[k])
-                    if self.on_truth is not None and s.truth:
+                    if (self.on_truth is not None and s.truth
+                            and int(round(truth.t_s[k] * truth.imu_rate_hz)) % truth_every == 0):
+                        self.on_truth("truth_nav", truth_nav_message(truth, k, due_s))
                         self.on_truth("truth_imu", truth_imu_message(truth, samples, k, due_s))
-                        if int(round(truth.t_s[k] * truth.imu_rate_hz)) % nav_every == 0:
-                            self.on_truth("truth_nav", truth_nav_message(truth, k, due_s))
                 self.laps = lap + 1
