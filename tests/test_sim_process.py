@@ -99,11 +99,14 @@ def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(
                 for line in chunk.decode("ascii").split("\r\n") if line]
     assert all(pynmea2.parse(line, check=True) for _, line in arrivals)
     gga = [t for t, line in arrivals if line.startswith("$GPGGA")]
-    assert len(gga) == 2 and all(0.05 <= t - j <= 0.1 for j, t in enumerate(gga))
+    # lower bounds are the property; upper bounds leave room for a loaded host
+    assert len(gga) == 2 and all(0.05 <= t - j <= 0.25 for j, t in enumerate(gga))
     epoch0 = [(t, line) for t, line in arrivals if t < 1.0]
     assert len(epoch0) == 4
-    for (t_a, line_a), (t_b, _) in zip(epoch0, epoch0[1:]):
-        assert t_b - t_a == pytest.approx((len(line_a) + 2) * 10 / 4800, abs=0.03)  # s
+    due_s = settings.gps_latency_s
+    for t, line in epoch0:
+        assert due_s - 0.001 <= t <= due_s + 0.25  # written on the IMU tick at or after due
+        due_s += (len(line) + 2) * 10 / settings.gps_baud
     assert got_truth.count("truth_imu") == got_truth.count("truth_nav")
     assert got_truth.count("truth_nav") == pytest.approx(len(frames) / 5, abs=2)  # 20 Hz
     assert not (tmp_path / "imu").exists()

@@ -12,7 +12,10 @@ slave devices (replacing existing symlinks atomically); acquisition opens
 those paths like any serial port.  The IMU link carries the 31-byte frames
 of interface section 5 at the IMU rate, the GPS link the NMEA sentences
 (GGA, RMC, VTG, GSA, CRLF) of each epoch at the GPS rate, paced by the host
-monotonic clock.  It is the ``sim`` service: status, liveliness and, unless
+monotonic clock: an epoch's first sentence leaves ``gps_latency_s`` (0.05 s)
+after its fix and each next one when the one before has been transmitted at
+``gps_baud`` (4800), as on the real receiver's UART.  It is the ``sim``
+service: status, liveliness and, unless
 ``--no-truth``, the truth on ``ins/{vid}/truth/nav`` (kind truth_nav, 20 Hz:
 pos_ned, vel_ned, q, roll, pitch, yaw, plus stationary and scenario) and
 ``ins/{vid}/truth/imu`` (kind truth_imu, 20 Hz: true acc, gyr, mag in
@@ -25,7 +28,8 @@ it ended (rotated about the vertical and moved, so nothing jumps);
 ``--no-loop`` holds the final state still.  The links stay open either way.
 
 Config: table ``[sim]`` (``PlayerSettings``: scenario, seed, imu_rate_hz,
-gps_rate_hz, duration_s, loop, truth, truth_rate_hz) with a sub-table
+gps_rate_hz, duration_s, loop, truth, truth_rate_hz, gps_latency_s,
+gps_baud) with a sub-table
 ``[sim.errors]`` overriding any ``SensorErrors`` setting, e.g.::
 
     [sim]
