@@ -14,9 +14,10 @@ of interface section 5 at the IMU rate, the GPS link the NMEA sentences
 (GGA, RMC, VTG, GSA, CRLF) of each epoch at the GPS rate, paced by the host
 monotonic clock: an epoch's first sentence leaves ``gps_latency_s`` (0.05 s)
 after its fix and each next one when the one before has been transmitted at
-``gps_baud`` (4800), as on the real receiver's UART.  It is the ``sim``
-service: status, liveliness and, unless
-``--no-truth``, the truth on ``ins/{vid}/truth/nav`` (kind truth_nav, 20 Hz:
+``gps_baud`` (4800), as on the real receiver's UART.
+
+It is the ``sim`` service: status, liveliness and, unless ``--no-truth``,
+the truth on ``ins/{vid}/truth/nav`` (kind truth_nav, 20 Hz:
 pos_ned, vel_ned, q, roll, pitch, yaw, plus stationary and scenario) and
 ``ins/{vid}/truth/imu`` (kind truth_imu, 20 Hz: true acc, gyr, mag in
 body, plus the board's true acc_bias, gyr_bias, mag_hard_iron,
@@ -29,8 +30,8 @@ it ended (rotated about the vertical and moved, so nothing jumps);
 
 Config: table ``[sim]`` (``PlayerSettings``: scenario, seed, imu_rate_hz,
 gps_rate_hz, duration_s, loop, truth, truth_rate_hz, gps_latency_s,
-gps_baud) with a sub-table
-``[sim.errors]`` overriding any ``SensorErrors`` setting, e.g.::
+gps_baud) with a sub-table ``[sim.errors]`` overriding any ``SensorErrors``
+setting, e.g.::
 
     [sim]
     scenario = "heli"
