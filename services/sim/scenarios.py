@@ -21,7 +21,8 @@ rover
     roll/pitch).  ~330 m in ~190 s.
 heli
     A helicopter: 12 s at rest on the ground with rotor stopped, rotor spin up
-    (vibration: 23 Hz and 11.5 Hz, 0.5 and 0.3 m/s^2, 0.02 deg), vertical
+    (vibration: 23 Hz and 11.5 Hz, 0.5 and 0.3 m/s^2, 0.02 deg; on the ground
+    with the rotor running it is not ``stationary``), vertical
     climb to 22.5 m, then racetrack circuits at 8-15 m/s with coordinated
     turns banked 20-30 deg (the specific force stays along body z, so an
     accelerometer tilt estimate reads level: the thrust direction is the
