@@ -109,7 +109,10 @@ def _lateness(arrivals, start_s, rate_hz) -> dict:
     seq = np.array([s for _, s in arrivals])
     t = np.array([a for a, _ in arrivals])
     late = t - (start_s + seq / rate_hz)
-    slope = np.polyfit(seq / rate_hz, late, 1)[0]
+    # drift: change of the median lateness from the first to the last tenth
+    tenth = max(1, len(late) // 10)
+    slope = ((np.median(late[-tenth:]) - np.median(late[:tenth]))
+             / ((seq[-1] - seq[0]) / rate_hz * 0.9))
     return {"frames": len(arrivals), "rate_hz": (len(arrivals) - 1) / (t[-1] - t[0]),
             "late_median_ms": 1e3 * float(np.median(late)),
             "late_p99_ms": 1e3 * float(np.percentile(late, 99)),
