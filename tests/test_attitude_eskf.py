@@ -321,3 +321,46 @@ def test_float_filter_matches_numpy_kalman_given_random_covariance():
                                atol=1e-12)
     np.testing.assert_allclose(core.bias_b_rad_s, dx[BG], atol=1e-15)
     assert diag["test_ratio"] == pytest.approx(kalman.test_ratio(innov, S, s.gate_chi2))
+
+
+def _gps(t, speed, fix=1):
+    return {"v": 1, "t": t, "src_ns": 0, "utc": None, "lat": 0.0, "lon": 0.0, "alt": 0.0,
+            "geoid_sep": None, "fix": fix, "sats": 8, "hdop": 1.0, "speed": speed,
+            "course": None}
+
+
+def _nav(t, vel, source):
+    return {"v": 1, "t": t, "src_ns": 0, "source": source, "pos_ned": [0.0, 0.0, 0.0],
+            "vel_ned": list(vel), "lat": None, "lon": None, "alt": None, "pos_std": None}
+
+
+def test_velocity_prefers_fresh_smoother_and_ignores_dr_given_all_sources():
+    core = _aligned_core()
+    vel = core.velocity
+    core.on_gps(_gps(1.0, 5.0))
+    core.on_gps(_gps(2.0, 6.0))
+    assert (vel.source, vel.speed_m_s, vel.rate_m_s2) == ("gps", 6.0, 1.0)
+    core.on_nav(_nav(2.5, (3.0, 4.0, 0.0), "dr"))  # dead reckoning: ignored
+    assert vel.source == "gps"
+    core.on_nav(_nav(3.0, (3.0, 4.0, 0.0), "smoother"))
+    core.on_gps(_gps(3.5, 9.0))  # GPS while the smoother is fresh: ignored
+    assert (vel.source, vel.speed_m_s, vel.rate_m_s2) == ("smoother", 5.0, 0.0)
+    core.on_gps(_gps(5.5, 7.0))  # the smoother is stale by now
+    assert (vel.source, vel.speed_m_s) == ("gps", 7.0)
+    core.on_gps(_gps(6.5, 0.3))  # below min_speed_m_s: a standstill, not noise to use
+    core.on_gps(_gps(7.5, None, fix=0))  # no fix: nothing
+    assert (vel.speed_m_s, vel.rate_m_s2, vel.t_s) == (0.0, 0.0, 6.5)
+
+
+def test_stale_velocity_not_used_given_gps_older_than_limit_when_turning():
+    # The same yaw-rate samples with speed known 1 s ago or 3 s ago: only the fresh
+    # one makes the centripetal term (the window's mean down-axis force shifts).
+    means = []
+    for age_s in (1.0, 3.0):
+        core = _aligned_core(acc_update_period_s=10.0)
+        core.on_gps(_gps(0.05 - age_s, 10.0))
+        for k in range(1, 11):
+            core.on_imu(_imu(0.01 * k, gyr=(0.0, 0.0, 0.2)))
+        means.append(np.array(core._fn) / core._n)
+    lateral = np.linalg.norm(means[0][:2] - means[1][:2])
+    assert lateral == pytest.approx(10.0 * 0.2, rel=0.02)  # |w x v| = 2 m/s^2
