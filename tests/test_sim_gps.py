@@ -175,3 +175,12 @@ def test_acquisition_parser_recovers_the_fixes_given_our_nmea(heli):
                 assert b[name] is None
             else:
                 assert b[name] == pytest.approx(a[name], abs=tol)
+
+
+def test_fixes_fall_on_whole_seconds_given_a_continued_run():
+    from services.sim.truth import continued
+
+    lap1 = make_truth("rover")
+    lap2 = continued(lap1, lap1)  # starts 176.55 s in
+    t = np.array([m["t"] for m in simulate_gps(lap1) + simulate_gps(lap2, seed=1)])
+    assert np.allclose(t, np.arange(len(t)), rtol=0, atol=1e-9)

@@ -12,6 +12,7 @@ import pynmea2
 import pytest
 import serial
 
+from services.sim import truth as T
 from services.sim.__main__ import parse_args
 from services.sim.player import Player, PlayerSettings, PtyLink
 from services.sim.scenarios import make_truth
@@ -110,6 +111,37 @@ def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(
     assert got_truth.count("truth_imu") == got_truth.count("truth_nav")
     assert got_truth.count("truth_nav") == pytest.approx(len(frames) / 5, abs=2)  # 20 Hz
     assert not (tmp_path / "imu").exists()
+
+
+@pytest.mark.parametrize("loop", [True, False])
+def test_stream_stays_continuous_given_the_scenario_ends_when_looping_or_holding(tmp_path, loop):
+    short = T.at_rest(make_truth("bench", seed=1), 0.3)  # a 0.3 s "scenario"
+    settings = PlayerSettings(scenario="bench", seed=1, loop=loop)
+    imu_link, gps_link = PtyLink(str(tmp_path / "imu")), PtyLink(str(tmp_path / "gps"))
+    fd = os.open(tmp_path / "imu", os.O_RDONLY | os.O_NOCTTY | os.O_NONBLOCK)
+    stop, chunks = threading.Event(), []
+    reader = threading.Thread(target=record, args=(fd, stop, chunks))
+    player = Player(short, settings, imu_link, gps_link)
+    thread = threading.Thread(target=player.run)
+    reader.start()
+    thread.start()
+    try:
+        wait_for(lambda: player.start_s, what="playing")
+        time.sleep(max(0.0, player.start_s + 1.0 - time.monotonic()))
+    finally:
+        player.stop()
+        thread.join()
+        stop.set()
+        reader.join()
+        os.close(fd)
+        imu_link.close()
+        gps_link.close()
+    frames = frames_in(b"".join(c for _, c in chunks))
+    assert len(frames) >= 90 and player.laps == (3 if loop else 1)
+    seqs = [f.seq for f in frames]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
+    steps = {(b.t_us - a.t_us) % 2 ** 32 for a, b in zip(frames, frames[1:])}
+    assert steps <= {9999, 10000, 10001}
 
 
 def test_link_drops_instead_of_blocking_given_nobody_reads(tmp_path):

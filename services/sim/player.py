@@ -151,7 +151,7 @@ def truth_imu_message(truth: Truth, samples, k: int, t: float) -> dict:
 class Player:
     """Writes a scenario onto the IMU and GPS links in real time.
 
-    Sample k of the run is written at ``start + t_s[k]`` on the host
+    Sample k of the run is written at ``start + t_s[k] - t_s[0]`` on the host
     monotonic clock (sleeping until then, so the schedule never drifts);
     the NMEA sentences of a GPS epoch go out at its fix time, CRLF
     terminated.  ``on_truth(kind, msg)`` (if given) receives truth_nav and
@@ -219,7 +219,7 @@ class Player:
                     start_s = time.monotonic() + 0.01
                 self.start_s = start_s
                 for k in range(len(truth)):
-                    due_s = start_s + float(truth.t_s[k])
+                    due_s = start_s + float(truth.t_s[k] - self.base.t_s[0])
                     wait_s = due_s - time.monotonic()
                     if (wait_s > 0 and self._stop.wait(wait_s)) or self._stop.is_set():
                         upcoming.cancel()

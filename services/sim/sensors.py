@@ -294,11 +294,17 @@ def imu_messages(samples: ImuSamples, truth: Truth) -> list[dict]:
 # ---- GPS ----------------------------------------------------------------------
 
 def gps_epochs(truth: Truth, rate_hz: float) -> np.ndarray:
-    """Indices (M,) of the truth samples at which the receiver fixes."""
+    """Indices (M,) of the truth samples at which the receiver fixes: the
+    samples nearest to whole multiples of ``1 / rate_hz`` s of truth time (so
+    fixes fall on whole UTC seconds at 1 Hz, in a continued run too)."""
     if not 0 < rate_hz <= min(10.0, truth.imu_rate_hz):
         raise ValueError(f"gps rate_hz must be in (0, min(10, imu rate)], not {rate_hz}")
-    step = truth.imu_rate_hz / rate_hz
-    return np.unique(np.round(np.arange(0.0, len(truth) - 0.5, step)).astype(np.int64))
+    half_s = 0.5 * truth.dt_s
+    first = math.ceil((truth.t_s[0] - half_s) * rate_hz)
+    last = math.floor((truth.t_s[-1] + half_s) * rate_hz)
+    t_fix = np.arange(first, last + 1) / rate_hz
+    idx = np.round((t_fix - truth.t_s[0]) * truth.imu_rate_hz).astype(np.int64)
+    return np.unique(np.clip(idx, 0, len(truth) - 1))
 
 
 def utc_iso(t_s: float) -> str:
@@ -316,6 +322,8 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
     """
     idx = gps_epochs(truth, rate_hz)
     m = len(idx)
+    if m == 0:
+        return []
     rng = _rng(seed, 3)
     dt = 1.0 / rate_hz
     a = math.exp(-dt / errors.gps_gm_tau_s)
