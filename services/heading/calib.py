@@ -207,19 +207,24 @@ def _heading_of(mag_cal_uT: np.ndarray, down_b: np.ndarray | None) -> np.ndarray
 class EllipsoidPrior:
     """Spread of the priors that keep the fit determined (1 sigma).
 
-    soft_iron_std: of each element of A about the identity.
+    soft_iron_std: of each element of A about the identity (soft iron of
+        a board magnetometer is a few to ~15 %; this prior is what holds the
+        z axis of level turns, which the data leave free).
     hard_iron_std_uT: of each element of b about zero.
     field_std_uT: of F about the expected field (used when one is given).
-    mag_noise_uT: of a calibrated magnitude (weights the magnitude rows).
+    mag_noise_uT: of a raw sample (weights the magnitude rows).
     vertical_noise_uT: of the vertical component (weights the rows with
-        the down direction: roll and pitch errors of ~1 degree at 50 uT).
+        the down direction: covers roll and pitch errors of 2-4 deg at
+        30-50 uT, as an attitude filter shows during accelerations; at 1 uT
+        such errors, correlated with the turns, pulled the free z axis of
+        a level-turn fit off by 75 % in the simulated rover).
     """
 
-    soft_iron_std: float = 0.3
+    soft_iron_std: float = 0.15
     hard_iron_std_uT: float = 100.0
     field_std_uT: float = 2.0
     mag_noise_uT: float = 0.5
-    vertical_noise_uT: float = 1.0
+    vertical_noise_uT: float = 2.0
 
 
 _SYM = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))

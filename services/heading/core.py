@@ -238,7 +238,8 @@ class HeadingCore:
         if st.t_imu is not None and t <= st.t_imu:
             raise SampleDropped("imu t not increasing")
         roll, pitch, gyro_bias = self._tilt(msg)
-        self._predict(t, yaw_rate_rad_s(np.subtract(msg["gyr"], gyro_bias), roll, pitch))
+        gyr = np.subtract(msg["gyr"], gyro_bias)
+        self._predict(t, yaw_rate_rad_s(gyr, roll, pitch), float(np.linalg.norm(gyr)), pitch)
         out = []
         if msg["mag"] is not None:
             out += self._on_mag(msg, np.array(msg["mag"]), roll, pitch)
@@ -254,7 +255,14 @@ class HeadingCore:
         roll, pitch = level_from_acc(imu["acc"])
         return roll, pitch, [0.0, 0.0, 0.0]
 
-    def _predict(self, t: float, rate_rad_s: float):
+    def _predict(self, t: float, rate_rad_s: float, gyr_norm_rad_s: float, pitch_rad: float):
+        """Propagate with the Euler yaw rate.
+
+        Its error grows as 1/cos(pitch) (thesis eq. 2.14 is singular at +-90
+        deg): gyro noise, and roll/pitch errors times the body rate, both
+        scaled so, are the heading's process noise.  Near the singularity
+        the compass takes over.
+        """
         s, st, f = self.settings, self.state, self.state.filt
         dt = None if st.t_imu is None else t - st.t_imu
         st.t_imu = t
@@ -264,7 +272,10 @@ class HeadingCore:
             f.P[0, 0] += (math.radians(s.uncal_heading_std_deg)) ** 2
             return
         F = np.array([[1.0, -dt], [0.0, 1.0]])
-        Q = np.diag([s.gyr_arw_rad_rt_s ** 2 * dt, s.gyr_bias_rw_rad_s_rt_s ** 2 * dt])
+        sec = 1.0 / max(abs(math.cos(pitch_rad)), 0.05)
+        tilt_rate_err = gyr_norm_rad_s * math.radians(s.tilt_std_deg) * sec
+        Q = np.diag([(s.gyr_arw_rad_rt_s * sec) ** 2 * dt + (tilt_rate_err * dt) ** 2,
+                     s.gyr_bias_rw_rad_s_rt_s ** 2 * dt])
         f.x[0] = wrap_2pi(f.x[0] + (rate_rad_s - f.x[1]) * dt)
         f.P = F @ f.P @ F.T + Q
 

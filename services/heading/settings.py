@@ -66,6 +66,9 @@ class HeadingSettings:
         gyr_bias_init_std_rad_s: 1 sigma of the residual bias at start
             (the attitude service removes most of it; without attitude the
             raw ITG-3200 offset can reach 40 deg/s).
+        tilt_std_deg: roll and pitch error (1 sigma) of the attitude input;
+            with the body rate it sets how far the Euler yaw rate can be
+            trusted (see ``HeadingCore._predict``).
         dt_max_s: a larger step between IMU samples restarts the time base
             (no prediction across the gap, heading variance inflated).
         attitude_max_age_s: roll and pitch older than this are not used; the
@@ -108,6 +111,7 @@ class HeadingSettings:
     gyr_arw_rad_rt_s: float = 2e-3
     gyr_bias_rw_rad_s_rt_s: float = 1e-4
     gyr_bias_init_std_rad_s: float = 0.1
+    tilt_std_deg: float = 1.0
     dt_max_s: float = 0.5
     attitude_max_age_s: float = 0.5
 
