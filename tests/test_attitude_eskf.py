@@ -364,3 +364,24 @@ def test_stale_velocity_not_used_given_gps_older_than_limit_when_turning():
         means.append(np.array(core._fn) / core._n)
     lateral = np.linalg.norm(means[0][:2] - means[1][:2])
     assert lateral == pytest.approx(10.0 * 0.2, rel=0.02)  # |w x v| = 2 m/s^2
+
+
+def test_tilt_resets_to_accelerometer_given_estimate_wrong_beyond_gate_when_gated_long():
+    core = _aligned_core()
+    core.q = tuple(frames.euler_to_quat(math.radians(40.0), math.radians(-30.0), 1.0))
+    reasons, t = [], 0.0
+    roll = pitch = None
+    while t < SETTINGS.gate_reset_s + 3.0:
+        t += 0.01
+        att, diag = core.on_imu(_imu(t))
+        if diag:
+            reasons.append(diag["reason"])
+        roll, pitch = att["roll"], att["pitch"]
+    n_gated = int(round(SETTINGS.gate_reset_s / SETTINGS.acc_update_period_s))
+    k = reasons.index("gate: tilt reset to the accelerometer")
+    assert k in (n_gated - 1, n_gated)  # after gate_reset_s of windows (sums of dt round)
+    assert reasons[:k] == ["gate"] * k
+    assert set(reasons[k + 1:]) == {None}  # fused from then on
+    assert abs(roll) < 1e-6 and abs(pitch) < 1e-6
+    assert att["yaw"] == pytest.approx(frames.quat_to_euler(
+        frames.euler_to_quat(math.radians(40.0), math.radians(-30.0), 1.0))[2], abs=0.7)

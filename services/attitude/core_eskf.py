@@ -178,6 +178,7 @@ class EskfCore:
         self._acc_dyn2 = settings.acc_dyn_std_m_s2 ** 2
         self._dev_gain2 = settings.acc_dev_gain ** 2
         self._period_s = settings.acc_update_period_s
+        self._gate_failed_s = 0.0  # time since the last fused correction, all gated
         self._reset_window()
 
     # ---- inputs -------------------------------------------------------
@@ -332,8 +333,14 @@ class EskfCore:
             self._refresh_std()
             return diag_message(imu, (v0, v1), (s00, s11), ratio, False, "|f| far from g")
         if ratio > 1.0 or mz >= 0.0:  # mz >= 0: gravity seen upwards, a gross error
+            self._gate_failed_s += T
+            reason = "gate"
+            if self._gate_failed_s >= s.gate_reset_s:
+                self._reset_tilt(-mx * inv_f, -my * inv_f, -mz * inv_f)  # measured down
+                reason = "gate: tilt reset to the accelerometer"
             self._refresh_std()
-            return diag_message(imu, (v0, v1), (s00, s11), ratio, False, "gate")
+            return diag_message(imu, (v0, v1), (s00, s11), ratio, False, reason)
+        self._gate_failed_s = 0.0
         # K = P H^T S^-1 with P H^T = [P[:, 1], -P[:, 0]].
         K0 = [a * i00 - b * i01 for a, b in zip(P1, P0)]
         K1 = [a * i01 - b * i11 for a, b in zip(P1, P0)]
@@ -360,6 +367,36 @@ class EskfCore:
         self.bias_b_rad_s = (b[0] + dx[_BG0], b[1] + dx[_BG0 + 1], b[2] + dx[_BG0 + 2])
         self._refresh_std()
         return diag_message(imu, (v0, v1), (s00, s11), ratio, True, None)
+
+    def _reset_tilt(self, dx: float, dy: float, dz: float):
+        """Rotate q about a horizontal NED axis (yaw kept) so that gravity points
+        where the accelerometer says: ``d`` is the measured down direction in
+        the estimated NED frame, ``R(eps) d = [0, 0, 1]`` defines the error.
+
+        A reset instead of a huge linearised step: after ``gate_reset_s`` of
+        rejections the estimate, not the accelerometer, is taken as wrong.
+        """
+        ax, ay = dy, -dx  # d x [0, 0, 1]
+        s_ang = math.hypot(ax, ay)
+        angle = math.atan2(s_ang, dz)
+        if s_ang > 0.0:
+            ax, ay = ax / s_ang, ay / s_ang
+        else:
+            ax, ay = 1.0, 0.0
+        ew, ex, ey, ez = rotvec_quat(angle * ax, angle * ay, 0.0)
+        qw, qx, qy, qz = self.q
+        nw = ew * qw - ex * qx - ey * qy - ez * qz
+        nx = ew * qx + ex * qw + ey * qz - ez * qy
+        ny = ew * qy - ex * qz + ey * qw + ez * qx
+        nz = ew * qz + ex * qy - ey * qx + ez * qw
+        k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+        self.q = (nw * k, nx * k, ny * k, nz * k)
+        var = self.settings.tilt_init_std_rad ** 2
+        for i in (_EPS0, _EPS0 + 1):
+            for j in range(N_STATES):
+                self.P[i][j] = self.P[j][i] = 0.0
+            self.P[i][i] = var
+        self._gate_failed_s = 0.0
 
     def _refresh_std(self):
         qw, qx, qy, qz = self.q

@@ -55,6 +55,10 @@ class AttitudeSettings:
             from g.
         acc_reject_m_s2: beyond this ``| |f| - g |`` the correction is
             rejected outright ("|f| far from g").
+        gate_reset_s: after this long with every correction failing the gate
+            (and none fused), the tilt is reset to the accelerometer's and
+            its covariance re-initialised (``tilt_init_std_rad``): a wrong
+            estimate must not lock the filter out for good.
         acc_update_period_s: the accelerometer is averaged (in NED) over this
             window and fused once per window; the covariance is propagated at
             the same rate.  Diagnostics come out once per window.
@@ -92,6 +96,7 @@ class AttitudeSettings:
     acc_dev_gain: float = 1.0
     acc_reject_m_s2: float = 2.0
     acc_update_period_s: float = 0.1
+    gate_reset_s: float = 10.0
     centripetal: bool = True
     along_track: bool = True
     velocity_stale_s: float = 2.0
@@ -110,7 +115,7 @@ class AttitudeSettings:
             raise ValueError("need 0 < dt_min_s < dt_max_s")
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_noise_m_s2_rt_hz",
-                    "acc_reject_m_s2", "acc_update_period_s", "velocity_stale_s",
+                    "acc_reject_m_s2", "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
                     "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2")
         for name in positive:
             if not getattr(self, name) > 0.0:
