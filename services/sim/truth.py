@@ -58,11 +58,11 @@ def field_n_uT(horizontal_uT: float, declination_deg: float, inclination_deg: fl
                      horizontal_uT * math.tan(i)])
 
 
-QUITO_FIELD_N_UT = field_n_uT(27.5, -2.5, 17.0)
-"""Approximate earth field at Quito, NED uT: horizontal 27.5 uT, declination
--2.5 deg, inclination +17 deg (about [27.47, -1.20, 8.41]).  Rounded values of
-the order a geomagnetic model gives there, not a geomagnetic model: pass your
-own ``mag_n_uT`` (see ``field_n_uT``) for another place or epoch."""
+QUITO_FIELD_N_UT = field_n_uT(26.5, -5.0, 19.9)
+"""Earth field at Quito (the seed's origin, 2800 m), NED uT: horizontal
+26.5 uT, declination -5.0 deg, inclination +19.9 deg (about [26.40, -2.31,
+9.59]): the IGRF-14 main field for March 2026, rounded.  Pass your own
+``mag_n_uT`` (see ``field_n_uT``) for another place or epoch."""
 
 
 # ---- vectorised rotations (conventions and reference: shared.frames) -------
