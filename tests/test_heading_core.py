@@ -188,3 +188,15 @@ def test_heading_snaps_to_the_compass_given_a_new_calibration_when_set():
     reset = [d for d in out["diag"] if d["reason"] and d["reason"].startswith("reset")]
     assert reset and reset[0]["reason"] == "reset: calibration changed"
     assert out["heading"][-1]["heading"] < 0.5 - math.radians(5)
+
+
+def test_gps_course_preferred_given_an_uncalibrated_compass_when_moving():
+    turning = lambda t: (0.0, 0.0, frames.wrap_pi(0.2 * t))  # noqa: E731
+    msgs, truth = stream(turning, 20.0)
+    core = HeadingCore(HeadingSettings(auto_calibrate=False))
+    out = run(core, msgs, gps_messages(truth, speed_m_s=2.0))
+    skipped = [d for d in out["diag"] if d["reason"] == "uncalibrated: gps course in use"]
+    assert skipped and all(not d["fused"] for d in skipped)
+    assert out["heading"][-1]["heading_source"] == "gps_course"
+    assert not out["heading"][-1]["calibrated"]
+    assert heading_rms_deg(out["heading"], truth, 5.0) < 1.5

@@ -11,6 +11,18 @@ the calibration in force: the thesis's live A, B, h, k adjustment) and
 returns the result, or replies an error saying why it was refused.  Every
 change is saved to ``calib_path`` (JSON, written atomically) and loaded
 from there at start.
+
+Project extensions (interface fields untouched):
+
+* ``heading``: ``heading_source`` ("mag", "gps_course" or "gyro": what
+  last corrected the heading; "gyro" when neither did lately and the gyro
+  carries it), ``heading_std`` rad.  ``field`` is the magnitude of the last
+  calibrated (raw while uncalibrated) field, 0.0 before any field arrived.
+  No heading is published before the first compass or GPS-course fix.
+* ``diag/heading``: ``disturbed`` (count of compass samples rejected as
+  disturbed so far); ``source`` is "mag" or "gps_course"; reasons: nil
+  (fused), "init", "reset: ...", "gate", "disturbed: ...",
+  "uncalibrated: gps course in use".
 """
 
 from __future__ import annotations

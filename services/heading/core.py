@@ -291,7 +291,14 @@ class HeadingCore:
                            else s.uncal_heading_std_deg)
         if disturbed is None:
             self._collect(mag_raw, d)
-            out.append(self._correct(imu, "mag", z, std * std))
+            if cal is None and imu["t"] - st.last_gps_fused_t <= s.gps_max_age_s:
+                # an uncalibrated compass (tens of degrees off) would only
+                # pull a GPS-course heading away
+                out.append(("diag", self._diag(imu, "mag", self._innov(z),
+                                               st.filt.P[0, 0] + std * std, False,
+                                               "uncalibrated: gps course in use")))
+            else:
+                out.append(self._correct(imu, "mag", z, std * std))
         else:
             st.disturbed_count += 1
             out.append(("diag", self._diag(imu, "mag", self._innov(z),
@@ -415,7 +422,8 @@ class HeadingCore:
     # ---- outputs ----------------------------------------------------------
     def heading_source(self, t: float) -> str:
         s, st = self.settings, self.state
-        if t - st.last_mag_fused_t <= s.mag_timeout_s:
+        if t - st.last_mag_fused_t <= s.mag_timeout_s and (
+                self.calibration is not None or t - st.last_gps_fused_t > s.gps_max_age_s):
             return "mag"
         if t - st.last_gps_fused_t <= s.gps_max_age_s:
             return "gps_course"
