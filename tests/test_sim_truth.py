@@ -191,3 +191,20 @@ def test_make_truth_rejects_bad_arguments_given_unknown_scenario_or_rate():
 def test_truth_is_frozen_given_an_attempt_to_change_it(truths):
     with pytest.raises(dataclasses.FrozenInstanceError):
         truths["bench"].imu_rate_hz = 50.0
+
+
+def test_samples_are_interval_means_not_point_samples_given_heli_vibration():
+    """The 100 Hz outputs equal the mean of the same flight's 1 kHz outputs
+    over each interval (to the coning and sculling terms), far closer than a
+    point sample of the vibrating motion would be."""
+    coarse = make_truth("heli", imu_rate_hz=100.0, duration_s=90.0)
+    fine = make_truth("heli", imu_rate_hz=1000.0, duration_s=90.0)
+    n = len(coarse) - 1
+    gyr_mean = fine.gyr_b_rad_s[1:1 + 10 * n].reshape(n, 10, 3).mean(axis=1)
+    f_mean = fine.f_b_m_s2[1:1 + 10 * n].reshape(n, 10, 3).mean(axis=1)
+    gyr_err = np.abs(gyr_mean - coarse.gyr_b_rad_s[1:]).max()
+    f_err = np.abs(f_mean - coarse.f_b_m_s2[1:]).max()
+    assert gyr_err < 1e-4 and f_err < 3e-3  # rad/s, m/s^2
+    gyr_point = np.abs(fine.gyr_b_rad_s[10::10] - coarse.gyr_b_rad_s[1:]).max()
+    f_point = np.abs(fine.f_b_m_s2[10::10] - coarse.f_b_m_s2[1:]).max()
+    assert gyr_point > 100 * gyr_err and f_point > 50 * f_err

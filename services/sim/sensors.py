@@ -34,7 +34,8 @@ GPS (LS20031 class, 1 Hz default)
     horizontal velocity plus 0.1 m/s white noise per axis, course nil below
     0.3 m/s; 6-11 satellites changing now and then, HDOP from their count;
     alt above mean sea level (the datum of the origin's alt0) and a constant
-    geoid separation.
+    geoid separation (26 m by default: a rough figure for Quito, not taken
+    from a geoid model).
 
 Counts are in SENSOR axes; body = M @ (scale * counts) with the axis maps and
 scales of ``shared.board.SensorScales`` (seed map diag(1, -1, 1)).
