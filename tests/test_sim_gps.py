@@ -182,5 +182,14 @@ def test_fixes_fall_on_whole_seconds_given_a_continued_run():
 
     lap1 = make_truth("rover")
     lap2 = continued(lap1, lap1)  # starts 176.55 s in
-    t = np.array([m["t"] for m in simulate_gps(lap1) + simulate_gps(lap2, seed=1)])
+    t = np.array([m["t"] for m in simulate_gps(lap1) + simulate_gps(lap2)])
     assert np.allclose(t, np.arange(len(t)), rtol=0, atol=1e-9)
+
+
+def test_receiver_noise_depends_on_the_epoch_only_given_a_run_that_starts_later(heli):
+    """So a continued run carries the wandering error on without a jump."""
+    per_sample = ("t_s", "pos_n_m", "vel_n_m_s", "q_nb", "gyr_b_rad_s", "f_b_m_s2",
+                  "mag_b_uT", "stationary")
+    later = dataclasses.replace(heli, **{f: getattr(heli, f)[12345:] for f in per_sample})
+    whole, part = simulate_gps(heli, seed=5), simulate_gps(later, seed=5)
+    assert part[0]["t"] == 124.0 and part == whole[124:]

@@ -90,10 +90,9 @@ class PlayerSettings:
     """What to play and how.
 
     loop: when the scenario ends, run it again from where it ended (rotated
-        and moved so nothing jumps; the same board errors and noise, fresh
-        GPS noise, whose slow wander restarts at each lap); False: hold the
-        final state still, forever (in 600 s pieces, GPS noise restarting at
-        each).
+        and moved so nothing jumps; the same board errors and noise, the GPS
+        error wandering on); False: hold the final state still, forever (in
+        600 s pieces).
     truth_rate_hz: rate of the truth_nav and truth_imu messages (a
         decimation of the samples; 20 Hz is plenty to score estimates and
         keeps the board's own load small).
@@ -185,13 +184,13 @@ class Player:
                 truth = at_rest(truth, HOLD_CHUNK_S)
             yield truth
 
-    def _prepare(self, segments, lap: int):
+    def _prepare(self, segments):
         """Next segment with its samples and NMEA bytes by sample index."""
         s = self.settings
         truth = next(segments)
         samples = simulate_imu(truth, s.errors, s.seed)
         gps: dict[int, bytes] = {}
-        for msg in simulate_gps(truth, s.errors, s.seed + lap, s.gps_rate_hz):
+        for msg in simulate_gps(truth, s.errors, s.seed, s.gps_rate_hz):
             due_s = msg["t"] - truth.t_s[0] + s.gps_latency_s
             for line in nmea_sentences(msg):
                 data = (line + "\r\n").encode("ascii")
@@ -211,10 +210,10 @@ class Player:
         truth_every = max(1, int(round(s.imu_rate_hz / s.truth_rate_hz)))
         segments = self._segments()
         with ThreadPoolExecutor(max_workers=1) as pool:
-            upcoming = pool.submit(self._prepare, segments, 0)
+            upcoming = pool.submit(self._prepare, segments)
             for lap in itertools.count():
                 truth, samples, gps = upcoming.result()
-                upcoming = pool.submit(self._prepare, segments, lap + 1)
+                upcoming = pool.submit(self._prepare, segments)
                 if start_s is None:
                     start_s = time.monotonic() + 0.01
                 self.start_s = start_s

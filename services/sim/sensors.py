@@ -320,31 +320,40 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
 
     Epochs fall on truth samples every ``1 / rate_hz`` s.  Outages give fix 0
     with nil position, HDOP, speed and course; glitches offset the position.
+    The receiver's noise is a function of the epoch number ``t / period``
+    counted from truth time 0 (each error has its own random stream, drawn
+    from epoch 0 on), so a continued run (``truth.continued``) carries the
+    slowly wandering error on without a jump.
     """
     idx = gps_epochs(truth, rate_hz)
-    m = len(idx)
-    if m == 0:
+    if len(idx) == 0:
         return []
-    rng = _rng(seed, 3)
+    epoch = np.round(truth.t_s[idx] * rate_hz).astype(np.int64)
+    total = int(epoch[-1]) + 1
     dt = 1.0 / rate_hz
     a = math.exp(-dt / errors.gps_gm_tau_s)
     gm_std = np.asarray(errors.gps_gm_std_m)
-    drive = rng.normal(0.0, 1.0, (m, 3)) * gm_std * math.sqrt(1.0 - a * a)
-    gm = np.empty((m, 3))
-    gm[0] = rng.normal(0.0, 1.0, 3) * gm_std
-    for j in range(1, m):
-        gm[j] = a * gm[j - 1] + drive[j]
-    white = rng.normal(0.0, 1.0, (m, 3)) * np.asarray(errors.gps_white_std_m)
-    pos = truth.pos_n_m[idx] + gm + white
-    vel_h = truth.vel_n_m_s[idx, :2] + rng.normal(0.0, errors.gps_vel_std_m_s, (m, 2))
-    sats = np.empty(m, dtype=np.int64)
+    # Gauss-Markov, stationary from epoch 0 on: x[n] = a x[n-1] + sqrt(1 - a^2) sigma w[n]
+    drive = _rng(seed, 30).normal(0.0, 1.0, (total, 3)) * gm_std * math.sqrt(1.0 - a * a)
+    drive[0] = _rng(seed, 31).normal(0.0, 1.0, 3) * gm_std
+    gm = np.empty((total, 3))
+    gm[0] = drive[0]
+    for n in range(1, total):
+        gm[n] = a * gm[n - 1] + drive[n]
+    white = _rng(seed, 32).normal(0.0, 1.0, (total, 3)) * np.asarray(errors.gps_white_std_m)
+    vel_noise = _rng(seed, 33).normal(0.0, errors.gps_vel_std_m_s, (total, 2))
+    # satellites in use: 8 at first, a step of one now and then, within 6..11
+    change = _rng(seed, 34).uniform(0.0, 1.0, total) < 0.02 * dt
+    step = _rng(seed, 35).choice([-1, 1], total)
+    sats = np.empty(total, dtype=np.int64)
     sats[0] = 8
-    change = rng.uniform(0.0, 1.0, m) < 0.02 * dt
-    step = rng.choice([-1, 1], m)
-    for j in range(1, m):
-        sats[j] = min(11, max(6, sats[j - 1] + (step[j] if change[j] else 0)))
-    hdop = np.round(0.9 * np.sqrt(8.0 / sats) + rng.uniform(-0.03, 0.03, m), 2)
+    for n in range(1, total):
+        sats[n] = min(11, max(6, sats[n - 1] + (step[n] if change[n] else 0)))
+    hdop = np.round(0.9 * np.sqrt(8.0 / sats) + _rng(seed, 36).uniform(-0.03, 0.03, total), 2)
 
+    pos = truth.pos_n_m[idx] + gm[epoch] + white[epoch]
+    vel_h = truth.vel_n_m_s[idx, :2] + vel_noise[epoch]
+    sats, hdop = sats[epoch], hdop[epoch]
     frame = LocalFrame(*truth.origin_deg_m)
     out = []
     for j, k in enumerate(idx.tolist()):
