@@ -13,6 +13,7 @@ from services.sim.sensors import (
     imu_messages,
     simulate_imu,
 )
+from services.sim.truth import continued
 from shared import G0_M_S2, messages
 from shared.board import FLAG_MAG_FRESH, FLAG_SATURATED, counts_to_body, decode_frame, encode_frame
 
@@ -115,11 +116,17 @@ def test_mcu_clock_wraps_and_drifts_given_start_10_s_before_2_pow_32(rover):
     assert np.array_equal(imu.seq, np.arange(len(rover)) % 65536)
 
 
-def test_same_board_and_noise_given_same_seed_and_others_given_other_seed(rover):
+def test_same_board_and_noise_given_same_seed_and_fresh_noise_given_next_lap(rover):
     a, b, c = simulate_imu(rover, seed=4), simulate_imu(rover, seed=4), simulate_imu(rover, seed=5)
     assert np.array_equal(a.acc_counts, b.acc_counts) and np.array_equal(a.t_us, b.t_us)
     assert np.array_equal(a.gyr_counts, b.gyr_counts) and np.array_equal(a.mag_counts, b.mag_counts)
     assert not np.array_equal(a.gyr_bias_b_rad_s, c.gyr_bias_b_rad_s)
+    # the next lap: the same board, fresh noise, the clock and counter running on
+    lap2 = simulate_imu(continued(rover, rover), seed=4)
+    assert np.array_equal(lap2.acc_bias_b_m_s2, a.acc_bias_b_m_s2)
+    assert not np.array_equal(lap2.acc_counts[:1000], a.acc_counts[:1000])
+    assert (lap2.t_us[0] - a.t_us[-1]) % 2 ** 32 in (9999, 10000, 10001)
+    assert lap2.seq[0] == (a.seq[-1] + 1) % 65536
 
 
 def test_ideal_errors_give_the_truth_given_no_quantisation(rover):

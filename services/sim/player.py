@@ -90,7 +90,7 @@ class PlayerSettings:
     """What to play and how.
 
     loop: when the scenario ends, run it again from where it ended (rotated
-        and moved so nothing jumps; the same board errors and noise, the GPS
+        and moved so nothing jumps; the same board errors, fresh noise, the GPS
         error wandering on); False: hold the final state still, forever (in
         600 s pieces).
     truth_rate_hz: rate of the truth_nav and truth_imu messages (a

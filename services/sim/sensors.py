@@ -200,8 +200,8 @@ def mcu_clock_us(t_s: np.ndarray, start_us: int, drift_ppm: float) -> np.ndarray
     return (start_us + ticks) % (2 ** 32)
 
 
-def _rng(seed: int, stream: int) -> np.random.Generator:
-    return np.random.default_rng([int(seed), stream])
+def _rng(seed: int, *stream: int) -> np.random.Generator:
+    return np.random.default_rng([int(seed), *stream])
 
 
 def _measure(body: np.ndarray, scale, axis_map, noise_counts: np.ndarray, limits,
@@ -225,7 +225,10 @@ def simulate_imu(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
                  scales: SensorScales = DEFAULT_SCALES) -> ImuSamples:
     """Board output for ``truth`` (module docstring has the error model).
 
-    The same ``seed`` gives the same board (error draws) and the same noise.
+    The same ``seed`` gives the same board (error draws); the noise is drawn
+    from the seed and the number of the first sample (``t_s[0] * rate``), so
+    a continued run (``truth.continued``) has the same board with fresh noise
+    (a gyro bias random walk starts again from zero there).
     """
     n = len(truth)
     draw = _rng(seed, 1)
@@ -242,7 +245,7 @@ def simulate_imu(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
     drift_ppm = float(draw.uniform(-1, 1) * errors.clock_drift_limit_ppm)
     mag_phase = float(draw.uniform(0.0, 1.0))
 
-    noise = _rng(seed, 2)
+    noise = _rng(seed, 2, int(round(truth.t_s[0] * truth.imu_rate_hz)))
     dt = truth.dt_s
     walk = np.cumsum(noise.normal(0.0, errors.gyr_bias_rw_rad_s_rt_s * math.sqrt(dt), (n, 3)),
                      axis=0)
