@@ -202,6 +202,13 @@ def free_endpoint() -> str:
         return f"tcp/127.0.0.1:{s.getsockname()[1]}"
 
 
+def cpu_times() -> tuple[int, int]:
+    """(idle, total) jiffies of the host from /proc/stat: how busy the machine was."""
+    with open("/proc/stat") as f:
+        values = [int(v) for v in f.readline().split()[1:]]
+    return values[3] + values[4], sum(values)
+
+
 def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_master: int,
                   seq0: int) -> dict:
     warm = int(rate_hz * 1.0)
@@ -213,6 +220,7 @@ def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_mas
         cwd=REPO, stdout=subprocess.PIPE, text=True)
     assert tap.stdout.readline().strip() == "ready"
     period_s = 1.0 / rate_hz
+    idle0, total0 = cpu_times()
     t0 = time.monotonic()
     for k in range(warm + n):
         due = t0 + k * period_s
@@ -222,13 +230,17 @@ def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_mas
         t_us = int((now - t0) * 1e6) & 0xFFFFFFFF
         os.write(pty_master, encode_frame(ImuFrame(t_us, seq & 0xFFFF, (1, 2, -256), (3, 4, 5),
                                                    (6, 7, 8), 1)))
+    idle1, total1 = cpu_times()
     out = json.loads(tap.stdout.readline())
     tap.wait(timeout=10)
     lat_ms = np.array(out["lat_ns"]) * 1e-6
     return {"rate_hz": rate_hz, "frames_sent": n, "received": out["received"],
             "p50_ms": round(float(np.percentile(lat_ms, 50)), 3),
             "p99_ms": round(float(np.percentile(lat_ms, 99)), 3),
-            "max_ms": round(float(lat_ms.max()), 3)}
+            "max_ms": round(float(lat_ms.max()), 3),
+            # other work on the machine preempts these processes: say how busy it was
+            "host_cpu_idle_pct": round(100.0 * (idle1 - idle0) / max(1, total1 - total0), 1),
+            "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
 def run_latency(seconds: float) -> list[dict]:
@@ -292,8 +304,7 @@ def main():
     os.sched_setaffinity(0, set(range(os.cpu_count())))
     latency = run_latency(args.seconds)
     result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
-                          "processor": platform.processor() or platform.machine(),
-                          "load_avg_1min_at_end": round(os.getloadavg()[0], 2)},
+                          "processor": platform.processor() or platform.machine()},
               "parsing": parsing, "latency": latency, "gpsd_agreement": gpsd_agreement()}
     print(json.dumps(result, indent=2))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
