@@ -13,7 +13,9 @@ writes ``tests/bench/results/sim.json``.
    The errors against the truth are reported side by side, as a ratio.
 3. Pacing: frames written by ``Player`` onto a pty for 5 s and read back by
    a reader thread, against the naive ``time.sleep(dt)`` loop: achieved
-   rate, lateness of each arrival relative to its schedule, and drift.
+   rate, lateness of each arrival relative to its schedule, and drift.  The
+   lateness tail measures the host's scheduling as much as the board: run
+   it on a quiet machine and give the load average with the figures.
 """
 
 from __future__ import annotations
@@ -109,10 +111,11 @@ def _lateness(arrivals, start_s, rate_hz) -> dict:
     seq = np.array([s for _, s in arrivals])
     t = np.array([a for a, _ in arrivals])
     late = t - (start_s + seq / rate_hz)
-    # drift: change of the median lateness from the first to the last tenth
-    tenth = max(1, len(late) // 10)
-    slope = ((np.median(late[-tenth:]) - np.median(late[:tenth]))
-             / ((seq[-1] - seq[0]) / rate_hz * 0.9))
+    # drift: change of the median lateness from the first to the second half
+    # (medians, so that a host's scheduling spikes do not count as drift)
+    half = len(late) // 2
+    slope = ((np.median(late[half:]) - np.median(late[:half]))
+             / ((seq[-1] - seq[0]) / rate_hz / 2))
     return {"frames": len(arrivals), "rate_hz": (len(arrivals) - 1) / (t[-1] - t[0]),
             "late_median_ms": 1e3 * float(np.median(late)),
             "late_p99_ms": 1e3 * float(np.percentile(late, 99)),
@@ -162,7 +165,8 @@ def pacing(seconds: float = 5.0) -> dict:
 
 def main():
     results = {"generation": generation(), "point_versus_mean": point_versus_mean(),
-               "pacing": pacing()}
+               "pacing": pacing(), "load_average_1_min": os.getloadavg()[0],
+               "cpus": os.cpu_count()}
     print(json.dumps(results, indent=2))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(results, indent=2) + "\n")
