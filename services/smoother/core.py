@@ -1,0 +1,625 @@
+"""GPS-aided fixed-lag smoother: IMU preintegration and GPS in a GTSAM factor graph.
+
+Pure core: validated messages in (``imu``, ``gps``, ``attitude``,
+``heading``), messages out (``nav`` at IMU rate, ``diag`` per GPS epoch);
+time is the messages' ``t``.  GTSAM types stay inside this module.
+
+The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
+``IMUKittiExampleGPS``):
+
+* keyframes ``X(k)`` (Pose3: ``C_nb``, body position in NED), ``V(k)``
+  (NED velocity), ``B(k)`` (accelerometer and gyro biases) at
+  ``keyframe_rate_hz``, joined by ``CombinedImuFactor`` (preintegrated IMU
+  plus the bias random walk), NED variant (``MakeSharedD``: gravity down);
+* ``GPSFactorArm`` on the antenna position (lever arm in body) of the
+  keyframe nearest each fix, the fix moved to the keyframe's time with the
+  keyframe's velocity; Huber-robust, sigma from HDOP and fix quality;
+* a velocity prior on ``V(k)`` from the GPS speed and course (north, east;
+  loose in down): it is what holds the solution through an outage;
+* priors on the first keyframe from a static alignment.
+
+Every fix is first gated: the innovation (predicted antenna position minus
+measured, NED m) is tested against its variance (marginal covariance of the
+keyframe, propagated through the lever arm, plus R) with a chi-square test.
+``IncrementalFixedLagSmoother`` (iSAM2, QR factorisation) keeps ``lag_s`` of
+keyframes, so every update costs the same however long the run.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from collections import deque
+from dataclasses import dataclass, field, replace
+
+import gtsam
+import numpy as np
+from gtsam.symbol_shorthand import B, V, X
+
+from services.smoother.settings import SmootherSettings
+from shared import messages
+from shared.earth import LocalFrame
+from shared.frames import skew, wrap_2pi
+
+SOURCE = "smoother"
+COUNTERS = (
+    "imu_used", "imu_dropped", "resets", "keyframes", "gps_received", "gps_used",
+    "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_no_fix", "gps_dropped_bad",
+    "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "yaw_alignments",
+)
+
+
+@dataclass
+class Outputs:
+    """What one input produced.
+
+    nav: ``nav`` message (IMU rate, once initialised) or None.
+    diag: ``diag`` messages (GPS decisions).
+    dropped: reasons of inputs dropped (the shell counts each).
+    initialised: True on the step that initialised the smoother (its origin
+        is then ``SmootherCore.origin``).
+    """
+
+    nav: dict | None = None
+    diag: list[dict] = field(default_factory=list)
+    dropped: list[str] = field(default_factory=list)
+    initialised: bool = False
+
+
+@dataclass(frozen=True)
+class _Fix:
+    """A GPS epoch in NED, waiting for its keyframe."""
+
+    t: float
+    src_ns: int
+    pos_n_m: np.ndarray          # (3,) antenna position, NED m
+    pos_var_n_m2: np.ndarray     # (3,) variances north, east, down
+    vel_ne_m_s: np.ndarray | None  # (2,) north, east m/s, or None
+    vel_std_m_s: float             # its sigma per axis
+
+
+def level_from_specific_force(f_b_m_s2) -> tuple[float, float]:
+    """Roll and pitch (rad) from the mean specific force at rest (thesis eq. 3.1).
+
+    f_b_m_s2: (3,) body frame; level at rest it is [0, 0, -g].
+    """
+    fx, fy, fz = f_b_m_s2
+    return math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz))
+
+
+class SmootherCore:
+    """The smoother. Feed messages in time order of arrival; read ``Outputs``.
+
+    Parameters
+    ----------
+    settings : SmootherSettings
+    wait_for_origin : bool
+        Do not pick an origin from GPS: wait for ``set_origin`` (a standby
+        navigator adopts the active one's origin).
+    """
+
+    def __init__(self, settings: SmootherSettings, wait_for_origin: bool = False):
+        self.settings = settings
+        self.wait_for_origin = wait_for_origin
+        self.counters = dict.fromkeys(COUNTERS, 0)
+        self.frame: LocalFrame | None = None
+        self.origin: tuple[float, float, float] | None = None
+        if settings.configured_origin is not None:
+            self.set_origin(*settings.configured_origin)
+        self._lever_b_m = np.asarray(settings.lever_arm_b_m, float)
+        self._imu_params = self._make_imu_params(settings)
+        self._imu_t: float | None = None
+        self._attitude: dict | None = None
+        self._heading: dict | None = None
+        self._last_gps_t: float | None = None
+        self._reset_graph()
+
+    # ---- public -------------------------------------------------------
+    @property
+    def initialised(self) -> bool:
+        return self._smoother is not None
+
+    def set_origin(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
+        """Fix the NED origin (WGS-84 deg, m MSL); only before initialisation."""
+        if self.initialised:
+            raise RuntimeError("the origin cannot move once the smoother runs")
+        self.origin = (float(lat0_deg), float(lon0_deg), float(alt0_m))
+        self.frame = LocalFrame(*self.origin)
+
+    def on_attitude(self, msg: dict):
+        """Latest ``attitude`` message: roll, pitch (and gyro bias) for the alignment."""
+        self._attitude = msg
+
+    def on_heading(self, msg: dict):
+        """Latest ``heading`` message: yaw for the alignment."""
+        self._heading = msg
+
+    def on_imu(self, msg: dict) -> Outputs:
+        out = Outputs()
+        t = msg["t"]
+        acc_b = np.asarray(msg["acc"], float)
+        gyr_b = np.asarray(msg["gyr"], float)
+        dt = None if self._imu_t is None else t - self._imu_t
+        if dt is not None and dt <= 0.0:
+            return self._drop(out, "imu", "imu t not increasing")
+        self._imu_t = t
+        self._imu_src_ns = msg["src_ns"]
+        self.counters["imu_used"] += 1
+        if dt is not None and dt > self.settings.imu_max_dt_s and self.initialised:
+            # A hole in the IMU stream: preintegrating across it would be a
+            # guess; start again from the next fix instead.
+            self.counters["resets"] += 1
+            out.dropped.append(f"imu gap {dt:.3f} s: smoother reset")
+            self._reset_graph()
+        if not self.initialised:
+            self._align.append((t, acc_b, gyr_b))
+            while self._align and self._align[0][0] < t - self.settings.align_window_s:
+                self._align.popleft()
+            if self._init_fix is not None:
+                self._initialise(out)
+            return out
+        # The sample is the mean specific force over (t - dt, t]: the body turned
+        # through gyr dt meanwhile, so on average it was measured half a step
+        # after the start attitude that preintegration applies it with;
+        # rotate it back that half step (sculling, Groves eq. 5.84 to first order).
+        acc_b = acc_b + np.cross(gyr_b, acc_b) * (0.5 * dt)
+        self._pim.integrateMeasurement(acc_b, gyr_b, dt)
+        if t - self._kf_t[-1] >= 1.0 / self.settings.keyframe_rate_hz - 1e-9:
+            self._add_keyframe(t, out)
+        for _, _, pim in self._yaw_refs:
+            pim.integrateMeasurement(acc_b, gyr_b, dt)
+        out.nav = self._nav_message(t, msg["src_ns"])
+        return out
+
+    def on_gps(self, msg: dict) -> Outputs:
+        out = Outputs()
+        self.counters["gps_received"] += 1
+        bad = self._bad_gps(msg)
+        if bad is not None:
+            self.counters["gps_dropped_bad"] += 1
+            return self._drop(out, "gps", bad)
+        t = msg["t"]
+        self._last_gps_t = t if self._last_gps_t is None else max(t, self._last_gps_t)
+        if msg["fix"] == 0 or msg["lat"] is None:
+            self.counters["gps_no_fix"] += 1
+            out.diag.append(self._diag(t, msg["src_ns"], "gps", [], [], 0.0, False, "no fix"))
+            return out
+        if self.frame is None:
+            if self.wait_for_origin:
+                self.counters["gps_waiting"] += 1
+                out.diag.append(self._diag(t, msg["src_ns"], "gps", [], [], 0.0, False,
+                                           "waiting for the active navigator's origin"))
+                return out
+            self.set_origin(msg["lat"], msg["lon"], msg["alt"])
+        fix = self._to_fix(msg)
+        if not self.initialised:
+            self._init_fix = self._with_track_velocity(fix)
+            self._prev_fix = fix
+            self._initialise(out)
+            if not self.initialised:
+                self.counters["gps_waiting"] += 1
+                out.diag.append(self._diag(t, fix.src_ns, "gps", [], [], 0.0, False,
+                                           "waiting for IMU samples to align"))
+            return out
+        oldest_t = self._kf_t[self._oldest_usable()]
+        if t < oldest_t - 0.5 / self.settings.keyframe_rate_hz:
+            self.counters["gps_dropped_stale"] += 1
+            out.diag.append(self._diag(t, fix.src_ns, "gps", [], [], 0.0, False,
+                                       "older than the smoother lag"))
+            out.dropped.append("gps fix older than the smoother lag")
+            return out
+        if not self._yaw_aligned and fix.vel_ne_m_s is not None:
+            self._align_yaw_in_motion(fix, out)
+        self._pending.append(fix)
+        return out
+
+    @property
+    def bias(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Latest estimate (acc_bias_b_m_s2 (3,), gyr_bias_b_rad_s (3,)), or None."""
+        if not self.initialised:
+            return None
+        return self._bias.accelerometer(), self._bias.gyroscope()
+
+    # ---- GTSAM set-up --------------------------------------------------
+    @staticmethod
+    def _make_imu_params(s: SmootherSettings):
+        p = gtsam.PreintegrationCombinedParams.MakeSharedD(s.gravity_m_s2)
+        eye = np.eye(3)
+        p.setAccelerometerCovariance(eye * s.acc_noise_m_s2_rt_hz ** 2)
+        p.setGyroscopeCovariance(eye * s.gyr_arw_rad_s_rt_hz ** 2)
+        p.setIntegrationCovariance(eye * s.integration_std_m_s_rt_hz ** 2)
+        p.setBiasAccCovariance(eye * s.acc_bias_rw_m_s3_rt_hz ** 2)
+        p.setBiasOmegaCovariance(eye * s.gyr_bias_rw_rad_s2_rt_hz ** 2)
+        return p
+
+    def _reset_graph(self):
+        self._smoother = None
+        self._align: deque = deque()
+        self._init_fix: _Fix | None = None
+        self._prev_fix: _Fix | None = None
+        self._pending: list[_Fix] = []
+        self._yaw_refs: deque = deque()
+        self._gps_rejected_since: float | None = None  # t of the first of the rejected fixes
+        self._kf_t: list[float] = []   # keyframe times; index = keyframe number - self._k0
+        self._k0 = 0
+
+    def _new_smoother(self):
+        params = gtsam.ISAM2Params()
+        # Measured while sizing: Cholesky failed on the second update of this
+        # graph (indeterminant system); QR is robust to it.
+        params.setFactorization("QR")
+        params.setRelinearizeThreshold(self.settings.relinearize_threshold)
+        params.relinearizeSkip = 1
+        return gtsam.IncrementalFixedLagSmoother(self.settings.lag_s, params)
+
+    # ---- initialisation (static alignment) ------------------------------
+    def _initialise(self, out: Outputs):
+        s = self.settings
+        t0, _, _ = self._align[-1]
+        if t0 - self._align[0][0] < s.align_min_s:
+            return
+        fix = self._init_fix
+        if abs(t0 - fix.t) > s.init_fix_max_age_s:
+            return  # the fix is not of this moment: wait for a fresher one
+        acc = np.array([a for _, a, _ in self._align])
+        gyr = np.array([g for _, _, g in self._align])
+        acc_mean = acc.mean(axis=0)
+        if fix.vel_ne_m_s is None:
+            return  # an unknown velocity: wait for a fix that tells it
+        speed = float(np.hypot(*fix.vel_ne_m_s))
+        # At rest, not just quiet: a steady cruise looks the same to the IMU.
+        at_rest = (gyr.std(axis=0).max() < s.stationary_gyr_std_rad_s
+                   and np.linalg.norm(acc, axis=1).std() < s.stationary_acc_std_m_s2
+                   and speed < s.min_course_speed_m_s)
+        if self._attitude is not None:
+            roll, pitch = self._attitude["roll"], self._attitude["pitch"]
+        else:
+            roll, pitch = level_from_specific_force(acc_mean)
+        if at_rest:
+            gyr_bias, gyr_bias_std = gyr.mean(axis=0), s.gyr_bias_rest_std_rad_s
+        elif self._attitude is not None:
+            gyr_bias, gyr_bias_std = np.asarray(self._attitude["gyro_bias"]), s.gyr_bias_std_rad_s
+        else:
+            gyr_bias, gyr_bias_std = np.zeros(3), s.gyr_bias_std_rad_s
+        yaw, yaw_std = self._initial_yaw(fix, speed)
+        R_nb = gtsam.Rot3.Ypr(yaw, pitch, roll)
+        C_nb = R_nb.matrix()
+        vel_n = np.array([*fix.vel_ne_m_s, 0.0])
+        # GPS says nothing about the vertical velocity, except that it is zero at rest
+        vel_std = np.array([fix.vel_std_m_s] * 2 + [fix.vel_std_m_s if at_rest else s.vel_std_m_s])
+        pos_n = fix.pos_n_m + vel_n * (t0 - fix.t) - C_nb @ self._lever_b_m
+        pose = gtsam.Pose3(R_nb, pos_n)
+        # Pose3 noise lives in the body tangent space [rotation, translation]:
+        # rotate the NED-frame covariances into it (Sigma_b = C_bn Sigma_n C_nb).
+        rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [yaw_std ** 2])
+        pos_cov_n = np.diag(fix.pos_var_n_m2)
+        pose_cov = np.zeros((6, 6))
+        pose_cov[:3, :3] = C_nb.T @ rot_cov_n @ C_nb
+        pose_cov[3:, 3:] = C_nb.T @ pos_cov_n @ C_nb
+        # At rest |f| is g: the accelerometer bias along the measured vertical
+        # is |f_mean| - g (the components across it are tilt, not observable yet).
+        acc_bias = np.zeros(3)
+        acc_bias_cov = np.eye(3) * s.acc_bias_std_m_s2 ** 2
+        if at_rest:
+            u_b = acc_mean / np.linalg.norm(acc_mean)
+            acc_bias = (np.linalg.norm(acc_mean) - s.gravity_m_s2) * u_b
+            acc_bias_cov += (s.acc_bias_rest_std_m_s2 ** 2 - s.acc_bias_std_m_s2 ** 2) \
+                * np.outer(u_b, u_b)
+        bias = gtsam.imuBias.ConstantBias(acc_bias, gyr_bias)
+        bias_cov = np.zeros((6, 6))
+        bias_cov[:3, :3] = acc_bias_cov
+        bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std ** 2
+
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, bias)
+        self._start_smoother(0, t0, pose, pose_cov, vel_n, np.diag(vel_std ** 2), bias, bias_cov)
+        self._yaw_aligned = yaw_std < s.loose_yaw_std_rad
+        self._yaw_refs = deque()  # (t, vel_ne_m_s, preintegration since) of recent fixes
+        self._init_fix = None
+        self._align.clear()
+        out.initialised = True
+        out.diag.append(self._diag(fix.t, fix.src_ns, "gps", [], [], 0.0, True,
+                                   "initial position prior"))
+        self.counters["gps_used"] += 1
+
+    def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov):
+        """A new smoother whose first keyframe ``k`` at ``t`` has these priors.
+
+        pose_cov (6, 6) in the Pose3 body tangent space [rotation, translation];
+        vel_cov (3, 3) NED; bias_cov (6, 6) [acc, gyro].
+        """
+        Gaussian = gtsam.noiseModel.Gaussian.Covariance
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.PriorFactorPose3(X(k), pose, Gaussian(pose_cov)))
+        graph.add(gtsam.PriorFactorVector(V(k), vel_n, Gaussian(vel_cov)))
+        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, Gaussian(bias_cov)))
+        values = gtsam.Values()
+        values.insert(X(k), pose)
+        values.insert(V(k), vel_n)
+        values.insert(B(k), bias)
+        self._smoother = self._new_smoother()
+        self._smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        self._k0 = k
+        self._kf_t = [t]
+        self._state = gtsam.NavState(pose, vel_n)
+        self._bias = bias
+        self._pose_cov = self._smoother.marginalCovariance(X(k))
+
+    def _align_yaw_in_motion(self, fix: _Fix, out: Outputs):
+        """Yaw started loose (no heading, at rest): find it from the first change
+        of velocity (in-motion alignment, Groves 14.2.3).  Since a recent fix
+        the IMU's velocity change, preintegrated in that fix's body frame and
+        turned into NED with the current estimate of its attitude, is the GPS
+        velocity change turned by the yaw error.
+        """
+        s = self.settings
+        refs = self._yaw_refs
+        while refs and refs[0][0] < max(fix.t - s.yaw_align_window_s, self._kf_t[0]):
+            refs.popleft()
+        for t_ref, vel_ref_ne, pim in refs:
+            d_gps = fix.vel_ne_m_s - vel_ref_ne
+            if np.hypot(*d_gps) < s.yaw_align_dv_m_s:
+                continue
+            C_ref = self._smoother.calculateEstimatePose3(
+                X(self._k0 + self._nearest_keyframe(t_ref))).rotation().matrix()
+            d_imu = (C_ref @ pim.deltaVij())[:2]
+            turn = math.atan2(d_imu[0] * d_gps[1] - d_imu[1] * d_gps[0], d_imu @ d_gps)
+            self._restart_with_yaw_turned(turn, fix)
+            self._yaw_aligned = True
+            self._yaw_refs = deque()
+            self.counters["yaw_alignments"] += 1
+            out.diag.append(self._diag(fix.t, fix.src_ns, "yaw_align", [-turn],
+                                       [s.yaw_align_std_rad ** 2], 0.0, True,
+                                       "in-motion yaw alignment from the GPS velocity change"))
+            return
+        refs.append((fix.t, fix.vel_ne_m_s,
+                     gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)))
+
+    def _restart_with_yaw_turned(self, turn_rad: float, fix: _Fix):
+        """Restart the smoother at its latest keyframe with the attitude turned by
+        ``turn_rad`` about down; position, vertical velocity and biases carry over
+        with their marginal covariances, the horizontal velocity is the fix's."""
+        s = self.settings
+        k = self._k0 + len(self._kf_t) - 1
+        pose_cov = self._smoother.marginalCovariance(X(k))
+        vel_cov = self._smoother.marginalCovariance(V(k))
+        bias_cov = self._smoother.marginalCovariance(B(k))
+        C_old = self._state.attitude().matrix()
+        C_nb = gtsam.Rot3.Yaw(turn_rad).matrix() @ C_old
+        rot_cov_n = C_old @ pose_cov[:3, :3] @ C_old.T
+        rot_cov_n[2, :] = rot_cov_n[:, 2] = 0.0
+        rot_cov_n[2, 2] = s.yaw_align_std_rad ** 2
+        pos_cov_n = C_old @ pose_cov[3:, 3:] @ C_old.T
+        new_pose_cov = np.zeros((6, 6))
+        new_pose_cov[:3, :3] = C_nb.T @ rot_cov_n @ C_nb
+        new_pose_cov[3:, 3:] = C_nb.T @ pos_cov_n @ C_nb
+        vel_n = np.array([*fix.vel_ne_m_s, self._state.velocity()[2]])
+        new_vel_cov = np.diag([fix.vel_std_m_s ** 2] * 2 + [vel_cov[2, 2]])
+        pose = gtsam.Pose3(gtsam.Rot3(C_nb), self._state.position())
+        self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
+        self._start_smoother(k, self._kf_t[-1], pose, new_pose_cov, vel_n, new_vel_cov,
+                             self._bias, bias_cov)
+
+    def _initial_yaw(self, fix: _Fix, speed: float) -> tuple[float, float]:
+        s = self.settings
+        if self._heading is not None:
+            if self._heading["heading_true"] is not None:
+                return self._heading["heading_true"], s.heading_std_rad
+            return self._heading["heading"], s.magnetic_heading_std_rad
+        if speed >= s.min_course_speed_m_s:
+            return math.atan2(fix.vel_ne_m_s[1], fix.vel_ne_m_s[0]), s.course_heading_std_rad
+        return 0.0, s.loose_yaw_std_rad
+
+    # ---- GPS -------------------------------------------------------------
+    @staticmethod
+    def _bad_gps(msg: dict) -> str | None:
+        lat, lon, hdop, speed = msg["lat"], msg["lon"], msg["hdop"], msg["speed"]
+        if msg["fix"] < 0:
+            return f"gps fix quality {msg['fix']} < 0"
+        if msg["fix"] > 0 and (lat is None or lon is None or msg["alt"] is None):
+            return "gps fix without lat, lon or alt"
+        if lat is not None and not -90.0 <= lat <= 90.0:
+            return f"gps latitude {lat} out of range"
+        if lon is not None and not -180.0 <= lon <= 180.0:
+            return f"gps longitude {lon} out of range"
+        if hdop is not None and hdop <= 0.0:
+            return f"gps hdop {hdop} <= 0"
+        if speed is not None and speed < 0.0:
+            return f"gps speed {speed} < 0"
+        return None
+
+    def _to_fix(self, msg: dict) -> _Fix:
+        s = self.settings
+        hdop = msg["hdop"] if msg["hdop"] is not None else s.gps_default_hdop
+        quality = s.gps_dgps_factor if msg["fix"] >= 2 else 1.0
+        std_h = max(hdop * s.gps_uere_m * quality, s.gps_min_std_m)
+        var = np.array([std_h ** 2, std_h ** 2, (s.gps_vertical_factor * std_h) ** 2])
+        pos_n = self.frame.to_ned(msg["lat"], msg["lon"], msg["alt"])
+        vel_ne = None
+        if msg["speed"] is not None:
+            if msg["course"] is not None:
+                # RMC / VTG: speed over ground along the course (clockwise from north)
+                vel_ne = msg["speed"] * np.array([math.cos(msg["course"]),
+                                                  math.sin(msg["course"])])
+            elif msg["speed"] <= s.gps_vel_std_m_s:
+                vel_ne = np.zeros(2)  # at rest receivers report no course
+        return _Fix(msg["t"], msg["src_ns"], pos_n, var, vel_ne, s.gps_vel_std_m_s)
+
+    def _with_track_velocity(self, fix: _Fix) -> _Fix:
+        """For alignment, a receiver without speed: velocity from the last two fixes."""
+        prev = self._prev_fix
+        if fix.vel_ne_m_s is not None or prev is None:
+            return fix
+        dt = fix.t - prev.t
+        if not 0.0 < dt <= self.settings.track_velocity_max_gap_s:
+            return fix
+        vel_ne = (fix.pos_n_m[:2] - prev.pos_n_m[:2]) / dt
+        # two position errors over dt, plus the change of velocity within dt
+        std = math.sqrt(fix.pos_var_n_m2[0] + prev.pos_var_n_m2[0]) / dt + 1.0
+        return replace(fix, vel_ne_m_s=vel_ne, vel_std_m_s=std)
+
+    def _oldest_usable(self) -> int:
+        """Index in ``_kf_t`` of the oldest keyframe safely inside the lag."""
+        horizon = self._kf_t[-1] - self.settings.lag_s + 1.0 / self.settings.keyframe_rate_hz
+        return min(bisect.bisect_left(self._kf_t, horizon), len(self._kf_t) - 1)
+
+    def _nearest_keyframe(self, t: float) -> int:
+        i = bisect.bisect_left(self._kf_t, t)
+        if i == len(self._kf_t) or (i > 0 and t - self._kf_t[i - 1] < self._kf_t[i] - t):
+            i -= 1
+        return i
+
+    def _gps_factors(self, graph, out: Outputs):
+        """Gate the fixes whose keyframe has been optimised; add those that pass."""
+        s = self.settings
+        waiting = []
+        oldest = self._oldest_usable()
+        for fix in self._pending:
+            if fix.t > self._kf_t[-1]:
+                waiting.append(fix)
+                continue
+            i = self._nearest_keyframe(fix.t)
+            if i < oldest:
+                # a late sentence whose keyframe is about to be marginalised
+                self.counters["gps_dropped_stale"] += 1
+                out.diag.append(self._diag(fix.t, fix.src_ns, "gps", [], [], 0.0, False,
+                                           "older than the smoother lag"))
+                out.dropped.append("gps fix older than the smoother lag")
+                continue
+            k = self._k0 + i
+            dt = fix.t - self._kf_t[i]
+            pose = self._smoother.calculateEstimatePose3(X(k))
+            vel_n = self._smoother.calculateEstimateVector(V(k))
+            pose_cov = self._smoother.marginalCovariance(X(k))
+            vel_cov = self._smoother.marginalCovariance(V(k))
+            C_nb = pose.rotation().matrix()
+            # antenna position at the fix time: p + C_nb l + v dt; its Jacobian
+            # wrt the Pose3 tangent [dtheta, dp] (body) is [-C_nb [l]x, C_nb].
+            pred_n = pose.translation() + C_nb @ self._lever_b_m + vel_n * dt
+            J = np.hstack([-C_nb @ skew(self._lever_b_m), C_nb])
+            R = np.diag(fix.pos_var_n_m2) + vel_cov * dt * dt
+            S = J @ pose_cov @ J.T + R
+            innov = pred_n - fix.pos_n_m
+            ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_gate_chi2
+            # Rejected for longer than the timeout: the prediction, not GPS, is
+            # what went wrong (an over-confident model); fuse again (the
+            # reset-to-GPS of field filters, e.g. PX4 ekf2).
+            timed_out = (self._gps_rejected_since is not None
+                         and fix.t - self._gps_rejected_since > s.gps_gate_timeout_s)
+            if ratio > 1.0 and not timed_out:
+                if self._gps_rejected_since is None:
+                    self._gps_rejected_since = fix.t
+                self.counters["gps_rejected_gate"] += 1
+                out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
+                                           False, "innovation gate"))
+            else:
+                # Huber knee at gps_huber_k sigmas of the innovation (S), expressed
+                # on the factor's residual (whitened by R): a fix that the
+                # prediction explains keeps full weight however small R is.
+                dist_S = math.sqrt(ratio * s.gps_gate_chi2)
+                dist_R = math.sqrt(float(innov @ np.linalg.solve(R, innov)))
+                knee = s.gps_huber_k * dist_R / max(dist_S, 1e-9)
+                reason = None
+                if timed_out:
+                    reason = "fused after the gate timeout"
+                    knee = 1e9
+                    self.counters["gps_gate_timeouts"] += 1
+                    self.counters["gps_used"] += 1
+                elif dist_S > s.gps_huber_k:
+                    reason = f"down-weighted: Huber weight {s.gps_huber_k / dist_S:.2f}"
+                    self.counters["gps_down_weighted"] += 1
+                else:
+                    self.counters["gps_used"] += 1
+                noise = gtsam.noiseModel.Robust.Create(
+                    gtsam.noiseModel.mEstimator.Huber.Create(max(knee, 1e-3)),
+                    gtsam.noiseModel.Gaussian.Covariance(R))
+                graph.add(gtsam.GPSFactorArm(X(k), fix.pos_n_m - vel_n * dt, self._lever_b_m,
+                                             noise))
+                self._gps_rejected_since = None
+                out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
+                                           True, reason))
+            if fix.vel_ne_m_s is not None:
+                self._velocity_factor(graph, out, fix, i, dt, vel_n, vel_cov)
+        self._pending = waiting
+
+    def _velocity_factor(self, graph, out, fix: _Fix, i: int, dt: float, vel_n, vel_cov):
+        s = self.settings
+        k = self._k0 + i
+        # The fix's velocity moved to the keyframe's time with the acceleration
+        # of the neighbouring keyframes (in a turn the velocity turns by
+        # degrees within half a keyframe interval).
+        i_a, i_b = max(i - 1, 0), min(i + 1, len(self._kf_t) - 1)
+        acc_n = np.zeros(3)
+        if i_b > i_a:
+            acc_n = ((self._smoother.calculateEstimateVector(V(self._k0 + i_b))
+                      - self._smoother.calculateEstimateVector(V(self._k0 + i_a)))
+                     / (self._kf_t[i_b] - self._kf_t[i_a]))
+        vel_ne = fix.vel_ne_m_s - acc_n[:2] * dt
+        innov = vel_n[:2] - vel_ne
+        S = vel_cov[:2, :2] + np.eye(2) * s.gps_vel_std_m_s ** 2
+        ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_vel_gate_chi2
+        fused = ratio <= 1.0
+        if fused:
+            self.counters["vel_used"] += 1
+            meas = np.array([*vel_ne, vel_n[2]])
+            sigmas = np.array([s.gps_vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
+            graph.add(gtsam.PriorFactorVector(V(k), meas, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+        else:
+            self.counters["vel_rejected_gate"] += 1
+        out.diag.append(self._diag(fix.t, fix.src_ns, "gps_vel", innov, np.diag(S), ratio, fused,
+                                   None if fused else "innovation gate"))
+
+    # ---- keyframes ---------------------------------------------------------
+    def _add_keyframe(self, t: float, out: Outputs):
+        k_prev = self._k0 + len(self._kf_t) - 1
+        k = k_prev + 1
+        graph = gtsam.NonlinearFactorGraph()
+        graph.add(gtsam.CombinedImuFactor(X(k_prev), V(k_prev), X(k), V(k), B(k_prev), B(k),
+                                          self._pim))
+        self._gps_factors(graph, out)
+        predicted = self._pim.predict(self._state, self._bias)
+        values = gtsam.Values()
+        values.insert(X(k), predicted.pose())
+        values.insert(V(k), predicted.velocity())
+        values.insert(B(k), self._bias)
+        self._smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        self._kf_t.append(t)
+        self.counters["keyframes"] += 1
+        # forget keyframe times the smoother has marginalised
+        drop = bisect.bisect_left(self._kf_t, t - self.settings.lag_s - 1.0)
+        if drop:
+            del self._kf_t[:drop]
+            self._k0 += drop
+        self._state = gtsam.NavState(self._smoother.calculateEstimatePose3(X(k)),
+                                     self._smoother.calculateEstimateVector(V(k)))
+        self._bias = self._smoother.calculateEstimateConstantBias(B(k))
+        self._pose_cov = self._smoother.marginalCovariance(X(k))
+        self._pim.resetIntegrationAndSetBias(self._bias)
+
+    def _nav_message(self, t: float, src_ns: int) -> dict:
+        state = self._pim.predict(self._state, self._bias)
+        pos_n = np.asarray(state.position())
+        vel_n = np.asarray(state.velocity())
+        C_nb = state.attitude().matrix()
+        # Pose3 covariance is in the body tangent space: position block to NED.
+        pos_cov_n = C_nb @ self._pose_cov[3:, 3:] @ C_nb.T
+        lat, lon, alt = self.frame.to_geodetic(pos_n)
+        q = state.attitude().toQuaternion()
+        return messages.make(
+            "nav", t=t, src_ns=src_ns, source=SOURCE, pos_ned=pos_n.tolist(),
+            vel_ned=vel_n.tolist(), lat=lat, lon=lon, alt=alt,
+            pos_std=np.sqrt(np.diag(pos_cov_n)).tolist(),
+            q=[q.w(), q.x(), q.y(), q.z()], yaw=wrap_2pi(state.attitude().yaw()))
+
+    # ---- helpers -------------------------------------------------------
+    def _drop(self, out: Outputs, what: str, reason: str) -> Outputs:
+        if what == "imu":
+            self.counters["imu_dropped"] += 1
+        out.dropped.append(reason)
+        return out
+
+    @staticmethod
+    def _diag(t, src_ns, source, innov, innov_var, ratio, fused, reason) -> dict:
+        return messages.make("diag", t=t, src_ns=src_ns, source=source,
+                             innov=[float(x) for x in innov],
+                             innov_var=[float(x) for x in innov_var], test_ratio=float(ratio),
+                             fused=fused, reason=reason)

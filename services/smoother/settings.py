@@ -1,0 +1,164 @@
+"""Settings of the GPS-aided smoother (TOML table ``[smoother]``).
+
+Defaults are sized for the seed's sensors (thesis annex B): ADXL345
+accelerometer, ITG-3200 gyroscope, LS20031 GPS at 1-5 Hz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from shared import G0_M_S2
+
+
+@dataclass(frozen=True)
+class SmootherSettings:
+    """Frozen settings of the smoother core.
+
+    Graph and cost
+        keyframe_rate_hz: keyframes per second (IMU preintegrated between them).
+        lag_s: span of keyframes kept in the fixed-lag smoother; older ones
+            are marginalised, which bounds the cost of every update.
+        relinearize_threshold: iSAM2 relinearisation threshold (tangent units).
+
+    IMU (continuous-time densities; GTSAM's ``PreintegrationCombinedParams``)
+        acc_noise_m_s2_rt_hz: accelerometer white noise, m/s^2/sqrt(Hz).
+        gyr_arw_rad_s_rt_hz: gyroscope angle random walk, rad/s/sqrt(Hz).
+        acc_bias_rw_m_s3_rt_hz, gyr_bias_rw_rad_s2_rt_hz: bias random walks.
+        integration_std_m_s_rt_hz: preintegration (position) error density.
+        imu_max_dt_s: a larger gap between IMU samples resets the smoother.
+        gravity_m_s2: magnitude of gravity, pointing down in NED.
+
+    Initial priors (static alignment)
+        align_window_s: IMU samples averaged for levelling and gyro bias.
+        align_min_s: the alignment needs at least this span of IMU samples.
+        init_fix_max_age_s: the fix that initialises must be this close to
+            the latest IMU sample.
+        stationary_gyr_std_rad_s, stationary_acc_std_m_s2: the vehicle is
+            taken as at rest (with a GPS speed below min_course_speed_m_s)
+            when the spread of the gyro axes and of the specific-force
+            magnitude over the window stay below these.
+        attitude_std_rad: roll and pitch prior.
+        heading_std_rad: yaw prior from ``ins/{vid}/heading`` (true heading).
+        magnetic_heading_std_rad: yaw prior from a magnetic-only heading
+            (declination unknown here).
+        course_heading_std_rad: yaw prior from the GPS course when moving and
+            no heading is available.
+        loose_yaw_std_rad: yaw prior with neither; the yaw is then found in
+            motion, once the GPS velocity has changed by yaw_align_dv_m_s
+            within yaw_align_window_s, and restarted with sigma
+            yaw_align_std_rad.
+        min_course_speed_m_s: below this speed the GPS course says nothing.
+        acc_bias_std_m_s2, gyr_bias_std_rad_s: bias priors (gyro: when not
+            measured at rest).
+        gyr_bias_rest_std_rad_s: gyro bias prior when averaged at rest.
+        acc_bias_rest_std_m_s2: accelerometer bias prior along the vertical
+            when at rest (from the specific force's magnitude).
+        vel_std_m_s: velocity prior in down, and when at rest without GPS speed.
+        track_velocity_max_gap_s: a receiver that reports no speed: two fixes
+            at most this far apart give the initial velocity and course.
+
+    GPS
+        gps_uere_m: user equivalent range error; horizontal sigma is
+            ``hdop * uere`` (Groves eq. 9.94-style DOP scaling).
+        gps_min_std_m: floor on that sigma.
+        gps_vertical_factor: vertical sigma over horizontal.
+        gps_dgps_factor: sigma multiplier for fix quality 2 (DGPS) and better.
+        gps_default_hdop: HDOP used when a fix reports none.
+        gps_gate_chi2: chi-square gate on the position innovation (3 dof;
+            16.27 is the 99.9 % point); the test ratio is NIS over it.
+        gps_gate_timeout_s: fixes rejected for longer than this are fused
+            again (the prediction has lost them, not the receiver).
+        gps_huber_k: Huber knee, in sigmas of the position innovation.
+        gps_vel_std_m_s: GPS horizontal velocity sigma.
+        gps_vel_gate_chi2: gate on the horizontal velocity innovation (2 dof).
+        gps_vel_down_std_m_s: the velocity factor's sigma in down (loose: GPS
+            speed and course say nothing about it).
+        lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
+
+    Origin
+        origin_lat_deg, origin_lon_deg, origin_alt_m: configured NED origin;
+            when absent the first good fix sets it (or the active navigator's
+            origin is adopted in standby).
+    """
+
+    keyframe_rate_hz: float = 5.0
+    lag_s: float = 15.0
+    relinearize_threshold: float = 0.05
+
+    acc_noise_m_s2_rt_hz: float = 0.01
+    gyr_arw_rad_s_rt_hz: float = 1.0e-3
+    acc_bias_rw_m_s3_rt_hz: float = 1.0e-3
+    gyr_bias_rw_rad_s2_rt_hz: float = 1.0e-4
+    integration_std_m_s_rt_hz: float = 1.0e-4
+    imu_max_dt_s: float = 0.5
+    gravity_m_s2: float = G0_M_S2
+
+    align_window_s: float = 1.0
+    align_min_s: float = 0.2
+    init_fix_max_age_s: float = 0.5
+    stationary_gyr_std_rad_s: float = 0.02
+    stationary_acc_std_m_s2: float = 0.1
+    attitude_std_rad: float = 0.1
+    heading_std_rad: float = 0.1
+    magnetic_heading_std_rad: float = 0.3
+    course_heading_std_rad: float = 0.5
+    loose_yaw_std_rad: float = math.pi
+    yaw_align_dv_m_s: float = 1.5
+    yaw_align_window_s: float = 5.0
+    yaw_align_std_rad: float = 0.1
+    min_course_speed_m_s: float = 2.0
+    acc_bias_std_m_s2: float = 0.5
+    gyr_bias_std_rad_s: float = 0.05
+    gyr_bias_rest_std_rad_s: float = 0.005
+    acc_bias_rest_std_m_s2: float = 0.02
+    vel_std_m_s: float = 5.0
+    track_velocity_max_gap_s: float = 2.0
+
+    gps_uere_m: float = 2.0
+    gps_min_std_m: float = 0.5
+    gps_vertical_factor: float = 1.5
+    gps_dgps_factor: float = 0.5
+    gps_default_hdop: float = 2.0
+    gps_gate_chi2: float = 16.27
+    gps_gate_timeout_s: float = 5.0
+    gps_huber_k: float = 2.0
+    gps_vel_std_m_s: float = 0.3
+    gps_vel_gate_chi2: float = 13.82
+    gps_vel_down_std_m_s: float = 100.0
+    lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    origin_lat_deg: float | None = None
+    origin_lon_deg: float | None = None
+    origin_alt_m: float | None = None
+
+    def __post_init__(self):
+        positive = ("keyframe_rate_hz", "lag_s", "acc_noise_m_s2_rt_hz", "gyr_arw_rad_s_rt_hz",
+                    "acc_bias_rw_m_s3_rt_hz", "gyr_bias_rw_rad_s2_rt_hz", "imu_max_dt_s",
+                    "gravity_m_s2", "align_window_s", "align_min_s", "init_fix_max_age_s",
+                    "attitude_std_rad", "heading_std_rad",
+                    "magnetic_heading_std_rad", "course_heading_std_rad", "loose_yaw_std_rad",
+                    "yaw_align_dv_m_s", "yaw_align_window_s", "yaw_align_std_rad",
+                    "acc_bias_std_m_s2", "gyr_bias_std_rad_s", "gyr_bias_rest_std_rad_s",
+                    "acc_bias_rest_std_m_s2",
+                    "vel_std_m_s", "gps_uere_m", "gps_min_std_m", "gps_vertical_factor",
+                    "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
+                    "gps_huber_k",
+                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if self.lag_s * self.keyframe_rate_hz < 3:
+            raise ValueError("lag_s must span at least 3 keyframes")
+        origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+        if any(v is None for v in origin) and any(v is not None for v in origin):
+            raise ValueError("origin_lat_deg, origin_lon_deg, origin_alt_m: give all or none")
+        if self.origin_lat_deg is not None and not -90.0 <= self.origin_lat_deg <= 90.0:
+            raise ValueError("origin_lat_deg must be within [-90, 90]")
+
+    @property
+    def configured_origin(self) -> tuple[float, float, float] | None:
+        if self.origin_lat_deg is None:
+            return None
+        return (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)

@@ -1,0 +1,238 @@
+"""The smoother core against simulated truth and real KITTI data (no bus)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from services.sim.scenarios import make_truth
+from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
+from services.smoother import kitti
+from services.smoother.core import SmootherCore
+from services.smoother.replay import merged, run
+from services.smoother.settings import SmootherSettings
+from shared import messages
+from shared.config import ConfigError, from_table
+from shared.earth import LocalFrame
+from shared.frames import quat_to_dcm
+from tests.conftest import data_dir
+
+
+def horizontal_error_m(result, truth) -> np.ndarray:
+    k = np.searchsorted(truth.t_s, result.t_s)
+    return np.linalg.norm(result.pos_n_m[:, :2] - truth.pos_n_m[k, :2], axis=1)
+
+
+@pytest.fixture(scope="module")
+def heli():
+    """240 s of the helicopter (rest, climb, circuits, the 20 s outage at 150 s and
+    the 40 m glitch at 225 s), seed 0, default sensor errors, through the core."""
+    truth = make_truth("heli", seed=0, duration_s=240.0)
+    errors = SensorErrors()
+    samples = simulate_imu(truth, errors, seed=0)
+    gps = simulate_gps(truth, errors, seed=0)
+    core = SmootherCore(SmootherSettings())
+    result = run(core, merged(imu_messages(samples, truth), gps), LocalFrame(*truth.origin_deg_m))
+    return truth, samples, core, result
+
+
+def test_position_coasts_within_metres_given_heli_when_gps_out_for_20_s(heli):
+    truth, _, _, result = heli
+    (t0, t1), = truth.gps_outages
+    err = horizontal_error_m(result, truth)
+    first_10_s = (result.t_s >= t0) & (result.t_s < t0 + 10.0)
+    whole = (result.t_s >= t0) & (result.t_s < t1)
+    assert err[first_10_s].max() < 5.0   # m
+    assert err[whole].max() < 12.0       # m
+    # the published sigma grows through the outage and is not over-confident
+    std_h = np.hypot(result.pos_std_m[:, 0], result.pos_std_m[:, 1])
+    assert std_h[whole][-1] > 4 * std_h[whole][0]
+    assert err[whole][-1] < 3 * std_h[whole][-1]
+    # the first fix after the outage passes the gate: the prediction's sigma opened it
+    after = [d for d in result.diag if d["source"] == "gps" and d["t"] >= t1][0]
+    assert after["fused"] and after["t"] == pytest.approx(t1)
+
+
+def test_glitch_fixes_rejected_and_error_small_given_40_m_glitch_when_flying(heli):
+    truth, _, core, result = heli
+    (t0, t1, offset), = truth.gps_glitches
+    glitch = [d for d in result.diag if d["source"] == "gps" and t0 <= d["t"] < t1]
+    assert len(glitch) == 3
+    assert not any(d["fused"] for d in glitch)
+    assert all(d["reason"] == "innovation gate" and d["test_ratio"] > 1.0 for d in glitch)
+    # innovation = predicted - measured: about minus the 40 m offset
+    assert np.allclose(glitch[0]["innov"][:2], -np.asarray(offset[:2]), atol=3.0)
+    err = horizontal_error_m(result, truth)
+    through = (result.t_s >= t0) & (result.t_s < t1 + 2.0)
+    assert err[through].max() < 3.0  # m
+    assert core.counters["gps_rejected_gate"] >= 3
+
+
+def test_every_epoch_has_a_decision_given_heli_when_run(heli):
+    truth, _, core, result = heli
+    gps_diag = [d for d in result.diag if d["source"] == "gps"]
+    n_epochs = int(truth.t_s[-1]) + 1  # 1 Hz receiver
+    assert len(gps_diag) == n_epochs
+    for d in gps_diag:
+        messages.validate("diag", d)
+        if d["innov"]:
+            assert len(d["innov"]) == len(d["innov_var"]) == 3
+            assert min(d["innov_var"]) > 0.0
+    assert sum(d["reason"] == "no fix" for d in gps_diag) == 20
+    c = core.counters
+    assert c["gps_received"] == n_epochs
+    assert c["gps_used"] + c["gps_down_weighted"] + c["gps_rejected_gate"] + c["gps_no_fix"] \
+        + c["gps_waiting"] == n_epochs
+    assert c["vel_used"] > 150
+
+
+def test_biases_estimated_within_a_third_given_heli_when_flown(heli):
+    _, samples, core, _ = heli
+    acc_bias, gyr_bias = core.bias
+    assert np.all(np.abs(acc_bias - samples.acc_bias_b_m_s2)
+                  <= np.abs(samples.acc_bias_b_m_s2) / 3 + 0.01)   # m/s^2
+    assert np.all(np.abs(gyr_bias - samples.gyr_bias_b_rad_s)
+                  <= np.abs(samples.gyr_bias_b_rad_s) / 3 + 1e-4)  # rad/s
+
+
+def test_horizontal_error_below_raw_gps_given_heli_when_glitch_counted(heli):
+    truth, _, _, result = heli
+    frame = LocalFrame(*truth.origin_deg_m)
+    fixes = [m for m in simulate_gps(truth, SensorErrors(), seed=0) if m["lat"] is not None]
+    t = np.array([m["t"] for m in fixes])
+    gps_n = np.array([frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in fixes])
+    k = np.searchsorted(truth.t_s, t)
+    gps_err = np.linalg.norm(gps_n[:, :2] - truth.pos_n_m[k, :2], axis=1)
+    i = np.searchsorted(result.t_s, t).clip(0, len(result.t_s) - 1)
+    nav_err = horizontal_error_m(result, truth)[i]
+    rms = lambda x: math.sqrt(np.mean(x ** 2))  # noqa: E731
+    assert rms(nav_err) < 0.5 * rms(gps_err)
+
+
+def rest_stream(duration_s: float, t0_s: float = 100.0):
+    """A level vehicle at rest at the Quito origin: IMU 100 Hz, GPS 1 Hz, exact."""
+    lat0, lon0, alt0 = (-0.21, -78.49, 2800.0)
+    imu = [messages.make("imu", t=t0_s + i / 100.0, src_ns=i, seq=i % 65536,
+                         acc=[0.0, 0.0, -9.80665], gyr=[0.0, 0.0, 0.0], mag=None)
+           for i in range(int(duration_s * 100) + 1)]
+    gps = [gps_msg(t0_s + j, lat0, lon0, alt0) for j in range(int(duration_s) + 1)]
+    return imu, gps
+
+
+def gps_msg(t, lat, lon, alt, **over):
+    return messages.make("gps", t=t, src_ns=int(t * 1e9), utc=None, lat=lat, lon=lon, alt=alt,
+                         geoid_sep=None, fix=1, sats=8, hdop=1.0, speed=0.0, course=None) | over
+
+
+def test_bad_gps_counted_and_dropped_given_corrupt_fields_when_fed():
+    imu, gps = rest_stream(8.0)
+    core = SmootherCore(SmootherSettings())
+    items = merged(imu, gps)
+    bad = [gps_msg(103.5, 95.0, -78.49, 2800.0), gps_msg(103.6, -0.21, 200.0, 2800.0),
+           gps_msg(103.7, -0.21, -78.49, 2800.0, hdop=0.0),
+           gps_msg(103.8, -0.21, -78.49, 2800.0, speed=-1.0),
+           gps_msg(103.9, None, None, None, fix=1), gps_msg(103.95, -0.21, -78.49, 2800.0, fix=-1)]
+    at = next(i for i, (_, m) in enumerate(items) if m["t"] > 103.45)
+    items[at:at] = [("gps", m) for m in bad]
+    stale_imu = messages.make("imu", t=102.0, src_ns=0, seq=0, acc=[0.0, 0.0, -9.8],
+                              gyr=[0.0, 0.0, 0.0], mag=None)
+    items.insert(at, ("imu", stale_imu))
+    result = run(core, items, LocalFrame(-0.21, -78.49, 2800.0))
+    assert core.counters["gps_dropped_bad"] == len(bad)
+    assert core.counters["imu_dropped"] == 1
+    assert any("latitude 95.0 out of range" in r for r in result.dropped)
+    assert any("hdop 0.0" in r for r in result.dropped)
+    assert any("imu t not increasing" in r for r in result.dropped)
+    # and it kept navigating: at rest, within a metre of the antenna
+    assert np.abs(result.pos_n_m[-1]).max() < 1.0
+    assert result.t_s[-1] == pytest.approx(108.0)
+
+
+def test_late_fix_attached_and_too_old_fix_dropped_given_delayed_sentences_when_fed():
+    imu, gps = rest_stream(30.0)
+    settings = SmootherSettings(lag_s=5.0)
+    core = SmootherCore(settings)
+    items = merged(imu, gps[:10])
+    late = gps_msg(112.5, -0.21, -78.49, 2800.0)      # 2 s late: within the lag
+    too_old = gps_msg(104.0 + 0.01, -0.21, -78.49, 2800.0)  # 10.5 s late: beyond it
+    at = next(i for i, (_, m) in enumerate(items) if m["t"] > 114.5)
+    items[at:at] = [("gps", late), ("gps", too_old)]
+    result = run(core, items, LocalFrame(-0.21, -78.49, 2800.0))
+    late_diag = [d for d in result.diag if d["t"] == 112.5]
+    assert late_diag and late_diag[0]["fused"]
+    old_diag = [d for d in result.diag if d["t"] == pytest.approx(104.01)]
+    assert old_diag and not old_diag[0]["fused"]
+    assert old_diag[0]["reason"] == "older than the smoother lag"
+    assert core.counters["gps_dropped_stale"] == 1
+
+
+def test_lever_arm_removed_given_antenna_offset_when_fixes_at_antenna():
+    truth = make_truth("rover", seed=1, duration_s=60.0)
+    errors = SensorErrors.ideal(gps_white_std_m=(0.05, 0.05, 0.05), gps_vel_std_m_s=0.02)
+    samples = simulate_imu(truth, errors, seed=1)
+    lever_b_m = np.array([0.0, 0.0, -1.5])   # antenna 1.5 m above the body origin
+    frame = LocalFrame(*truth.origin_deg_m)
+    gps = []
+    for m in simulate_gps(truth, errors, seed=1):
+        k = np.searchsorted(truth.t_s, m["t"])
+        p = frame.to_ned(m["lat"], m["lon"], m["alt"]) + quat_to_dcm(truth.q_nb[k]) @ lever_b_m
+        lat, lon, alt = frame.to_geodetic(p)
+        gps.append(m | {"lat": lat, "lon": lon, "alt": alt})
+    items = merged(imu_messages(samples, truth), gps)
+    errs = {}
+    for arm in ((0.0, 0.0, 0.0), tuple(lever_b_m)):
+        settings = SmootherSettings(lever_arm_b_m=arm, gps_uere_m=0.1, gps_min_std_m=0.1)
+        result = run(SmootherCore(settings), items, frame)
+        k = np.searchsorted(truth.t_s, result.t_s)
+        errs[arm] = np.abs(result.pos_n_m[:, 2] - truth.pos_n_m[k, 2])[result.t_s > 20].mean()
+    assert errs[tuple(lever_b_m)] < 0.3       # m, the arm configured
+    assert errs[(0.0, 0.0, 0.0)] > 1.0         # m, ignoring it puts the body 1.5 m high
+
+
+def test_settings_from_toml_given_units_in_names_when_loaded():
+    s = from_table(SmootherSettings, {"lag_s": 12.0, "lever_arm_b_m": [0.1, 0.0, -0.3]},
+                   "smoother")
+    assert s.lag_s == 12.0 and s.lever_arm_b_m == (0.1, 0.0, -0.3)
+    with pytest.raises(ConfigError, match="unknown setting"):
+        from_table(SmootherSettings, {"lag": 12.0}, "smoother")
+    with pytest.raises(ConfigError, match="give all or none"):
+        from_table(SmootherSettings, {"origin_lat_deg": 1.0}, "smoother")
+
+
+KITTI_SETTINGS = dict(
+    # the RTK fixes (GTSAM's example: variance 0.07 m^2) and the data's IMU noise,
+    # its metadata's figures made continuous-time and widened (see the bench)
+    gps_uere_m=0.26, gps_min_std_m=0.1, gps_vertical_factor=1.0, gravity_m_s2=9.8,
+    acc_noise_m_s2_rt_hz=0.1, gyr_arw_rad_s_rt_hz=2e-3, acc_bias_rw_m_s3_rt_hz=1e-2,
+    gyr_bias_rw_rad_s2_rt_hz=2.91e-5, acc_bias_std_m_s2=0.1, gyr_bias_std_rad_s=5e-3)
+
+
+def test_kitti_held_out_fixes_within_metres_given_every_other_fix_when_first_minute():
+    """Real data: GTSAM's KITTI drive (z up, converted to NED once in
+    services.smoother.kitti).  The first 100 s; every other fix used, the
+    others held out and scored in 3-D."""
+    data = kitti.load(data_dir("gtsam_kitti"))
+    t_end = data.t_imu_s[0] + 100.0
+    n = int(np.searchsorted(data.t_gps_s, t_end))
+    used = [i for i in range(n) if i % 2 == 0 or i == 1]
+    held = [i for i in range(n) if i not in used]
+    imu = [m for m in kitti.imu_messages(data) if m["t"] < t_end]
+    core = SmootherCore(SmootherSettings(**KITTI_SETTINGS))
+    result = run(core, merged(imu, kitti.gps_messages(data, used)),
+                 LocalFrame(*kitti.ORIGIN_DEG_M))
+    held = [i for i in held if data.t_gps_s[i] > result.t_s[0]]
+    est = np.column_stack([np.interp(data.t_gps_s[held], result.t_s, result.pos_n_m[:, a])
+                           for a in range(3)])
+    err_3d = np.linalg.norm(est - data.pos_n_m[held], axis=1)
+    assert len(held) > 40
+    assert math.sqrt(np.mean(err_3d ** 2)) < 1.5   # m
+    assert core.counters["gps_rejected_gate"] <= 2
+
+
+def test_settings_reject_nonsense_given_bad_values_when_built():
+    with pytest.raises(ValueError, match="keyframe_rate_hz"):
+        SmootherSettings(keyframe_rate_hz=0.0)
+    with pytest.raises(ValueError, match="3 keyframes"):
+        SmootherSettings(lag_s=0.2)
