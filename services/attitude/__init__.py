@@ -11,9 +11,10 @@ Modes (``[attitude] mode``):
 ``eskf`` (default)
     Quaternion error-state Kalman filter with the gyro bias in the state,
     gravity-direction correction whose trust drops with ``| |f| - g |``, a
-    chi-square gate, and compensation of the centripetal term ``omega x v``
-    and the along-track acceleration with the best velocity at hand (the
-    smoother's ``nav``, else GPS speed).  Corrections run once per
+    chi-square gate, a tilt reset after a long run of gate failures, and
+    compensation of the centripetal term ``omega x v`` with the best velocity
+    at hand (the smoother's ``nav``, else GPS speed; the along-track term is
+    an option, off by default: measured not to help with 1 Hz GPS speed).  Corrections run once per
     ``acc_update_period_s`` (default 10 Hz), so diagnostics come at that rate
     whatever the IMU rate, fused and rejected alike: none is decimated.
     Yaw integrates the gyro from 0 at start-up (heading comes from the heading

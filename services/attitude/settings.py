@@ -65,7 +65,10 @@ class AttitudeSettings:
         centripetal: subtract ``omega x v`` (thesis eq. 2.20) with the
             velocity taken along body x (no sideslip).
         along_track: also subtract the along-track acceleration (speed
-            derivative between velocity samples).
+            derivative between velocity samples).  Off by default: with 1 Hz
+            GPS speed (0.1 m/s noise) the derivative is too noisy and late;
+            tests/bench/bench_attitude.py measures pitch RMS worse with it on
+            the rover and the heli.
         velocity_stale_s: a velocity sample older than this is not used.
         min_speed_m_s: a speed below this is taken as zero: at a standstill
             GPS speed is noise (|v + n| has a non-zero mean), which would
@@ -98,7 +101,7 @@ class AttitudeSettings:
     acc_update_period_s: float = 0.1
     gate_reset_s: float = 10.0
     centripetal: bool = True
-    along_track: bool = True
+    along_track: bool = False
     velocity_stale_s: float = 2.0
     min_speed_m_s: float = 0.5
 

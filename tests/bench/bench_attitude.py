@@ -11,8 +11,12 @@ over every sample after the start-up rest (the first ``rest_samples`` =
 1000 samples, 10 s at 100 Hz), for
 
 * ``eskf``: the service's default core, fed the imu messages and the
-  ``simulate_gps`` messages interleaved by t; ``eskf_no_along_track`` and
-  ``eskf_no_compensation`` (no omega x v, no along-track term) beside it;
+  ``simulate_gps`` messages interleaved by t; ``eskf_along_track`` (the
+  along-track term from the GPS speed derivative on) and
+  ``eskf_no_compensation`` (no omega x v either) beside it;
+  ``eskf_levelled_from_acc``: ``acc_level_at_rest`` off, so the start-up
+  levels from the accelerometer and its bias (unobservable to a 6-state
+  filter) stays in the tilt;
 * ``seed``: the thesis's method (seed mode);
 * ``ahrs`` Madgwick (``updateIMU``, default gain 0.033) and ``ahrs`` EKF
   (defaults), each with the same static calibration as ours: ``*_gyro_cal``
@@ -47,8 +51,10 @@ beside ours; ahrs Madgwick 6-D with the same calibration and alignment too.
 Bus at 1 kHz: a real router and ``python -m services.attitude`` as separate
 processes; the benchmark publishes 11 s of simulated 1 kHz rover IMU in real
 time (src_ns = publish time) and receives every attitude message: count,
-gaps in seq, end-to-end latency percentiles, the service's CPU share and
-its dropped count.
+gaps in seq, end-to-end latency percentiles (overall and per second: a
+backlog would show as growth), how far the publisher itself fell behind its
+schedule, the service's CPU share and its dropped count.  The latency tail
+is the machine's scheduling: it is measured on whatever else runs there.
 """
 
 from __future__ import annotations
@@ -88,9 +94,13 @@ R_NE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # ENU -> 
 S = AttitudeSettings()
 ESKF_VARIANTS = {
     "eskf": S,
-    "eskf_no_along_track": dataclasses.replace(S, along_track=False),
+    "eskf_along_track": dataclasses.replace(S, along_track=True),
     "eskf_no_compensation": dataclasses.replace(S, along_track=False, centripetal=False),
+    "eskf_levelled_from_acc": dataclasses.replace(S, acc_level_at_rest=False),
 }
+# Same static calibration, side by side: ours -> the ahrs runs it is compared with.
+PAIRS = {"eskf": ("madgwick_full_cal", "ahrs_ekf_full_cal"),
+         "eskf_levelled_from_acc": ("madgwick_gyro_cal", "ahrs_ekf_gyro_cal")}
 
 
 # ---- the ahrs filters, converted at the edge ---------------------------------
@@ -367,7 +377,8 @@ def bus_case(seconds=11.0):
                 "latency_ms": {"p50": float(np.percentile(lat_ms, 50)),
                                "p99": float(np.percentile(lat_ms, 99)),
                                "max": float(lat_ms.max())},
-                "latency_last_second_p99_ms": float(np.percentile(lat_ms[-1000:], 99)),
+                "latency_p99_ms_per_second": [float(np.percentile(c, 99))
+                                              for c in np.array_split(lat_ms, len(lat_ms) // 1000)],
                 "service_cpu_fraction": cpu / publish_s,
                 "service_dropped": st.get("dropped"), "service_errors": st.get("errors")}
     finally:
@@ -407,9 +418,9 @@ def main():
         per_seed = [sim_case(name, s) for s in seeds]
         summ = summarise(per_seed)
         ours = summ["eskf"]
-        never_worse = {m: all(c["eskf"][k] <= c[m][k] for c in per_seed
-                              for k in ("roll_rms_deg", "pitch_rms_deg"))
-                       for m in ("madgwick_gyro_cal", "madgwick_full_cal")}
+        never_worse = {f"{ours_m} vs {m}": all(c[ours_m][k] <= c[m][k] for c in per_seed
+                                               for k in ("roll_rms_deg", "pitch_rms_deg"))
+                       for ours_m, theirs in PAIRS.items() for m in theirs}
         out["sim"][name] = {"per_seed": per_seed, "summary": summ,
                             "eskf_never_worse_than": never_worse}
         print(f"{name}: roll / pitch RMS deg, mean (worst) over seeds {seeds}")
@@ -419,8 +430,9 @@ def main():
         e = per_seed[0]["eskf"]
         print(f"  eskf rms(err/sigma) roll {e['roll_rms_err_over_sigma']:.2f} pitch "
               f"{e['pitch_rms_err_over_sigma']:.2f} (seed 0); rejected {e['rejected']} of "
-              f"{e['corrections']}; never worse than Madgwick: {never_worse}; worst eskf "
+              f"{e['corrections']}; worst eskf "
               f"{max(ours['roll_rms_deg']['worst'], ours['pitch_rms_deg']['worst']):.3f}")
+        print(f"  never worse (every seed, roll and pitch): {never_worse}")
 
     if not args.quick and BROAD.is_dir():
         out["broad"] = {}
