@@ -90,8 +90,16 @@ def main(argv=None):
     service = Service("sim", bus)
     pubs = {"truth_nav": service.publisher(keys.truth(bus.vid, "nav"), "truth_nav"),
             "truth_imu": service.publisher(keys.truth(bus.vid, "imu"), "truth_imu")}
-    imu_link = PtyLink(args.imu_link)
-    gps_link = PtyLink(args.gps_link)
+    links = []
+    try:
+        for path in (args.imu_link, args.gps_link):
+            links.append(PtyLink(path))
+    except OSError as exc:
+        for link in links:
+            link.close()
+        service.close()
+        sys.exit(f"sim: cannot create the link {path}: {exc.strerror}")
+    imu_link, gps_link = links
 
     def on_truth(kind: str, msg: dict):
         service.post(pubs[kind].put, msg)
