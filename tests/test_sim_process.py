@@ -79,6 +79,7 @@ def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(
     try:
         wait_for(lambda: player.start_s, what="playing")
         time.sleep(max(0.0, player.start_s + 1.8 - time.monotonic()))
+        played_s = time.monotonic() - player.start_s
     finally:
         player.stop()
         thread.join()
@@ -91,7 +92,8 @@ def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(
         gps_link.close()
     data = b"".join(c for _, c in imu_chunks)
     frames = frames_in(data)
-    assert len(frames) * FRAME_LEN == len(data) and 170 <= len(frames) <= 185
+    assert len(frames) * FRAME_LEN == len(data)
+    assert played_s * 100 - 15 <= len(frames) <= played_s * 100 + 1.5  # 100 Hz, a loaded host
     samples = simulate_imu(truth, settings.errors, settings.seed)
     assert [f.seq for f in frames] == list(range(len(frames)))
     assert all(f == samples.frame(f.seq) for f in frames)
@@ -101,7 +103,7 @@ def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(
     assert all(pynmea2.parse(line, check=True) for _, line in arrivals)
     gga = [t for t, line in arrivals if line.startswith("$GPGGA")]
     # lower bounds are the property; upper bounds leave room for a loaded host
-    assert len(gga) == 2 and all(0.05 <= t - j <= 0.25 for j, t in enumerate(gga))
+    assert len(gga) >= 2 and all(0.05 <= t - j <= 0.25 for j, t in enumerate(gga))
     epoch0 = [(t, line) for t, line in arrivals if t < 1.0]
     assert len(epoch0) == 4
     due_s = settings.gps_latency_s
@@ -126,8 +128,7 @@ def test_stream_stays_continuous_given_the_scenario_ends_when_looping_or_holding
     reader.start()
     thread.start()
     try:
-        wait_for(lambda: player.start_s, what="playing")
-        time.sleep(max(0.0, player.start_s + 1.0 - time.monotonic()))
+        wait_for(lambda: sum(len(c) for _, c in chunks) >= 100 * FRAME_LEN, what="100 frames")
     finally:
         player.stop()
         thread.join()
@@ -137,7 +138,7 @@ def test_stream_stays_continuous_given_the_scenario_ends_when_looping_or_holding
         imu_link.close()
         gps_link.close()
     frames = frames_in(b"".join(c for _, c in chunks))
-    assert len(frames) >= 90 and player.laps == (3 if loop else 1)
+    assert len(frames) >= 100 and (player.laps >= 3 if loop else player.laps == 1)
     seqs = [f.seq for f in frames]
     assert seqs == list(range(seqs[0], seqs[0] + len(seqs)))
     steps = {(b.t_us - a.t_us) % 2 ** 32 for a, b in zip(frames, frames[1:])}

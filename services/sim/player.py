@@ -31,7 +31,7 @@ from services.sim.truth import Truth, at_rest, continued, quat_to_euler
 from shared import messages
 from shared.board import encode_frame
 
-HOLD_CHUNK_S = 600.0
+HOLD_CHUNK_S = 60.0
 EPOCH_CHARS_MAX = 300  # GGA + RMC + VTG + GSA with CRLF are about 260 characters
 
 
@@ -92,7 +92,7 @@ class PlayerSettings:
     loop: when the scenario ends, run it again from where it ended (rotated
         and moved so nothing jumps; the same board errors, fresh noise, the GPS
         error wandering on); False: hold the final state still, forever (in
-        600 s pieces).
+        60 s pieces).
     truth_rate_hz: rate of the truth_nav and truth_imu messages (a
         decimation of the samples; 20 Hz is plenty to score estimates and
         keeps the board's own load small).
