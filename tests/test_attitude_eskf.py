@@ -385,3 +385,48 @@ def test_tilt_resets_to_accelerometer_given_estimate_wrong_beyond_gate_when_gate
     assert abs(roll) < 1e-6 and abs(pitch) < 1e-6
     assert att["yaw"] == pytest.approx(frames.quat_to_euler(
         frames.euler_to_quat(math.radians(40.0), math.radians(-30.0), 1.0))[2], abs=0.7)
+
+
+def test_yaw_follows_heading_given_gyro_z_bias_off_when_heading_aiding():
+    step = np.array([0.0, 0.0, 0.003])  # rad/s: z bias off from the rest average
+
+    def turning(t, q):
+        return (0.0, 0.0, 0.0) if t < REST_S else (0.05 * math.sin(t), 0.0, 0.2)
+
+    msgs, q_true = synthetic(turning, 35.0, **NOISY)
+    for m in msgs:
+        if m["t"] >= 100.0 + REST_S:
+            m["gyr"] = (np.array(m["gyr"]) + step).tolist()
+    rng = np.random.default_rng(8)
+    yaw_true = np.array([frames.quat_to_euler(q)[2] for q in q_true])
+    headings = [{"v": 1, "t": m["t"], "src_ns": 0, "calibrated": k > 700, "field": 30.0,
+                 "heading": float(frames.wrap_2pi(yaw_true[k] + rng.normal(0.0, 0.03))),
+                 "heading_true": None} for k, m in enumerate(msgs) if k % 10 == 0]
+    late = slice(-1000, None)
+    errs = {}
+    for aiding in (True, False):
+        core = EskfCore(dataclasses.replace(SETTINGS, heading_aiding=aiding,
+                                            gyr_bias_init_std_rad_s=2e-3))
+        run = replay(core, msgs, heading=headings)
+        errs[aiding] = np.degrees(np.sqrt(np.mean(
+            frames.wrap_pi(run.euler_rad[late, 2] - yaw_true[late]) ** 2)))
+        fused = [d for d in run.diags if d["source"] == "heading"]
+        if aiding:
+            assert fused and all(d["fused"] for d in fused[1:])
+            bias_z = NOISY["gyr_bias_b_rad_s"][2] + step[2]
+            assert abs(run.gyro_bias_rad_s[-1, 2] - bias_z) < 5e-4  # rad/s
+        else:
+            assert not fused
+    assert errs[True] < 1.0 and errs[False] > 3.0, errs  # deg
+
+
+def test_yaw_observation_jacobian_matches_central_differences():
+    q = frames.euler_to_quat(0.3, -0.6, 2.2)
+    h = 1e-6
+    num = []
+    for e in np.eye(3):
+        yp = frames.quat_to_euler(frames.quat_mult(frames.rotvec_to_quat(h * e), q))[2]
+        ym = frames.quat_to_euler(frames.quat_mult(frames.rotvec_to_quat(-h * e), q))[2]
+        num.append(frames.wrap_pi(yp - ym) / (2 * h))
+    tp = math.tan(-0.6)
+    np.testing.assert_allclose(num, [tp * math.cos(2.2), tp * math.sin(2.2), 1.0], atol=1e-8)

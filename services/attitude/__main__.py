@@ -29,6 +29,13 @@ class AttitudeShell:
         if settings.mode == "eskf":
             service.subscribe(keys.gps(vid), "gps", self.core.on_gps, latest=True)
             service.subscribe(keys.nav(vid), "nav", self.core.on_nav, latest=True)
+        if settings.mode == "eskf" and settings.heading_aiding:
+            service.subscribe(keys.heading(vid), "heading", self.on_heading, latest=True)
+
+    def on_heading(self, msg: dict):
+        diag = self.core.on_heading(msg)
+        if diag is not None:
+            self._diag.put(diag)
 
     def on_imu(self, msg: dict):
         try:

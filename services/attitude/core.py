@@ -120,9 +120,9 @@ def attitude_message(imu: dict, roll: float, pitch: float, yaw: float, q, std, g
 
 
 def diag_message(imu: dict, innov, innov_var, test_ratio: float, fused: bool,
-                 reason: str | None) -> dict:
-    """A ``diag`` record of one accelerometer correction step."""
-    return {"v": 1, "t": imu["t"], "src_ns": imu["src_ns"], "source": "acc",
+                 reason: str | None, source: str = "acc") -> dict:
+    """A ``diag`` record of one correction step (t and src_ns of the input ``imu``)."""
+    return {"v": 1, "t": imu["t"], "src_ns": imu["src_ns"], "source": source,
             "innov": list(innov), "innov_var": list(innov_var), "test_ratio": test_ratio,
             "fused": fused, "reason": reason}
 

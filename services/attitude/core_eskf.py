@@ -158,7 +158,8 @@ class EskfCore:
     """Quaternion ESKF attitude core (see the module docstring).
 
     ``on_imu(imu) -> (attitude, diag or None)``; raises ``SampleRejected``.
-    ``on_gps(gps)``, ``on_nav(nav)`` feed the velocity used for compensation.
+    ``on_gps(gps)``, ``on_nav(nav)`` feed the velocity used for compensation;
+    ``on_heading(heading) -> diag or None`` the optional yaw observation.
     """
 
     def __init__(self, settings: AttitudeSettings):
@@ -187,6 +188,51 @@ class EskfCore:
 
     def on_nav(self, nav: dict):
         self.velocity.on_nav(nav)
+
+    def on_heading(self, heading: dict) -> dict | None:
+        """Yaw observation from the heading service (``heading_aiding``).
+
+        Returns its diag record, or None when aiding is off, the core is not
+        aligned yet or the compass is not calibrated.  With
+        ``e' = Rz(yaw)^T eps``: ``d yaw = e'_z + tan(pitch) e'_x``, so
+        ``H = [tan(pitch) cos(yaw), tan(pitch) sin(yaw), 1, 0, 0, 0]``.  The
+        covariance is that of the last accelerometer window (at most
+        ``acc_update_period_s`` old).
+        """
+        s = self.settings
+        if not (s.heading_aiding and self.aligned and heading["calibrated"]):
+            return None
+        measured = heading["heading_true"]
+        if measured is None:
+            measured = heading["heading"]
+        qw, qx, qy, qz = self.q
+        sp = 2.0 * (qw * qy - qz * qx)
+        pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
+        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        innov = math.remainder(yaw - measured, 2.0 * _PI)
+        cp = math.cos(pitch)
+        if abs(cp) < 0.1:  # within ~6 deg of pitch +-90 yaw means nothing
+            return diag_message(heading, (innov,), (0.0,), 0.0, False,
+                                "yaw undefined near pitch +-90 deg", source="heading")
+        tp = math.sin(pitch) / cp
+        h = (tp * math.cos(yaw), tp * math.sin(yaw), 1.0)
+        P = self.P
+        PH = [row[0] * h[0] + row[1] * h[1] + row[2] for row in P]
+        r = s.heading_std_rad ** 2
+        S = PH[0] * h[0] + PH[1] * h[1] + PH[2] + r
+        ratio = innov * innov / S / s.heading_gate_chi2
+        if ratio > 1.0:
+            return diag_message(heading, (innov,), (S,), ratio, False, "gate", source="heading")
+        K = [v / S for v in PH]
+        # Joseph form with L = I - K h^T: M = P - K PH^T, N = M - (M h) K^T + r K K^T.
+        M = [[p - k * ph for p, ph in zip(row, PH)] for row, k in zip(P, K)]
+        Mh = [row[0] * h[0] + row[1] * h[1] + row[2] for row in M]
+        N = [[m - mh * kj + r * ki * kj for m, kj in zip(row, K)]
+             for row, mh, ki in zip(M, Mh, K)]
+        self.P = [[0.5 * (a + b) for a, b in zip(row, col)] for row, col in zip(N, zip(*N))]
+        self._inject([-k * innov for k in K])
+        self._refresh_std()
+        return diag_message(heading, (innov,), (S,), ratio, True, None, source="heading")
 
     def on_imu(self, imu: dict):
         dt = self._time.step(imu["t"])
@@ -354,7 +400,12 @@ class EskfCore:
             N.append([m + (mi0 + rk1) * k1 + (rk0 - mi1) * k0 for m, k0, k1 in zip(Mi, K0, K1)])
         self.P = P = [[0.5 * (a + b) for a, b in zip(row, col)] for row, col in zip(N, zip(*N))]
         # Correction dx = -K innov, injected into the nominal state.
-        dx = [-(k0 * v0 + k1 * v1) for k0, k1 in zip(K0, K1)]
+        self._inject([-(k0 * v0 + k1 * v1) for k0, k1 in zip(K0, K1)])
+        self._refresh_std()
+        return diag_message(imu, (v0, v1), (s00, s11), ratio, True, None)
+
+    def _inject(self, dx: list):
+        """Error-state correction into the nominal state: q <- dq(eps) q, b <- b + db."""
         ew, ex, ey, ez = rotvec_quat(dx[_EPS0], dx[_EPS0 + 1], dx[_EPS0 + 2])
         qw, qx, qy, qz = self.q
         nw = ew * qw - ex * qx - ey * qy - ez * qz
@@ -365,8 +416,6 @@ class EskfCore:
         self.q = (nw * k, nx * k, ny * k, nz * k)
         b = self.bias_b_rad_s
         self.bias_b_rad_s = (b[0] + dx[_BG0], b[1] + dx[_BG0 + 1], b[2] + dx[_BG0 + 2])
-        self._refresh_std()
-        return diag_message(imu, (v0, v1), (s00, s11), ratio, True, None)
 
     def _reset_tilt(self, dx: float, dy: float, dz: float):
         """Rotate q about a horizontal NED axis (yaw kept) so that gravity points

@@ -34,10 +34,13 @@ class Replay:
     dropped: list
 
 
-def replay(core, imu: list[dict], gps: list[dict] = (), nav: list[dict] = ()) -> Replay:
-    """Feed ``imu`` (and the optional ``gps`` / ``nav`` messages) through ``core``."""
+def replay(core, imu: list[dict], gps: list[dict] = (), nav: list[dict] = (),
+           heading: list[dict] = ()) -> Replay:
+    """Feed ``imu`` (and the optional ``gps`` / ``nav`` / ``heading`` messages)
+    through ``core``; diags of every correction (accelerometer, heading) are kept."""
     aiding = sorted([(m["t"], 0, i, "gps") for i, m in enumerate(gps)]
-                    + [(m["t"], 0, i, "nav") for i, m in enumerate(nav)])
+                    + [(m["t"], 0, i, "nav") for i, m in enumerate(nav)]
+                    + [(m["t"], 0, i, "heading") for i, m in enumerate(heading)])
     out, diags, dropped = [], [], []
     j = 0
     for msg in imu:
@@ -45,8 +48,12 @@ def replay(core, imu: list[dict], gps: list[dict] = (), nav: list[dict] = ()) ->
             _, _, i, kind = aiding[j]
             if kind == "gps":
                 core.on_gps(gps[i])
-            else:
+            elif kind == "nav":
                 core.on_nav(nav[i])
+            else:
+                diag = core.on_heading(heading[i])
+                if diag is not None:
+                    diags.append(diag)
             j += 1
         try:
             att, diag = core.on_imu(msg)

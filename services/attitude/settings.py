@@ -74,6 +74,14 @@ class AttitudeSettings:
             GPS speed is noise (|v + n| has a non-zero mean), which would
             otherwise turn into false centripetal and along-track terms.
 
+    yaw aiding (eskf, optional)
+        heading_aiding: fuse ``ins/{vid}/heading`` (``heading_true`` when
+            given, else the magnetic ``heading``; only once ``calibrated``) as
+            a yaw observation.  Off by default: yaw then integrates the gyro
+            only and the heading service owns heading.
+        heading_std_rad: 1 sigma of that observation.
+        heading_gate_chi2: its gate (1 dof; 10.83 is 99.9 %).
+
     seed (thesis eqs. 2.14, 3.1-3.13)
         lwma_samples: N of the linear weighted moving average (eq. 3.1).
         seed_gyr_bias_floor_rad_s, seed_acc_bias_floor_g: floors on the
@@ -105,6 +113,10 @@ class AttitudeSettings:
     velocity_stale_s: float = 2.0
     min_speed_m_s: float = 0.5
 
+    heading_aiding: bool = False
+    heading_std_rad: float = 0.05
+    heading_gate_chi2: float = 10.83
+
     lwma_samples: int = 10
     seed_gyr_bias_floor_rad_s: float = 1.0e-4
     seed_acc_bias_floor_g: float = 1.0e-3
@@ -119,7 +131,8 @@ class AttitudeSettings:
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_noise_m_s2_rt_hz",
                     "acc_reject_m_s2", "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
-                    "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2")
+                    "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2",
+                    "heading_std_rad", "heading_gate_chi2")
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
