@@ -8,29 +8,34 @@ bench
     thesis's 1000-sample static calibration fits), +-40 deg roll, +-40 deg
     pitch, two full yaw turns level (20 s per turn, for a compass
     calibration), one turn rolled 30 deg and one pitched -30 deg (so a 3-D
-    ellipsoid fit is well determined), rests of 2-3 s in between.  ~140 s.
-bench (continued)
-    With ``duration_s`` longer than one pattern, the tilt-and-turn pattern
-    repeats.
+    ellipsoid fit is well determined), rests of 2-3 s in between (held
+    tilts at rest count as ``stationary``).  147 s; a longer ``duration_s``
+    repeats the tilt-and-turn pattern.
 rover
-    A ground rover on flat ground: 12 s at rest, five legs at 1.5-3 m/s
-    with 3-4 s accelerations and decelerations, turns of 90-180 deg at
-    0.3-0.4 rad/s (yaw follows the course, the rover stays level), four full
-    stops of 4-5 s (``stationary`` true exactly then) and a small vibration
-    while moving (4.1 and 7.3 Hz: 0.3 and 0.2 m/s^2 vertical, 0.1 deg
-    roll/pitch).  ~330 m in ~190 s.
+    A ground rover on flat ground: 12 s at rest, four legs at 1.5-3 m/s with
+    3-4 s accelerations and decelerations, turns of 90-180 deg at 0.3-0.4
+    rad/s (yaw follows the course, the rover stays level, so turns show as
+    lateral specific force), a full stop of 4-5 s after each leg
+    (``stationary`` true exactly then) and a small vibration while moving
+    (4.1 and 7.3 Hz: 0.3 and 0.2 m/s^2 vertical, 0.1 deg roll and pitch).
+    297 m in 176.5 s; a longer ``duration_s`` repeats the legs.
 heli
-    A helicopter: 12 s at rest on the ground with rotor stopped, rotor spin up
-    (vibration: 23 Hz and 11.5 Hz, 0.5 and 0.3 m/s^2, 0.02 deg; on the ground
-    with the rotor running it is not ``stationary``), vertical
+    A helicopter: 12 s at rest on the ground with the rotor stopped, rotor
+    spin-up (vibration: 23 Hz and 11.5 Hz, 0.5 and 0.3 m/s^2, 0.02 deg; on
+    the ground with the rotor running it is not ``stationary``), vertical
     climb to 22.5 m, then racetrack circuits at 8-15 m/s with coordinated
     turns banked 20-30 deg (the specific force stays along body z, so an
     accelerometer tilt estimate reads level: the thrust direction is the
-    only "down" the accelerometer sees), climbs and descents on some
-    straights (3 m each), then a stop, descent, landing, spin down and 8 s at rest.
-    A 20 s GPS outage and a 40 m, 3 s GPS glitch every 300 s block
+    only "down" the accelerometer sees; pitch reaches 27 deg in the
+    accelerations), climbs and descents of 3 m on some straights, then a
+    stop, descent, landing, spin-down and 8 s at rest.  A 20 s GPS outage
+    (150-170 s) and a 40 m, 3 s GPS glitch (225-228 s) in every 300 s block
     (``Truth.gps_outages``, ``gps_glitches``).  300 s; ``duration_s`` (up to
-    30 min) adds circuits.
+    30 min) flies more circuits.
+
+A ``duration_s`` shorter than the scenario cuts bench and rover off (the
+board process refuses such a cut, as it can neither loop nor hold a moving
+end); heli flies fewer circuits, never less than take-off and landing.
 
 All motion is built from "septic smoothstep" ramps between knots
 (``s(u) = 35u^4 - 84u^5 + 70u^6 - 20u^7``: value, rate, acceleration and jerk
