@@ -66,9 +66,9 @@ class AttitudeSettings:
             velocity taken along body x (no sideslip).
         along_track: also subtract the along-track acceleration (speed
             derivative between velocity samples).  Off by default: with 1 Hz
-            GPS speed (0.1 m/s noise) the derivative is too noisy and late;
-            tests/bench/bench_attitude.py measures pitch RMS worse with it on
-            the rover and the heli.
+            GPS speed (0.1 m/s noise) the derivative is too noisy and late:
+            tests/bench/bench_attitude.py measures no gain on the rover and a
+            worse pitch on the heli with it.
         velocity_stale_s: a velocity sample older than this is not used.
         min_speed_m_s: a speed below this is taken as zero: at a standstill
             GPS speed is noise (|v + n| has a non-zero mean), which would
