@@ -33,10 +33,10 @@ PROFILES = REPO / "deploy" / "profiles"
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
 KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
-                  "recorder")
+                  "recorder", "hmi")
 # Lower starts first; supervisord stops in the reverse order.
 PRIORITY = {"router": 10, "sim": 20, "acquisition": 30, "attitude": 40, "heading": 50,
-            "dr": 60, "smoother": 60, "recorder": 70}
+            "dr": 60, "smoother": 60, "recorder": 70, "hmi": 80}
 
 
 class DeployError(RuntimeError):
@@ -244,7 +244,12 @@ def cmd_up(args) -> int:
         cmd_down(args)
         raise
     print(f"router: {p['router']}")
-    print("hmi: none in this profile")
+    if "hmi" in p["services"]:
+        from services.hmi.settings import HmiSettings
+        from shared.config import section
+        print(f"hmi: {section(p['doc'], 'hmi', HmiSettings).url}")
+    else:
+        print("hmi: none in this profile")
     print(f"services: {' '.join(p['services'])}")
     print(f"navigator: {p['navigator']}")
     print(f"logs: {rd / 'logs'}")

@@ -328,3 +328,64 @@ def test_panels_say_stale_and_page_keeps_running_given_streams_stop_when_waiting
     assert _text(d, "link") == "live"  # the HMI itself still runs and sends frames
     assert world["proc"].poll() is None
     _shot(world, "stale")
+
+
+def _start_router(endpoint: str) -> subprocess.Popen:
+    proc = subprocess.Popen([sys.executable, "-m", "services.router", "--router", endpoint],
+                            cwd=REPO, env=os.environ | {"PYTHONUNBUFFERED": "1"},
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    assert "listening" in proc.stdout.readline()
+    return proc
+
+
+def _start_hmi(endpoint: str, port: int, config: Path) -> subprocess.Popen:
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.hmi", "--config", str(config), "--router", endpoint,
+         "--vid", VID, "--http", f"127.0.0.1:{port}"],
+        cwd=REPO, env=os.environ | {"PYTHONUNBUFFERED": "1"}, stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT, text=True)
+    assert "serving" in proc.stdout.readline()
+    return proc
+
+
+def test_page_recovers_given_router_and_hmi_restarted_when_streams_resume(world):
+    """Link loss both ways: the bus (router gone) and the page's own link (hmi restarted)."""
+    from shared.runtime import BusSettings, open_session
+
+    d, tmp = world["driver"], world["tmp"]
+    endpoint = f"tcp/127.0.0.1:{free_tcp_port()}"
+    port = free_tcp_port()
+    config = tmp / "hmi.toml"
+    router = _start_router(endpoint)
+    hmi = _start_hmi(endpoint, port, config)
+    session = open_session(BusSettings(router=endpoint, vid=VID))
+    vehicle = Vehicle(session)
+    vehicle.start()
+    try:
+        d.get(f"http://127.0.0.1:{port}/")
+        _tab(d, "attitude")
+        wait_for(lambda: _badge(d, "attitude") == "live", what="attitude live")
+        router.terminate()
+        router.wait(timeout=10)
+        wait_for(lambda: _badge(d, "attitude") == "stale", timeout_s=5,
+                 what="attitude stale without a router")
+        assert hmi.poll() is None and _text(d, "link") == "live"
+        router = _start_router(endpoint)  # the clients reconnect by themselves
+        wait_for(lambda: _badge(d, "attitude") == "live", timeout_s=20,
+                 what="attitude live again once the router is back")
+        hmi.terminate()
+        assert hmi.wait(timeout=10) == 0
+        wait_for(lambda: _text(d, "link").startswith("HMI link lost"), timeout_s=5,
+                 what="the page saying its link is lost")
+        assert _badge(d, "attitude") == "stale"
+        _shot(world, "link-lost")
+        hmi = _start_hmi(endpoint, port, config)
+        wait_for(lambda: _text(d, "link") == "live", timeout_s=15, what="page reconnected")
+        wait_for(lambda: _badge(d, "attitude") == "live", what="attitude live after reconnect")
+    finally:
+        vehicle.stop()
+        session.close()
+        hmi.terminate()
+        hmi.wait(timeout=10)
+        router.terminate()
+        router.wait(timeout=10)
