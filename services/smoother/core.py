@@ -213,6 +213,18 @@ class SmootherCore:
         self._pending.append(fix)
         return out
 
+    def keyframe_positions(self) -> tuple[np.ndarray, np.ndarray]:
+        """Smoothed body positions of the keyframes in the lag window.
+
+        Returns t_s (K,) and pos_n_m (K, 3) NED; empty before initialisation.
+        """
+        if not self.initialised:
+            return np.zeros(0), np.zeros((0, 3))
+        oldest = self._oldest_usable()
+        pos = [self._smoother.calculateEstimatePose3(X(self._k0 + i)).translation()
+               for i in range(oldest, len(self._kf_t))]
+        return np.array(self._kf_t[oldest:]), np.array(pos).reshape(-1, 3)
+
     @property
     def bias(self) -> tuple[np.ndarray, np.ndarray] | None:
         """Latest estimate (acc_bias_b_m_s2 (3,), gyr_bias_b_rad_s (3,)), or None."""
@@ -434,15 +446,16 @@ class SmootherCore:
         std_h = max(hdop * s.gps_uere_m * quality, s.gps_min_std_m)
         var = np.array([std_h ** 2, std_h ** 2, (s.gps_vertical_factor * std_h) ** 2])
         pos_n = self.frame.to_ned(msg["lat"], msg["lon"], msg["alt"])
-        vel_ne = None
+        vel_ne, vel_std = None, s.gps_vel_std_m_s
         if msg["speed"] is not None:
             if msg["course"] is not None:
                 # RMC / VTG: speed over ground along the course (clockwise from north)
                 vel_ne = msg["speed"] * np.array([math.cos(msg["course"]),
                                                   math.sin(msg["course"])])
-            elif msg["speed"] <= s.gps_vel_std_m_s:
-                vel_ne = np.zeros(2)  # at rest receivers report no course
-        return _Fix(msg["t"], msg["src_ns"], pos_n, var, vel_ne, s.gps_vel_std_m_s)
+            elif msg["speed"] < s.min_course_speed_m_s:
+                # slow: receivers withhold the course; zero is within the speed of it
+                vel_ne, vel_std = np.zeros(2), max(vel_std, msg["speed"])
+        return _Fix(msg["t"], msg["src_ns"], pos_n, var, vel_ne, vel_std)
 
     def _with_track_velocity(self, fix: _Fix) -> _Fix:
         """For alignment, a receiver without speed: velocity from the last two fixes."""
@@ -555,13 +568,13 @@ class SmootherCore:
                      / (self._kf_t[i_b] - self._kf_t[i_a]))
         vel_ne = fix.vel_ne_m_s - acc_n[:2] * dt
         innov = vel_n[:2] - vel_ne
-        S = vel_cov[:2, :2] + np.eye(2) * s.gps_vel_std_m_s ** 2
+        S = vel_cov[:2, :2] + np.eye(2) * fix.vel_std_m_s ** 2
         ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_vel_gate_chi2
         fused = ratio <= 1.0
         if fused:
             self.counters["vel_used"] += 1
             meas = np.array([*vel_ne, vel_n[2]])
-            sigmas = np.array([s.gps_vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
+            sigmas = np.array([fix.vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
             graph.add(gtsam.PriorFactorVector(V(k), meas, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
         else:
             self.counters["vel_rejected_gate"] += 1

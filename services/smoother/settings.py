@@ -71,7 +71,8 @@ class SmootherSettings:
         gps_gate_timeout_s: fixes rejected for longer than this are fused
             again (the prediction has lost them, not the receiver).
         gps_huber_k: Huber knee, in sigmas of the position innovation.
-        gps_vel_std_m_s: GPS horizontal velocity sigma.
+        gps_vel_std_m_s: GPS horizontal velocity sigma (receivers of the LS20031
+            class specify 0.1 m/s).
         gps_vel_gate_chi2: gate on the horizontal velocity innovation (2 dof).
         gps_vel_down_std_m_s: the velocity factor's sigma in down (loose: GPS
             speed and course say nothing about it).
@@ -124,7 +125,7 @@ class SmootherSettings:
     gps_gate_chi2: float = 16.27
     gps_gate_timeout_s: float = 5.0
     gps_huber_k: float = 2.0
-    gps_vel_std_m_s: float = 0.3
+    gps_vel_std_m_s: float = 0.15
     gps_vel_gate_chi2: float = 13.82
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
