@@ -1,0 +1,17 @@
+"""Dead-reckoning navigator (source "dr").
+
+Integrates the IMU's specific force, rotated into NED by the attitude
+service's ``q``, to velocity and position (thesis section 2.6, eqs.
+2.18-2.22), in one of two modes:
+
+* ``default``: a small Kalman filter over position, velocity and
+  accelerometer bias with zero-velocity updates at detected stops and, when
+  a speed source is present, GPS speed-and-course or odometer speed as
+  velocity observations.  GPS positions are used only to set the origin.
+* ``seed``: the thesis's own conditioning (section 5.4): static bias
+  calibration, low-pass on acceleration, Butterworth high-pass plus a
+  hysteresis band that snaps velocity to zero, the 3-sample sign rule and
+  rectangle-rule integration.
+
+``core`` is the pure estimator; ``__main__`` is the thin bus shell.
+"""

@@ -1,0 +1,48 @@
+"""State layout of the DR filter and its gated update (on ``shared.kalman``).
+
+State x (9,): position NED (m), velocity NED (m/s), accelerometer bias in
+the body frame (m/s^2).  The bias state also absorbs the body-fixed part of
+the attitude's tilt error (an accelerometer-aided attitude filter levels on
+the biased specific force), which is why it lives in the body frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from shared.kalman import gain, innovation_covariance, joseph_update, test_ratio
+
+POS = slice(0, 3)
+VEL = slice(3, 6)
+BIAS = slice(6, 9)
+N_STATES = 9
+
+
+def gated_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray, R: np.ndarray,
+                 gate_chi2: float, consider: slice | None = None) -> tuple:
+    """Kalman update unless the innovation fails the chi-square gate.
+
+    Parameters
+    ----------
+    x : (n,) state.  P : (n, n) covariance.
+    innov : (m,) innovation, predicted - measured.
+    H : (m, n) observation matrix.  R : (m, m) observation covariance.
+    gate_chi2 : chi-square quantile for m degrees of freedom.
+    consider : states left uncorrected (their gain rows zeroed: a Schmidt
+        "consider" update; the Joseph form keeps P right for that gain).
+
+    Returns
+    -------
+    x, P : updated (unchanged when rejected; Joseph form, symmetrised).
+    innov_var : (m,) diagonal of S = H P H^T + R.
+    test_ratio : innov^T S^-1 innov / gate_chi2; below 1 fuses.
+    fused : bool.
+    """
+    S = innovation_covariance(P, H, R)
+    ratio = test_ratio(innov, S, gate_chi2)
+    if ratio >= 1.0:
+        return x, P, np.diag(S).copy(), ratio, False
+    K = gain(P, H, S)
+    if consider is not None:
+        K[consider] = 0.0
+    return x - K @ innov, joseph_update(P, K, H, R), np.diag(S).copy(), ratio, True

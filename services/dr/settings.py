@@ -1,0 +1,165 @@
+"""Settings of the dead-reckoning navigator: TOML table ``[dr]``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MODES = ("default", "seed")
+
+
+@dataclass(frozen=True)
+class DrSettings:
+    """Dead-reckoning settings; every name carries its unit.
+
+    imu_rate_hz: nominal IMU rate: sizes the detector window and designs the
+        seed filters.
+    Guards
+        max_dt_s: a step longer than this is not integrated (counted; the
+            time base restarts at the new sample).
+        pair_tolerance_s: an attitude and an IMU sample with the same ``seq``
+            pair up only if their ``t`` agree to this.
+        max_pending: IMU or attitude samples held while waiting for their
+            partner; the oldest beyond it is dropped and counted.
+        max_obs_lag_s: a speed observation older than this (behind the
+            integration time) is stale and dropped.
+        start_max_tilt_std_rad: integration starts once the attitude's roll
+            and pitch std are both below this.
+    Stationary detector (default mode)
+        stationary_window_s: length of the test window.
+        stationary_acc_std_m_s2: std of ``|f|`` over the window must be below.
+        stationary_acc_mean_m_s2: the gravity-free acceleration (bias estimate
+            removed) averaged over the newest ``stationary_acc_mean_window_s``
+            must be below this plus 3 sigma of the bias uncertainty.
+        stationary_gyr_rad_s: rms of the bias-corrected ``|omega|`` must be below.
+    Filter noise (default mode)
+        acc_noise_std_m_s2: white accelerometer noise, 1 sigma per sample.
+        tilt_corr_time_s: correlation time of the attitude error; the
+            attitude message's roll/pitch std times g becomes acceleration
+            noise with this correlation time.
+        acc_bias_rw_m_s2_rt_s: accelerometer bias random walk.
+        initial_vel_std_m_s, initial_acc_bias_std_m_s2: initial 1 sigma.
+        use_zupt: zero-velocity updates at detected stops.
+        zupt_vel_std_m_s: 1 sigma of a zero-velocity observation.
+        zupt_corrects_position: False (default): a zero-velocity update
+            leaves position alone (a Schmidt "consider" update), so position
+            holds still at every stop.  True: it also corrects position
+            through its correlation with velocity and bias, which makes the
+            error at stops several times smaller but moves the published
+            position during the stop (by decimetres after a long leg).
+        zupt_reset_after_s: stationary this long with every zero-velocity
+            update rejected by the gate means the velocity estimate, not the
+            detector, is wrong: velocity is reset to zero (and position
+            variance widened) instead of drifting on forever.
+        zupt_rollback_s: when the vehicle starts moving, the zero-velocity
+            updates of up to this long before are undone (the detector sees a
+            smooth start late); 0 turns it off.
+        gate_chi2_by_dof: chi-square gate on the normalised innovation for
+            1, 2 and 3 degrees of freedom (default: the 99.99 % quantiles).
+    Origin
+        origin_lat_deg, origin_lon_deg, origin_alt_m: configured origin of
+            the NED frame (all three or none); the vehicle starts there.
+            Without it, the first GPS fix with ``fix >= 1`` and
+            ``hdop <= origin_max_hdop`` sets it (the vehicle is there at the
+            fix time).
+    Speed aiding (default mode)
+        use_gps_speed: fuse GPS speed and course as horizontal velocity.
+        gps_speed_std_m_s, gps_course_std_rad: their 1 sigma.
+        gps_min_course_speed_m_s: below it the course is meaningless and the
+            observation is "horizontal velocity within ``speed`` of zero".
+        use_odometry: fuse ``odom`` speed along body x.
+        odom_speed_std_m_s: its 1 sigma.
+        nhc: ground vehicle (non-holonomic constraint): while it moves, every
+            ``nhc_period_s`` observe zero lateral and vertical body velocity
+            (no sideslip, no leaving the ground).  Off for aircraft.
+        nhc_vel_std_m_s: 1 sigma of those zero observations.
+        handover_vel_std_m_s: velocity 1 sigma taken over from the other
+            navigator at a handover (nav carries no velocity std).
+    Seed mode (thesis section 5.4)
+        seed_calibration_s: the vehicle rests this long at start; the mean
+            specific force minus gravity over it is the bias (thesis fig 3.2).
+        seed_lowpass_hz: 2nd-order Butterworth low-pass on acceleration.
+        seed_highpass_hz: 2nd-order Butterworth high-pass on velocity.
+        seed_band_m_s: velocity inside +-band snaps to zero (thesis: 0.01).
+        seed_release_m_s: a snapped axis is released above this (hysteresis).
+        seed_sign_samples: a sign flip shorter than this many samples is a
+            braking spike and is undone (thesis: 3).
+    """
+
+    mode: str = "default"
+    imu_rate_hz: float = 100.0
+    max_dt_s: float = 0.1
+    pair_tolerance_s: float = 0.002
+    max_pending: int = 64
+    max_obs_lag_s: float = 1.0
+    start_max_tilt_std_rad: float = 0.1
+    stationary_window_s: float = 0.3
+    stationary_acc_std_m_s2: float = 0.12
+    stationary_acc_mean_m_s2: float = 0.04
+    stationary_acc_mean_window_s: float = 0.1
+    stationary_gyr_rad_s: float = 0.03
+    acc_noise_std_m_s2: float = 0.04
+    tilt_corr_time_s: float = 2.0
+    acc_bias_rw_m_s2_rt_s: float = 2e-4
+    initial_vel_std_m_s: float = 0.5
+    initial_acc_bias_std_m_s2: float = 1.5
+    use_zupt: bool = True
+    zupt_vel_std_m_s: float = 0.01
+    zupt_corrects_position: bool = False
+    zupt_rollback_s: float = 1.0
+    zupt_reset_after_s: float = 1.0
+    gate_chi2_by_dof: tuple[float, float, float] = (15.13, 18.42, 21.11)
+    origin_lat_deg: float | None = None
+    origin_lon_deg: float | None = None
+    origin_alt_m: float | None = None
+    origin_max_hdop: float = 3.0
+    use_gps_speed: bool = True
+    gps_speed_std_m_s: float = 0.1
+    gps_course_std_rad: float = 0.02
+    gps_min_course_speed_m_s: float = 1.0
+    use_odometry: bool = True
+    odom_speed_std_m_s: float = 0.05
+    nhc: bool = False
+    nhc_period_s: float = 0.1
+    nhc_vel_std_m_s: float = 0.1
+    handover_vel_std_m_s: float = 0.2
+    seed_calibration_s: float = 2.0
+    seed_lowpass_hz: float = 5.0
+    seed_highpass_hz: float = 0.05
+    seed_band_m_s: float = 0.01
+    seed_release_m_s: float = 0.02
+    seed_sign_samples: int = 3
+
+    def __post_init__(self):
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
+        origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
+        if any(v is None for v in origin) and any(v is not None for v in origin):
+            raise ValueError("origin_lat_deg, origin_lon_deg, origin_alt_m: give all or none")
+        positive = ("max_dt_s", "pair_tolerance_s", "max_obs_lag_s", "stationary_window_s",
+                    "stationary_acc_std_m_s2", "stationary_acc_mean_m_s2",
+                    "stationary_acc_mean_window_s",
+                    "stationary_gyr_rad_s", "acc_noise_std_m_s2",
+                    "tilt_corr_time_s", "initial_vel_std_m_s", "initial_acc_bias_std_m_s2",
+                    "zupt_vel_std_m_s", "zupt_reset_after_s", "gps_speed_std_m_s",
+                    "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
+                    "handover_vel_std_m_s", "imu_rate_hz", "seed_lowpass_hz",
+                    "seed_highpass_hz", "seed_band_m_s")
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+        if min(self.gate_chi2_by_dof) <= 0:
+            raise ValueError("gate_chi2_by_dof must be > 0")
+        if self.zupt_rollback_s < 0:
+            raise ValueError("zupt_rollback_s must be >= 0")
+        if self.max_pending < 1 or self.seed_sign_samples < 1:
+            raise ValueError("max_pending and seed_sign_samples must be >= 1")
+        if self.seed_release_m_s < self.seed_band_m_s:
+            raise ValueError("seed_release_m_s must be >= seed_band_m_s")
+        if max(self.seed_highpass_hz, self.seed_lowpass_hz) >= 0.5 * self.imu_rate_hz:
+            raise ValueError("seed filter cut-offs must be below half of imu_rate_hz")
+
+    @property
+    def configured_origin(self) -> tuple[float, float, float] | None:
+        if self.origin_lat_deg is None:
+            return None
+        return (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
