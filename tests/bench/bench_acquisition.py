@@ -223,9 +223,11 @@ def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_mas
     idle0, total0 = cpu_times()
     t0 = time.monotonic()
     for k in range(warm + n):
-        due = t0 + k * period_s
-        while (now := time.monotonic()) < due:
-            time.sleep(min(due - now, 0.002) if due - now > 0.0005 else 0)
+        # sleep, never spin: the writer must not load the cores it is measuring
+        now = time.monotonic()
+        if t0 + k * period_s > now:
+            time.sleep(t0 + k * period_s - now)
+            now = time.monotonic()
         seq = seq0 + k
         t_us = int((now - t0) * 1e6) & 0xFFFFFFFF
         os.write(pty_master, encode_frame(ImuFrame(t_us, seq & 0xFFFF, (1, 2, -256), (3, 4, 5),
