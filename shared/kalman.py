@@ -32,7 +32,7 @@ def joseph_update(P: np.ndarray, K: np.ndarray, H: np.ndarray, R: np.ndarray) ->
 
     ``(I - K H) P (I - K H)^T + K R K^T`` stays positive semi-definite for any
     gain ``K``, not only the optimal one (Groves, *Principles of GNSS,
-    Inertial, and Multisensor Integrated Navigation Systems*, eq. 3.58).
+    Inertial, and Multisensor Integrated Navigation Systems*, 2nd ed., ch. 3).
     """
     L = np.eye(P.shape[0]) - K @ H
     return symmetrise(L @ P @ L.T + K @ R @ K.T)

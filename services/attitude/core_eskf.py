@@ -2,9 +2,9 @@
 
 Nominal state: ``q_nb`` (body FRD to NED) and the gyro bias ``b_g`` (rad/s).
 Error state (6): ``eps`` the attitude error as a small rotation in NED,
-``q_true = dq(eps) * q_est`` (Groves eq. 14.x psi-angle form; Sola,
-"Quaternion kinematics for the error-state Kalman filter", 2017, global
-error sec. 7), and ``db`` with ``b_true = b_est + db``.  No Euler angles in
+``q_true = dq(eps) * q_est`` (the global angular error of Sola,
+"Quaternion kinematics for the error-state Kalman filter", 2017), and
+``db`` with ``b_true = b_est + db``.  No Euler angles in
 the state, so nothing is singular at pitch +-90 deg.
 
 Propagation (rates bias-corrected, integrated with the exact quaternion
@@ -19,15 +19,17 @@ its attitude block is the identity, so the windowed sum of ``C_nb dt`` is
 all it needs.
 
 Correction (gravity direction): the accelerometer, minus the centripetal
-term ``omega x v`` (thesis eq. 2.20, velocity along body x) and the
-along-track acceleration, is rotated into NED and averaged over the window;
+term ``omega x v`` (thesis eq. 2.20, velocity along body x) and optionally
+the along-track acceleration, is rotated into NED and averaged over the window;
 its direction ``u`` would be ``[0, 0, -1]`` with no error.  To first order
 ``u = [eps_y, -eps_x, -1]``, so the measurement is ``z = u[:2]``, predicted
 ``[0, 0]``, with the constant ``H = [[0, 1, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0]]``:
 yaw error and gyro bias are reached only through their correlations.
 ``R`` grows smoothly with ``| |f| - g |`` (trust drops in manoeuvres and
 vibration); beyond ``acc_reject_m_s2`` the step is rejected ("|f| far from
-g"), and a test ratio above 1 rejects it too ("gate").
+g"), and a test ratio above 1 rejects it too ("gate").  After
+``gate_reset_s`` of gate failures the tilt is reset to the accelerometer's.
+An optional yaw observation (``on_heading``) is a 1-D update.
 
 The hot path is plain Python floats (the 6x6 covariance as a list of rows):
 on 3x3 work that is several times faster than numpy.  The update is the
