@@ -73,6 +73,7 @@ class WebServer:
         app.router.add_get("/static/{name}", self._static)
         app.router.add_get("/ws", self._ws)
         app.router.add_get("/history.csv", self._history_csv)
+        app.router.add_get("/favicon.ico", self._no_icon)
         self._runner = web.AppRunner(app, access_log=None)
         await self._runner.setup()
         try:
@@ -132,6 +133,9 @@ class WebServer:
     # ---- handlers -----------------------------------------------------------
     async def _index(self, request):
         return web.FileResponse(STATIC / "index.html")
+
+    async def _no_icon(self, request):
+        return web.Response(status=204)
 
     async def _plotly_js(self, request):
         return web.FileResponse(self._plotly, headers={"Content-Type": "text/javascript"})

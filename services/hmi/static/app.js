@@ -67,7 +67,7 @@ function traceOf(t) {
 
 function layoutOf(p) {
   const l = {
-    title: { text: p.title, font: { size: 13 } }, margin: MARGIN, uirevision: "keep",
+    title: { text: p.title, font: { size: 13 }, x: 0.01, xanchor: "left" }, margin: MARGIN, uirevision: "keep",
     legend: { orientation: "h", y: -0.15 }, xaxis: { title: { text: p.xtitle || "" } },
     yaxis: { title: { text: p.ytitle || "" } },
   };
@@ -124,7 +124,7 @@ function drawScaleBar(id) {
     shapes: [{ type: "line", xref: "paper", yref: "paper", x0: 0.04, x1: 0.04 + frac,
       y0: 0.05, y1: 0.05, line: { width: 4, color: "#222" } }],
     annotations: [{ xref: "paper", yref: "paper", x: 0.04, y: 0.07, xanchor: "left",
-      yanchor: "bottom", text: text, showarrow: false, font: { size: 13 } }],
+      yanchor: "bottom", text: text, showarrow: false, font: { size: 13 }, x: 0.01, xanchor: "left" }],
   });
 }
 
@@ -135,7 +135,7 @@ function draw3d() {
   const ax = (t) => ({ range: [-1.2, 1.2], title: { text: t }, zeroline: true });
   Plotly.react("plot-3d", [Vehicle.trace(S.mesh, q)], {
     margin: { l: 0, r: 0, t: 30, b: 0 }, uirevision: "keep",
-    title: { text: "vehicle (axes: east, north, up)", font: { size: 13 } },
+    title: { text: "vehicle (axes: east, north, up)", font: { size: 13 }, x: 0.01, xanchor: "left" },
     scene: { xaxis: ax("E"), yaxis: ax("N"), zaxis: ax("Up"), aspectmode: "cube",
       camera: { eye: { x: -1.4, y: -1.4, z: 0.9 } } },
   }, PLOT_CONFIG);
@@ -154,7 +154,7 @@ function drawDial() {
   }
   Plotly.react("plot-dial", data, {
     margin: { l: 30, r: 30, t: 30, b: 30 }, showlegend: true, legend: { orientation: "h" },
-    title: { text: "north indicator", font: { size: 13 } },
+    title: { text: "north indicator", font: { size: 13 }, x: 0.01, xanchor: "left" },
     polar: { radialaxis: { visible: false, range: [0, 1] },
       angularaxis: { rotation: 90, direction: "clockwise", tickvals: [0, 45, 90, 135, 180, 225, 270, 315],
         ticktext: ["N", "NE", "E", "SE", "S", "SW", "W", "NW"] } },
@@ -168,7 +168,7 @@ function drawMag() {
   Plotly.react("plot-mag", [pts(m.x_raw, m.y_raw, "raw", "#9e9e9e"),
     pts(m.x_cal, m.y_cal, "calibrated", "#1976d2")], {
     margin: MARGIN, uirevision: "keep", legend: { orientation: "h", y: -0.12 },
-    title: { text: "magnetic field x–y, body (µT)", font: { size: 13 } },
+    title: { text: "magnetic field x–y, body (µT)", font: { size: 13 }, x: 0.01, xanchor: "left" },
     xaxis: { title: { text: "x µT" }, zeroline: true }, yaxis: { title: { text: "y µT" },
       scaleanchor: "x", zeroline: true },
   }, PLOT_CONFIG);
@@ -285,6 +285,18 @@ function setCalib(calib, error) {
   setText("calib-state", parts.join("; "));
 }
 
+// With no calibration to show, start the controls at the raw scatter's own extent
+// (centre h, k and semi-axes A, B of its bounding box), as the thesis's user would.
+function prefillCalib() {
+  const m = S.mag;
+  if (!m || m.x_raw.length < 20 || CALIB.some(([id]) => $(id).value !== "")) return;
+  const span = (a) => [Math.min(...a), Math.max(...a)];
+  const [x0, x1] = span(m.x_raw.slice(-1000)), [y0, y1] = span(m.y_raw.slice(-1000));
+  const v = { "calib-a": Math.max(0.1, (x1 - x0) / 2), "calib-b": Math.max(0.1, (y1 - y0) / 2),
+    "calib-h": (x0 + x1) / 2, "calib-k": (y0 + y1) / 2 };
+  for (const [id] of CALIB) { $(id).value = v[id].toFixed(1); $(id + "-range").value = v[id]; }
+}
+
 function planarFromInputs() {
   const p = {};
   for (const [id, f] of CALIB) p[f] = parseFloat($(id).value);
@@ -358,6 +370,7 @@ function render() {
       if (visible === "attitude" && rows.some((r) => r.roll_deg !== null)) draw3d();
       if (visible === "orientation") {
         drawDial();
+        prefillCalib();
         if (S.magRedraw || rows.some((r) => r.mag_x_uT !== null)) drawMag();
         S.magRedraw = false;
       }
