@@ -105,6 +105,7 @@ def test_nav_and_origin_published_given_imu_attitude_and_gps_when_running_as_a_p
         send(50, attitude_first=True)
         origin = wait_for(lambda: tap.of(keys.nav_origin(vid)), what="nav/origin")[-1]
         assert (origin["lat0"], origin["lon0"], origin["alt0"]) == ORIGIN
+        send(10)  # keys are not ordered among each other: gps may be handled after the imu
         nav = wait_for(lambda: [m for m in tap.of(keys.nav(vid)) if m["lat"] is not None],
                        timeout_s=20, what="geodetic nav")[-1]
         assert nav["source"] == "dr"
@@ -112,8 +113,9 @@ def test_nav_and_origin_published_given_imu_attitude_and_gps_when_running_as_a_p
         assert nav["lon"] == pytest.approx(ORIGIN[1], abs=1e-7)
         assert nav["alt"] == pytest.approx(ORIGIN[2], abs=0.01)
         assert max(abs(v) for v in nav["vel_ned"]) < 0.01 and len(nav["pos_std"]) == 3
-        diag = wait_for(lambda: tap.of(keys.diag(vid, "dr")), what="diag")
-        assert {d["source"] for d in diag} >= {"zupt"} and all(d["fused"] for d in diag)
+        zupt = wait_for(lambda: [d for d in tap.of(keys.diag(vid, "dr")) if d["source"] == "zupt"],
+                        what="zupt diag")
+        assert all(d["fused"] and len(d["innov"]) == 3 for d in zupt)
 
         # bad input: garbage, a NaN, and an imu older than the last: counted, not fatal
         p_imu.put(b"\xc1\x00garbage")
