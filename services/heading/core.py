@@ -239,10 +239,11 @@ class HeadingCore:
             raise SampleDropped("imu t not increasing")
         roll, pitch, gyro_bias = self._tilt(msg)
         gyr = np.subtract(msg["gyr"], gyro_bias)
-        self._predict(t, yaw_rate_rad_s(gyr, roll, pitch), float(np.linalg.norm(gyr)), pitch)
+        gyr_norm = float(np.linalg.norm(gyr))
+        self._predict(t, yaw_rate_rad_s(gyr, roll, pitch), gyr_norm, pitch)
         out = []
         if msg["mag"] is not None:
-            out += self._on_mag(msg, np.array(msg["mag"]), roll, pitch)
+            out += self._on_mag(msg, np.array(msg["mag"]), roll, pitch, gyr_norm)
         if st.filt.initialised:
             out.append(("heading", self._heading_message(msg)))
         return out
@@ -279,7 +280,8 @@ class HeadingCore:
         f.x[0] = wrap_2pi(f.x[0] + (rate_rad_s - f.x[1]) * dt)
         f.P = F @ f.P @ F.T + Q
 
-    def _on_mag(self, imu: dict, mag_raw: np.ndarray, roll: float, pitch: float) -> list:
+    def _on_mag(self, imu: dict, mag_raw: np.ndarray, roll: float, pitch: float,
+                gyr_norm_rad_s: float) -> list:
         s, st, cal = self.settings, self.state, self.calibration
         d = down_b(roll, pitch)
         m = mag_raw if cal is None else cal.apply(mag_raw)
@@ -287,8 +289,9 @@ class HeadingCore:
         z = tilt_compensated_heading(m, roll, pitch)
         disturbed = None if cal is None else self._disturbance(cal, m, d)
         out = []
-        std = math.radians(s.mag_heading_std_deg if cal is not None
-                           else s.uncal_heading_std_deg)
+        std = math.hypot(math.radians(s.mag_heading_std_deg if cal is not None
+                                      else s.uncal_heading_std_deg),
+                         self._tilt_heading_std_rad(m, d, gyr_norm_rad_s))
         if disturbed is None:
             self._collect(mag_raw, d)
             if cal is None and imu["t"] - st.last_gps_fused_t <= s.gps_max_age_s:
@@ -307,6 +310,21 @@ class HeadingCore:
         if fitted is not None:
             out.append(("calib_mag", calib_message(fitted, imu["t"], imu["src_ns"])))
         return out
+
+    def _tilt_heading_std_rad(self, m: np.ndarray, d: np.ndarray, gyr_norm_rad_s: float) -> float:
+        """Compass heading error from roll/pitch errors.
+
+        A tilt error e turns the vertical field into the horizontal plane
+        and moves the heading by up to ``e tan(dip)`` (2.7 e at a dip of 70
+        deg, 0.3 e at 17 deg).  e is the attitude's tilt error plus the
+        rotation within the timing skew between the field sample and the
+        attitude it is compensated with (``|w| mag_timing_std_s``).
+        """
+        s = self.settings
+        h = level_field(m[None, :], d[None, :])[0]
+        tan_dip = abs(h[2]) / max(math.hypot(h[0], h[1]), 1e-6)
+        e = math.hypot(math.radians(s.tilt_std_deg), gyr_norm_rad_s * s.mag_timing_std_s)
+        return e * min(tan_dip, 10.0)
 
     def _disturbance(self, cal: Calibration, m_cal: np.ndarray, d: np.ndarray) -> str | None:
         """Reason the calibrated sample m_cal (3,) is disturbed, or None."""

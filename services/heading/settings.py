@@ -69,6 +69,10 @@ class HeadingSettings:
         tilt_std_deg: roll and pitch error (1 sigma) of the attitude input;
             with the body rate it sets how far the Euler yaw rate can be
             trusted (see ``HeadingCore._predict``).
+        mag_timing_std_s: timing skew (1 sigma) between a field sample and
+            the roll/pitch it is compensated with (sensor sampling, transport
+            of the attitude message); the compass is trusted less while the
+            body turns fast.
         dt_max_s: a larger step between IMU samples restarts the time base
             (no prediction across the gap, heading variance inflated).
         attitude_max_age_s: roll and pitch older than this are not used; the
@@ -112,6 +116,7 @@ class HeadingSettings:
     gyr_bias_rw_rad_s_rt_s: float = 1e-4
     gyr_bias_init_std_rad_s: float = 0.1
     tilt_std_deg: float = 1.0
+    mag_timing_std_s: float = 0.005
     dt_max_s: float = 0.5
     attitude_max_age_s: float = 0.5
 
