@@ -74,8 +74,9 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     truth, _, core, result = heli
     gps_diag = [d for d in result.diag if d["source"] == "gps"]
     n_epochs = int(truth.t_s[-1]) + 1  # 1 Hz receiver
-    # the last fix waits for a keyframe after it: the run ends first
-    assert len(gps_diag) == n_epochs - 1
+    # the last fix waits for a keyframe after it: the run ends first; the first
+    # waited for the alignment before it initialised (two records)
+    assert len({d["t"] for d in gps_diag}) == n_epochs - 1
     for d in gps_diag:
         messages.validate("diag", d)
         if d["innov"]:
@@ -85,7 +86,8 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     c = core.counters
     assert c["gps_received"] == n_epochs
     assert c["gps_used"] + c["gps_down_weighted"] + c["gps_rejected_gate"] + c["gps_no_fix"] \
-        + c["gps_waiting"] == n_epochs - 1
+        == n_epochs - 1
+    assert c["gps_waiting"] == 1
     assert c["vel_used"] > 150
 
 
@@ -230,3 +232,34 @@ def test_settings_reject_nonsense_given_bad_values_when_built():
         SmootherSettings(keyframe_rate_hz=0.0)
     with pytest.raises(ValueError, match="3 keyframes"):
         SmootherSettings(lag_s=0.2)
+
+
+def test_restarts_from_next_fix_given_imu_gap_when_stream_resumes():
+    imu, gps = rest_stream(10.0)
+    gap = [m for m in imu if not 104.0 < m["t"] < 105.0]   # 1 s without IMU
+    core = SmootherCore(SmootherSettings())
+    result = run(core, merged(gap, gps), LocalFrame(-0.21, -78.49, 2800.0))
+    assert core.counters["resets"] == 1
+    assert any("imu gap 1.000 s: smoother reset" in r for r in result.dropped)
+    assert not np.any((result.t_s > 104.0) & (result.t_s < 105.0))
+    assert result.t_s[-1] == pytest.approx(110.0) and np.abs(result.pos_n_m[-1]).max() < 1.0
+    assert sum(d["reason"] == "initial position prior" for d in result.diag) == 2
+
+
+def test_waits_for_adopted_origin_given_standby_when_fixes_arrive_first():
+    imu, gps = rest_stream(4.0)
+    core = SmootherCore(SmootherSettings(), wait_for_origin=True)
+    items = merged(imu, gps)
+    first = [core.on_gps(m) if k == "gps" else core.on_imu(m) for k, m in items[:150]]
+    assert not core.initialised
+    assert any(d["reason"] == "waiting for the active navigator's origin"
+               for out in first for d in out.diag)
+    core.set_origin(-0.2101, -78.49, 2800.0)   # the active navigator's, 11 m south
+    outs = [core.on_gps(m) if k == "gps" else core.on_imu(m) for k, m in items[150:]]
+    assert sum(out.initialised for out in outs) == 1
+    # pos_ned in the adopted frame: the vehicle sits 11 m north of that origin
+    last_nav = [out.nav for out in outs if out.nav is not None][-1]
+    assert last_nav["pos_ned"][0] == pytest.approx(11.1, abs=0.5)
+    with pytest.raises(RuntimeError, match="cannot move"):
+        core.set_origin(0.0, 0.0, 0.0)
+

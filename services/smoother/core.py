@@ -47,6 +47,10 @@ COUNTERS = (
     "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_no_fix", "gps_dropped_bad",
     "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "yaw_alignments",
 )
+"""``SmootherCore.counters``: every GPS epoch ends used, down-weighted, rejected by
+the gate, without fix, dropped bad or dropped stale (older than the lag);
+``gps_waiting`` counts epochs that waited (for an origin or the alignment), some
+of which then initialise (and count as used)."""
 
 
 @dataclass
