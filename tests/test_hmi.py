@@ -16,6 +16,7 @@ from __future__ import annotations
 import csv
 import math
 import os
+import struct
 import subprocess
 import sys
 import threading
@@ -248,6 +249,18 @@ def test_panels_show_published_values_given_live_streams_when_page_loaded(world)
     wait_for(lambda: _points(d, "plot-att") > 20, what="roll history")
     assert d.execute_script("return document.getElementById('plot-3d').data[0].type") == "mesh3d"
     _shot(world, "attitude")
+    # A user's model: a binary STL tetrahedron replaces the built-in mesh.
+    stl = world["tmp"] / "tetra.stl"
+    corners = [(0, 0, 0), (2, 0, 0), (0, 1, 0), (0, 0, 1)]
+    faces = [(0, 2, 1), (0, 1, 3), (0, 3, 2), (1, 2, 3)]
+    stl.write_bytes(b"tetra".ljust(80) + struct.pack("<I", len(faces)) + b"".join(
+        struct.pack("<12fH", 0, 0, 0, *corners[a], *corners[b], *corners[c], 0)
+        for a, b, c in faces))
+    d.find_element(By.ID, "stl-file").send_keys(str(stl))
+    wait_for(lambda: _text(d, "stl-info") == "tetra.stl: 4 triangles", what="STL loaded")
+    wait_for(lambda: d.execute_script(
+        "return document.getElementById('plot-3d').data[0].i.length") == 4,
+        what="the STL mesh drawn")
 
     _tab(d, "position")
     assert _text(d, "nav-source") == "dr"
@@ -363,6 +376,9 @@ def test_page_recovers_given_router_and_hmi_restarted_when_streams_resume(world)
     vehicle.start()
     try:
         d.get(f"http://127.0.0.1:{port}/")
+        _tab(d, "orientation")  # no heading service on this router: the page says so
+        wait_for(lambda: "no reply from the heading service" in _text(d, "calib-state"),
+                 what="the missing heading service reported")
         _tab(d, "attitude")
         wait_for(lambda: _badge(d, "attitude") == "live", what="attitude live")
         router.terminate()
