@@ -41,8 +41,8 @@ const PLOTS = {
     line("truth_pos_d_m", "D truth", 2, dashed)] },
   "plot-track": { tab: "position", title: "track N–E (m)", equal: true, xtitle: "east m",
     ytitle: "north m", traces: [
-      { x: "pos_e_m", y: "pos_n_m", name: "nav", color: "#1f77b4", gaps: true },
-      { x: "truth_pos_e_m", y: "truth_pos_n_m", name: "truth", color: "#555", gaps: true,
+      { x: "pos_e_m", y: "pos_n_m", name: "nav", color: "#1f77b4" },
+      { x: "truth_pos_e_m", y: "truth_pos_n_m", name: "truth", color: "#555",
         dash: "dot" },
       { x: "gps_e_m", y: "gps_n_m", name: "GPS", color: "#ff7f0e", markers: true }] },
   "plot-acc-raw": { tab: "test", title: "before: specific force, body (m/s²)", traces: [
@@ -53,15 +53,30 @@ const PLOTS = {
   "plot-gps": { tab: "gps", title: "GPS track (lat, lon °)", map: true, xtitle: "longitude °",
     ytitle: "latitude °", traces: [
       { x: "gps_lon_deg", y: "gps_lat_deg", name: "GPS fixes", color: "#ff7f0e",
-        markers: true, gaps: true },
-      { x: "nav_lon_deg", y: "nav_lat_deg", name: "nav", color: "#1f77b4", gaps: true }] },
+        markers: true },
+      { x: "nav_lon_deg", y: "nav_lat_deg", name: "nav", color: "#1f77b4" }] },
 };
+
+// Points of a trace from rows: rows where the trace's stream had no new sample are skipped
+// (a slower stream still draws a line), and a silence longer than stale_after_s breaks the
+// line (link loss shows as a gap). t.lastT is the time of the trace's last drawn point.
+function pointsOf(t, times, xs, ys) {
+  const x = [], y = [];
+  for (let i = 0; i < ys.length; i++) {
+    if (ys[i] === null || xs[i] === null) continue;
+    if (t.lastT !== null && times[i] - t.lastT > S.staleAfter) { x.push(null); y.push(null); }
+    x.push(xs[i]); y.push(ys[i]); t.lastT = times[i];
+  }
+  return { x, y };
+}
 
 function traceOf(t) {
   const markers = t.markers ? { mode: "lines+markers", marker: { size: 5 } } : { mode: "lines" };
+  t.lastT = null;
+  const pts = pointsOf(t, S.hist.time_s || [], S.hist[t.x] || [], S.hist[t.y] || []);
   return Object.assign({
-    type: "scatter", name: t.name, x: (S.hist[t.x] || []).slice(), y: (S.hist[t.y] || []).slice(),
-    line: { color: t.color, width: 1.5, dash: t.dash || "solid" }, connectgaps: !!t.gaps,
+    type: "scatter", name: t.name, x: pts.x, y: pts.y,
+    line: { color: t.color, width: 1.5, dash: t.dash || "solid" },
   }, markers);
 }
 
@@ -94,9 +109,10 @@ function extendPlot(id, rows) {
   const p = PLOTS[id];
   const gd = $(id);
   if (!gd.data) return drawPlot(id);
-  Plotly.extendTraces(id, {
-    x: p.traces.map((t) => rows.map((r) => r[t.x])), y: p.traces.map((t) => rows.map((r) => r[t.y])),
-  }, p.traces.map((_, i) => i), S.maxRows);
+  const times = rows.map((r) => r.time_s);
+  const pts = p.traces.map((t) => pointsOf(t, times, rows.map((r) => r[t.x]), rows.map((r) => r[t.y])));
+  Plotly.extendTraces(id, { x: pts.map((q) => q.x), y: pts.map((q) => q.y) },
+    p.traces.map((_, i) => i), S.maxRows);
   if (p.map && rows.some((r) => r.gps_lat_deg !== null)) drawScaleBar(id);
 }
 
