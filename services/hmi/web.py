@@ -55,6 +55,7 @@ class WebServer:
         self._timeout_s = timeout_s
         self._plotly = plotly_js_path()
         self._clients: set[web.WebSocketResponse] = set()
+        self._sending: set[web.WebSocketResponse] = set()
         self._loop = asyncio.new_event_loop()
         self._runner: web.AppRunner | None = None
         self._thread = threading.Thread(target=self._loop.run_forever, name="hmi-web",
@@ -121,7 +122,10 @@ class WebServer:
         for ws in list(self._clients):
             if ws.closed:
                 self._clients.discard(ws)
-            else:
+            elif ws not in self._sending:
+                # A page still taking the previous frame (slow or vanished) skips this
+                # one: frames never pile up in memory behind a dead connection.
+                self._sending.add(ws)
                 self._loop.create_task(self._send(ws, text))
 
     async def _send(self, ws: web.WebSocketResponse, text: str):
@@ -129,6 +133,8 @@ class WebServer:
             await ws.send_str(text)
         except ConnectionError:
             self._clients.discard(ws)
+        finally:
+            self._sending.discard(ws)
 
     # ---- handlers -----------------------------------------------------------
     async def _index(self, request):
