@@ -107,6 +107,11 @@ def plan(args) -> dict:
         raise DeployError(f"profile {args.profile} needs --router ENDPOINT (the vehicle's router)")
     if args.vid:
         bus["vid"] = args.vid
+    if args.hmi:
+        host, _, port = args.hmi.rpartition(":")
+        if not host or not port.isdigit():
+            raise DeployError(f"--hmi wants HOST:PORT, got {args.hmi!r}")
+        doc.setdefault("hmi", {}).update(http_host=host, http_port=int(port))
     bus.setdefault("router", "tcp/127.0.0.1:7447")
     bus.setdefault("vid", "uav0")
     rd = run_dir()
@@ -365,6 +370,8 @@ def main(argv: list[str] | None = None) -> int:
                        help="leave a service out (repeatable)")
         p.add_argument("--vid", help="vehicle id (default uav0)")
         p.add_argument("--router", help="router endpoint (default tcp/127.0.0.1:7447)")
+        p.add_argument("--hmi", metavar="HOST:PORT",
+                       help="where the HMI serves its page (default 127.0.0.1:8080)")
 
     up = sub.add_parser("up")
     profile_opts(up)

@@ -50,8 +50,10 @@ def _processes_under(run_dir):
 def deployed(tmp_path):
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
-    up = _deploy(env, "up", "--router", router)
+    hmi = f"127.0.0.1:{free_tcp_port()}"
+    up = _deploy(env, "up", "--router", router, "--hmi", hmi)
     assert up.returncode == 0, up.stdout + up.stderr
+    assert f"hmi: http://{hmi}/" in up.stdout
     yield env, router, up.stdout, tmp_path / "run"
     _deploy(env, "down")
 
@@ -69,7 +71,7 @@ def test_every_key_arrives_at_its_rate_given_default_profile_when_tapped_from_an
     assert rate["ins/uav0/imu"] == pytest.approx(100, rel=0.15), rate
     assert rate["ins/uav0/imu/raw"] == pytest.approx(100, rel=0.15), rate
     assert rate["ins/uav0/gps"] == pytest.approx(1, abs=0.4), rate
-    for service in ("router", "sim", "acquisition", "attitude", "heading", "dr"):
+    for service in ("router", "sim", "acquisition", "attitude", "heading", "dr", "hmi"):
         assert rate[f"ins/uav0/status/{service}"] == pytest.approx(1, abs=0.4), (service, rate)
     imu = [s["msg"] for s in by_key["ins/uav0/imu"]]
     seqs = [m["seq"] for m in imu]
@@ -107,7 +109,7 @@ def test_nav_continues_and_other_services_stay_given_dr_when_swapped_to_smoother
 def test_no_process_is_left_given_a_running_deploy_when_down(tmp_path):
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
-    up = _deploy(env, "up", "--router", router)
+    up = _deploy(env, "up", "--router", router, "--hmi", f"127.0.0.1:{free_tcp_port()}")
     assert up.returncode == 0, up.stdout + up.stderr
     assert len(_processes_under(tmp_path / "run")) >= 6
     down = _deploy(env, "down")
