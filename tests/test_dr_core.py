@@ -118,32 +118,39 @@ def test_position_is_exact_given_noise_free_rover_truth_when_driving_and_stoppin
 # ---- stationary detector ------------------------------------------------------------
 
 def _detector():
-    return StationaryDetector(window=30, acc_std_m_s2=0.12, acc_mean_m_s2=0.04, mean_window=10,
-                              gyr_rad_s=0.03)
+    return StationaryDetector(window=30, acc_std_m_s2=0.12, acc_change_m_s2=0.04,
+                              acc_mean_m_s2=0.3, mean_window=10, gyr_rad_s=0.03)
 
 
 def test_detector_says_rest_given_noisy_still_samples_and_motion_given_vibration():
     rng = np.random.default_rng(0)
     f_rest = np.array([0.3, -0.2, -9.7])  # a biased accelerometer at rest
     det = _detector()
-    still = [det.step(f_rest + rng.normal(0, 0.038, 3), rng.normal(0, 0.004, 3),
+    still = [det.step(f_rest + rng.normal(0, 0.038, 3), rng.normal(0, 0.004, 3), np.zeros(3),
                       rng.normal(0, 0.005, 3)) for _ in range(60)]
     assert not any(still[:29]) and all(still[29:])
     # driving: 4 Hz vertical vibration of 0.3 m/s^2
     moving = [det.step(f_rest + [0.0, 0.0, 0.3 * math.sin(2 * math.pi * 4.1 * k * DT_S)],
-                       np.zeros(3), np.zeros(3)) for k in range(60)]
+                       np.zeros(3), np.zeros(3), np.zeros(3)) for k in range(60)]
     assert not any(moving[30:])
 
 
 def test_detector_says_motion_given_smooth_acceleration_or_turn_without_vibration():
     det = _detector()
     f = np.array([0.0, 0.0, -G0_M_S2])
-    assert [det.step(f, np.zeros(3), np.zeros(3)) for _ in range(40)][-1]
-    # a smooth start: 0.1 m/s^2, no vibration at all: "moving" within 0.05 s
-    start = [det.step(f, np.array([0.1, 0.0, 0.0]), np.zeros(3)) for _ in range(20)]
-    assert not any(start[4:])
+    assert [det.step(f, np.zeros(3), np.zeros(3), np.zeros(3)) for _ in range(40)][-1]
+    # a smooth start, no vibration at all: 0.1 m/s^2 is "moving" within 0.07 s
+    # (the newest 0.1 s against the window); 0.4 m/s^2 held stays "moving".
+    start = [det.step(f, np.array([0.1, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+             for _ in range(15)]
+    assert all(start[:5]) and not any(start[6:])
     det.reset()
-    turning = [det.step(f, np.zeros(3), np.array([0.0, 0.0, 0.3])) for _ in range(40)]
+    held = [det.step(f, np.array([0.4, 0.0, 0.0]), np.zeros(3), np.zeros(3))
+            for _ in range(100)]
+    assert not any(held)
+    det.reset()
+    turning = [det.step(f, np.zeros(3), np.zeros(3), np.array([0.0, 0.0, 0.3]))
+               for _ in range(40)]
     assert not any(turning)
 
 

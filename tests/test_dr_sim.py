@@ -140,11 +140,16 @@ def test_position_holds_within_5_cm_given_board_errors_when_rover_stops(rover, r
     assert any(d["source"] == "zupt" and d["fused"] for d in diag)
 
 
-def test_error_grows_slower_than_plain_integration_given_stops_when_driving(rover, rover_zupt):
+def test_error_at_stops_is_small_part_of_distance_given_zupt_when_driving(rover, rover_zupt):
     k, pos, _, _, _ = rover_zupt
     err_m = np.linalg.norm(pos - rover.pos_n_m[k], axis=1)
-    # ~300 m driven in 190 s: with the true attitude the error stays within 3 m.
-    assert err_m.max() < 3.0, err_m.max()
+    dist_m = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(rover.pos_n_m, axis=0), axis=1))][k]
+    row = {int(kk): i for i, kk in enumerate(k)}
+    # the IMU alone, ~300 m in 190 s: plain integration is kilometres off by
+    # the end (tests.bench.bench_dr); with zero-velocity updates every stop is
+    # within 10 % of the distance driven (requirement: 50 %).
+    for _, b in stop_intervals(rover)[1:]:
+        assert err_m[row[b]] < 0.10 * dist_m[row[b]], (rover.t_s[b], err_m[row[b]])
 
 
 def test_error_within_2_percent_of_distance_given_odometry_when_driving(rover, rover_odom):

@@ -59,6 +59,9 @@ class DrShell:
         nav = self.nav
         if nav.active or nav.adopted_origin is None or nav.last_active_nav is None:
             return msg
+        if abs(msg["t"] - nav.last_active_nav["t"]) > self.core.settings.max_obs_lag_s:
+            return msg  # too old to continue from (or not on our timeline yet): wait
+
         self.core.adopt(nav.adopted_origin, nav.last_active_nav)
         nav.set_origin(msg["t"], msg["src_ns"], *nav.adopted_origin)
         nav.ready(msg["t"], msg["src_ns"])

@@ -149,11 +149,13 @@ class DrCore:
         self.P[BIAS, BIAS] = np.eye(3) * s.initial_acc_bias_std_m_s2 ** 2
         window = max(2, round(s.stationary_window_s * s.imu_rate_hz))
         self.detector = StationaryDetector(
-            window, s.stationary_acc_std_m_s2, s.stationary_acc_mean_m_s2,
-            round(s.stationary_acc_mean_window_s * s.imu_rate_hz), s.stationary_gyr_rad_s)
+            window, s.stationary_acc_std_m_s2, s.stationary_acc_change_m_s2,
+            s.stationary_acc_mean_m_s2, round(s.stationary_acc_mean_window_s * s.imu_rate_hz),
+            s.stationary_gyr_rad_s)
         self.stationary = False
         self._next_nhc_t_s = -math.inf
         self._last_zupt_t_s: float | None = None
+        self._stationary_since_s = math.inf
         self._zupt_rejected_since_s: float | None = None
         self._obs: list[_Obs] = []
         # The latest steps, for observations stamped in the past and roll-back.
@@ -303,8 +305,10 @@ class DrCore:
             gyr_b = np.asarray(imu["gyr"], dtype=float) - np.asarray(att["gyro_bias"])
             bias_std = float(np.sqrt(np.trace(self.P[BIAS, BIAS])))
             was_stationary = self.stationary
-            self.stationary = step.stationary = self.detector.step(f_b, acc_n, gyr_b,
-                                                                   3.0 * bias_std)
+            self.stationary = step.stationary = self.detector.step(
+                f_b, acc_n, C_nb @ self.x[BIAS], gyr_b, 3.0 * bias_std)
+            if self.stationary and not was_stationary:
+                self._stationary_since_s = t
         self._hist.append(step)
         if not self.seed_mode:
             if was_stationary and not self.stationary and s.zupt_rollback_s > 0:
@@ -326,6 +330,8 @@ class DrCore:
         """
         s = self.settings
         steps = list(self._hist)
+        if steps[-1].t_s - self._stationary_since_s < 2.0 * s.zupt_rollback_s:
+            return  # a short rest (or the detector flickering): keep what it learnt
         first = len(steps) - 1
         while (first > 0 and steps[first - 1].stationary
                and steps[-1].t_s - steps[first - 1].t_s <= s.zupt_rollback_s):

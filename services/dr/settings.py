@@ -27,9 +27,13 @@ class DrSettings:
     Stationary detector (default mode)
         stationary_window_s: length of the test window.
         stationary_acc_std_m_s2: std of ``|f|`` over the window must be below.
-        stationary_acc_mean_m_s2: the gravity-free acceleration (bias estimate
-            removed) averaged over the newest ``stationary_acc_mean_window_s``
-            must be below this plus 3 sigma of the bias uncertainty.
+        stationary_acc_change_m_s2: the gravity-free acceleration averaged over
+            the newest ``stationary_acc_mean_window_s`` must differ from its
+            mean over the window by less than this (a smooth start).
+        stationary_acc_mean_m_s2: the window's mean gravity-free acceleration
+            (bias estimate removed) must be below this plus 3 sigma of the
+            bias uncertainty (loose: a tilt error of the attitude adds g
+            times its angle here).
         stationary_gyr_rad_s: rms of the bias-corrected ``|omega|`` must be below.
     Filter noise (default mode)
         acc_noise_std_m_s2: white accelerometer noise, 1 sigma per sample.
@@ -94,7 +98,8 @@ class DrSettings:
     start_max_tilt_std_rad: float = 0.1
     stationary_window_s: float = 0.3
     stationary_acc_std_m_s2: float = 0.12
-    stationary_acc_mean_m_s2: float = 0.04
+    stationary_acc_change_m_s2: float = 0.04
+    stationary_acc_mean_m_s2: float = 0.3
     stationary_acc_mean_window_s: float = 0.1
     stationary_gyr_rad_s: float = 0.03
     acc_noise_std_m_s2: float = 0.04
@@ -136,8 +141,8 @@ class DrSettings:
         if any(v is None for v in origin) and any(v is not None for v in origin):
             raise ValueError("origin_lat_deg, origin_lon_deg, origin_alt_m: give all or none")
         positive = ("max_dt_s", "pair_tolerance_s", "max_obs_lag_s", "stationary_window_s",
-                    "stationary_acc_std_m_s2", "stationary_acc_mean_m_s2",
-                    "stationary_acc_mean_window_s",
+                    "stationary_acc_std_m_s2", "stationary_acc_change_m_s2",
+                    "stationary_acc_mean_m_s2", "stationary_acc_mean_window_s",
                     "stationary_gyr_rad_s", "acc_noise_std_m_s2",
                     "tilt_corr_time_s", "initial_vel_std_m_s", "initial_acc_bias_std_m_s2",
                     "zupt_vel_std_m_s", "zupt_reset_after_s", "gps_speed_std_m_s",
