@@ -200,3 +200,11 @@ def test_gps_course_preferred_given_an_uncalibrated_compass_when_moving():
     assert out["heading"][-1]["heading_source"] == "gps_course"
     assert not out["heading"][-1]["calibrated"]
     assert heading_rms_deg(out["heading"], truth, 5.0) < 1.5
+
+
+def test_no_fit_accepted_given_a_sensor_calibrated_already_when_tumbling():
+    msgs, truth = stream(tumble, 40.0, hard=np.zeros(3), soft=np.eye(3))
+    core = HeadingCore(HeadingSettings(expected_field_uT=FIELD_UT))
+    out = run(core, msgs)
+    assert out["calib_mag"] == [] and not out["heading"][-1]["calibrated"]
+    assert heading_rms_deg(out["heading"], truth, 5.0) < 1.0

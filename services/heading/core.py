@@ -424,16 +424,21 @@ class HeadingCore:
                                     s.expected_field_uT)
         except (CalibrationError, np.linalg.LinAlgError):
             return None
-        if not self._acceptable(cal):
+        norm = np.linalg.norm(mag, axis=1)
+        raw_rms_uT = float(np.sqrt(np.mean((norm - np.median(norm)) ** 2)))
+        if not self._acceptable(cal, raw_rms_uT):
             return None
         self.set_calibration(cal)
         return cal
 
-    def _acceptable(self, cal: Calibration) -> bool:
+    def _acceptable(self, cal: Calibration, raw_rms_uT: float) -> bool:
+        """Quality gates; raw_rms_uT: spread of the raw magnitudes (a fit must
+        beat leaving the sensor as it is, or it only adds its own errors)."""
         s, q = self.settings, cal.quality
         sv = np.linalg.svd(cal.soft_iron, compute_uv=False)
         return (q.heading_coverage >= s.calib_min_heading_coverage
                 and q.residual_rms_uT <= s.calib_max_residual_uT
+                and q.residual_rms_uT <= s.calib_min_gain * raw_rms_uT
                 and float(np.linalg.norm(cal.hard_iron_b_uT)) <= s.calib_max_hard_iron_uT
                 and sv[0] / sv[-1] <= s.calib_max_soft_iron_ratio)
 

@@ -40,6 +40,9 @@ class HeadingSettings:
         calib_min_heading_coverage: fraction of 10-degree heading sectors
             the samples must cover before a fit is tried and accepted.
         calib_max_residual_uT: a fit is accepted only below this rms.
+        calib_min_gain: a fit's rms must be below this fraction of the
+            spread of the raw magnitudes (a sensor calibrated already, as in
+            factory-calibrated IMUs, gains nothing from a fit).
         calib_max_hard_iron_uT, calib_max_soft_iron_ratio: plausibility of a
             fit (largest offset; largest over smallest singular value of A).
         calib_replace_residual_uT: an auto fit replaces a calibration in
@@ -101,6 +104,7 @@ class HeadingSettings:
     calib_fit_period_s: float = 5.0
     calib_min_heading_coverage: float = 0.8
     calib_max_residual_uT: float = 1.5
+    calib_min_gain: float = 0.5
     calib_max_hard_iron_uT: float = 300.0
     calib_max_soft_iron_ratio: float = 1.6
     calib_replace_residual_uT: float = 3.0
