@@ -266,6 +266,9 @@ class SmootherCore:
         params.setFactorization("QR")
         params.setRelinearizeThreshold(self.settings.relinearize_threshold)
         params.relinearizeSkip = 1
+        # marginalising removes factors every update: reuse their slots, or the
+        # factor index keeps growing with the run
+        params.findUnusedFactorSlots = True
         return gtsam.IncrementalFixedLagSmoother(self.settings.lag_s, params)
 
     # ---- initialisation (static alignment) ------------------------------

@@ -196,6 +196,9 @@ def long_run(duration_s: float) -> dict:
         "update_cpu_ms_last_5_min": med(r["cpu"][last]),
         "ratio_last_to_first_cpu": med(r["cpu"][last]) / med(r["cpu"][first]),
         "update_wall_ms_p99": 1e3 * float(np.percentile(r["wall"], 99)),
+        "update_cpu_ms_p99": 1e3 * float(np.percentile(r["cpu"], 99)),
+        "update_cpu_ms_median_per_5_min": [med(r["cpu"][(r["kf_t"] >= a) & (r["kf_t"] < a + 300)])
+                                           for a in np.arange(0.0, r["kf_t"][-1], 300.0)],
         "rss_mb_at_start": rss_start,
         "rss_mb_with_messages_loaded": rss_loaded,
         "rss_mb_at_end": rss_mb(),
