@@ -115,7 +115,6 @@ class SmootherCore:
         self._imu_t: float | None = None
         self._attitude: dict | None = None
         self._heading: dict | None = None
-        self._last_gps_t: float | None = None
         self._reset_graph()
 
     # ---- public -------------------------------------------------------
@@ -147,7 +146,6 @@ class SmootherCore:
         if dt is not None and dt <= 0.0:
             return self._drop(out, "imu", "imu t not increasing")
         self._imu_t = t
-        self._imu_src_ns = msg["src_ns"]
         self.counters["imu_used"] += 1
         if dt is not None and dt > self.settings.imu_max_dt_s and self.initialised:
             # A hole in the IMU stream: preintegrating across it would be a
@@ -183,7 +181,6 @@ class SmootherCore:
             self.counters["gps_dropped_bad"] += 1
             return self._drop(out, "gps", bad)
         t = msg["t"]
-        self._last_gps_t = t if self._last_gps_t is None else max(t, self._last_gps_t)
         if msg["fix"] == 0 or msg["lat"] is None:
             self.counters["gps_no_fix"] += 1
             out.diag.append(self._diag(t, msg["src_ns"], "gps", [], [], 0.0, False, "no fix"))
@@ -382,7 +379,7 @@ class SmootherCore:
                 X(self._k0 + self._nearest_keyframe(t_ref))).rotation().matrix()
             d_imu = (C_ref @ pim.deltaVij())[:2]
             turn = math.atan2(d_imu[0] * d_gps[1] - d_imu[1] * d_gps[0], d_imu @ d_gps)
-            self._restart_with_yaw_turned(turn, fix)
+            self._restart_with_yaw_turned(turn, fix, out)
             self._yaw_aligned = True
             self._yaw_refs = deque()
             self.counters["yaw_alignments"] += 1
@@ -393,7 +390,7 @@ class SmootherCore:
         refs.append((fix.t, fix.vel_ne_m_s,
                      gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)))
 
-    def _restart_with_yaw_turned(self, turn_rad: float, fix: _Fix):
+    def _restart_with_yaw_turned(self, turn_rad: float, fix: _Fix, out: Outputs):
         """Restart the smoother at its latest keyframe with the attitude turned by
         ``turn_rad`` about down; position, vertical velocity and biases carry over
         with their marginal covariances, the horizontal velocity is the fix's."""
@@ -414,6 +411,11 @@ class SmootherCore:
         vel_n = np.array([*fix.vel_ne_m_s, self._state.velocity()[2]])
         new_vel_cov = np.diag([fix.vel_std_m_s ** 2] * 2 + [vel_cov[2, 2]])
         pose = gtsam.Pose3(gtsam.Rot3(C_nb), self._state.position())
+        for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
+            # their keyframes are gone with the old smoother
+            self.counters["gps_dropped_stale"] += 1
+            out.diag.append(self._diag(old.t, old.src_ns, "gps", [], [], 0.0, False,
+                                       "older than the yaw alignment restart"))
         self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
         self._start_smoother(k, self._kf_t[-1], pose, new_pose_cov, vel_n, new_vel_cov,
                              self._bias, bias_cov)
