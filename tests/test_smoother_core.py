@@ -263,3 +263,18 @@ def test_waits_for_adopted_origin_given_standby_when_fixes_arrive_first():
     with pytest.raises(RuntimeError, match="cannot move"):
         core.set_origin(0.0, 0.0, 0.0)
 
+
+
+def test_alignment_takes_attitude_and_heading_given_their_messages_when_initialising():
+    imu, gps = rest_stream(3.0)
+    core = SmootherCore(SmootherSettings())
+    roll, pitch, yaw = 0.0, 0.0, 1.2
+    core.on_attitude(messages.make("attitude", t=100.0, src_ns=0, seq=0, roll=roll, pitch=pitch,
+                                   yaw=0.0, q=[1.0, 0.0, 0.0, 0.0], std=[0.01] * 3,
+                                   gyro_bias=[0.0] * 3))
+    core.on_heading(messages.make("heading", t=100.0, src_ns=0, heading=1.25, heading_true=yaw,
+                                  calibrated=True, field=30.0))
+    navs = [out.nav for out in (core.on_gps(m) if k == "gps" else core.on_imu(m)
+                                for k, m in merged(imu, gps)) if out.nav is not None]
+    assert navs[-1]["yaw"] == pytest.approx(yaw, abs=0.02)
+    assert navs[-1]["q"][0] == pytest.approx(math.cos(yaw / 2), abs=0.01)
