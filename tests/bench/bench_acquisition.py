@@ -15,7 +15,10 @@ Prints the figures and writes ``tests/bench/results/acquisition.json``.
    ``monotonic_ns() - src_ns`` per message: from the bytes completing a frame
    being read by the service to the message in another process.  This
    process plays the board, writing frames into the pty master at 200 Hz
-   and at 1 kHz.  p50, p99, max in ms, and the messages lost.
+   and at 1 kHz.  p50, p99, max in ms, and the messages lost.  Side by side,
+   the bus hop alone (this process putting ``imu`` messages through the
+   same router to the same kind of tap): what the bus and the host's
+   scheduling cost without the serial link and the service.
 3. NMEA: field-by-field agreement with gpsd's decoding of its own
    regression logs (when the real data folder is present): lat, lon (deg),
    alt (m), speed (m/s), track (deg); tolerances in ``tests/test_acq_gps.py``.
@@ -32,6 +35,7 @@ import struct
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 import timeit
 import tty
@@ -209,8 +213,14 @@ def cpu_times() -> tuple[int, int]:
     return values[3] + values[4], sum(values)
 
 
-def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_master: int,
-                  seq0: int) -> dict:
+def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, send,
+                  seq0: int, announce=None) -> dict:
+    """Latency seen by a tap process of ``send(seq, t_us)`` called at ``rate_hz``.
+
+    announce: called repeatedly until the tap is ready, when nothing else
+        publishes a status on ``vid`` yet (the tap starts once it hears one:
+        routes from the publisher to it then exist).
+    """
     warm = int(rate_hz * 1.0)
     n = int(rate_hz * seconds)
     first, last = seq0 + warm, seq0 + warm + n - 1
@@ -218,7 +228,13 @@ def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_mas
         [sys.executable, "-m", "tests.bench.bench_acquisition", "--tap", router, vid,
          str(first), str(last), str(seconds + 20)],
         cwd=REPO, stdout=subprocess.PIPE, text=True)
-    assert tap.stdout.readline().strip() == "ready"
+    ready = threading.Event()
+    reader = threading.Thread(target=lambda: (tap.stdout.readline(), ready.set()))
+    reader.start()
+    while not ready.wait(0.05):
+        if announce is not None:
+            announce()
+    reader.join()
     period_s = 1.0 / rate_hz
     idle0, total0 = cpu_times()
     t0 = time.monotonic()
@@ -228,10 +244,7 @@ def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_mas
         if t0 + k * period_s > now:
             time.sleep(t0 + k * period_s - now)
             now = time.monotonic()
-        seq = seq0 + k
-        t_us = int((now - t0) * 1e6) & 0xFFFFFFFF
-        os.write(pty_master, encode_frame(ImuFrame(t_us, seq & 0xFFFF, (1, 2, -256), (3, 4, 5),
-                                                   (6, 7, 8), 1)))
+        send(seq0 + k, int((now - t0) * 1e6) & 0xFFFFFFFF)
     idle1, total1 = cpu_times()
     out = json.loads(tap.stdout.readline())
     tap.wait(timeout=10)
@@ -245,9 +258,16 @@ def bench_latency(rate_hz: float, seconds: float, router: str, vid: str, pty_mas
             "load_avg_1min": round(os.getloadavg()[0], 2)}
 
 
-def run_latency(seconds: float) -> list[dict]:
+def run_latency(seconds: float) -> dict:
+    """End to end through the service; and the bus hop alone, for comparison.
+
+    The bus hop alone: this process puts ``imu`` messages itself (src_ns at
+    the put) through the same router to the same kind of tap, so the
+    difference is what serial reading, parsing and the service add.
+    """
+    from shared.runtime import BusSettings, open_session
+
     router = free_endpoint()
-    vid = "benchacq"
     env = os.environ | {"PYTHONUNBUFFERED": "1"}
     procs = []
     master, slave = os.openpty()
@@ -255,6 +275,7 @@ def run_latency(seconds: float) -> list[dict]:
     tmp = tempfile.mkdtemp()
     link = os.path.join(tmp, "imu")
     os.symlink(os.ttyname(slave), link)
+    session = None
     try:
         r = subprocess.Popen([sys.executable, "-m", "services.router", "--router", router],
                              cwd=REPO, env=env, stdout=subprocess.PIPE, text=True)
@@ -262,13 +283,39 @@ def run_latency(seconds: float) -> list[dict]:
         assert "listening" in r.stdout.readline()
         procs.append(subprocess.Popen(
             [sys.executable, "-m", "services.acquisition", "--imu-port", link, "--router",
-             router, "--vid", vid], cwd=REPO, env=env))
-        results, seq0 = [], 0
+             router, "--vid", "benchacq"], cwd=REPO, env=env))
+
+        def write_frame(seq, t_us):
+            os.write(master, encode_frame(ImuFrame(t_us, seq & 0xFFFF, (1, 2, -256), (3, 4, 5),
+                                                   (6, 7, 8), 1)))
+
+        session = open_session(BusSettings(router=router))
+        pub = session.declare_publisher(keys.imu("benchbus"))
+        status_pub = session.declare_publisher(keys.status("benchbus", "acquisition"))
+
+        def put_imu(seq, t_us):
+            pub.put(messages.encode("imu", {
+                "v": 1, "t": t_us * 1e-6, "src_ns": time.monotonic_ns(), "seq": seq,
+                "acc": [0.0, 0.0, -9.8], "gyr": [0.0, 0.0, 0.0], "mag": None}))
+
+        def announce():
+            status_pub.put(messages.encode("status", messages.make(
+                "status", t=time.monotonic(), src_ns=time.monotonic_ns(), service="bench",
+                host="bench", pid=os.getpid(), uptime_s=0.0, rx=0, tx=0, dropped=0, errors=0,
+                last_error=None)))
+
+        results = {"service_end_to_end": [], "bus_hop_only": []}
+        seq0 = 0
         for rate in (200.0, 1000.0):
-            results.append(bench_latency(rate, seconds, router, vid, master, seq0))
+            results["service_end_to_end"].append(
+                bench_latency(rate, seconds, router, "benchacq", write_frame, seq0))
+            results["bus_hop_only"].append(
+                bench_latency(rate, seconds, router, "benchbus", put_imu, seq0, announce))
             seq0 += int(rate * (seconds + 1.0))
         return results
     finally:
+        if session is not None:
+            session.close()
         for p in reversed(procs):
             p.terminate()
             p.wait(timeout=10)
