@@ -115,6 +115,8 @@ def plan(args) -> dict:
     bus.setdefault("router", "tcp/127.0.0.1:7447")
     bus.setdefault("vid", "uav0")
     rd = run_dir()
+    if "heading" in services:  # the magnetometer calibration outlives a deploy/down
+        doc.setdefault("heading", {}).setdefault("calib_path", str(rd / "mag_calib.json"))
     links = {"imu": args.imu_port, "gps": args.gps_port}
     if meta.get("requires_ports") and "acquisition" in services and not all(links.values()):
         raise DeployError(f"profile {args.profile} reads real ports: give --imu-port and "
