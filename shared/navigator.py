@@ -13,9 +13,16 @@ The origin of the NED frame is shared across a swap: a standby navigator
 adopts the origin the active one publishes (``adopted_origin``), so
 ``pos_ned`` stays continuous for every subscriber.  The active navigator
 re-publishes its origin once a second so late subscribers get it.
+
+A standby navigator that hears no other navigator within ``alone_after_s``
+of its start is the only one: it then starts on its own (origin from its
+own first fix) and claims when ready.  A navigator silenced by another's
+claim stays silent: only a new process may claim again.
 """
 
 from __future__ import annotations
+
+import time
 
 from shared import keys, messages
 from shared.runtime import Service
@@ -32,12 +39,18 @@ class NavigatorOutput:
         "dr" or "smoother": the ``source`` field of every nav message.
     standby : bool
         Start silent and take over on ``ready()``.
+    alone_after_s : float
+        How long a standby navigator waits to hear another one before it
+        starts on its own.
     """
 
-    def __init__(self, service: Service, source: str, standby: bool):
+    def __init__(self, service: Service, source: str, standby: bool, alone_after_s: float = 3.0):
         self.service = service
         self.source = source
         self.active = not standby
+        self.silenced = False
+        self.alone_after_s = alone_after_s
+        self._started_s = time.monotonic()
         self.origin: tuple[float, float, float] | None = None
         self.adopted_origin: tuple[float, float, float] | None = None
         self.last_active_nav: dict | None = None  # latest nav of the other navigator
@@ -53,6 +66,12 @@ class NavigatorOutput:
     def _on_claim(self, msg: dict):
         if msg["source"] != self.source and self.active:
             self.active = False
+            self.silenced = True
+
+    def waiting_for_other(self) -> bool:
+        """True while in standby, no other navigator heard, and still within ``alone_after_s``."""
+        return (not self.active and self.last_active_nav is None
+                and time.monotonic() - self._started_s < self.alone_after_s)
 
     def _on_origin(self, msg: dict):
         if not self.active:
@@ -63,8 +82,8 @@ class NavigatorOutput:
             self.last_active_nav = msg
 
     def ready(self, t: float, src_ns: int):
-        """The core is initialised: claim the nav key if in standby."""
-        if not self.active:
+        """The core is initialised: claim the nav key if in standby (never once silenced)."""
+        if not self.active and not self.silenced:
             self._claim.put(messages.make("nav_claim", t=t, src_ns=src_ns, source=self.source))
             self.active = True
 

@@ -57,7 +57,11 @@ class DrShell:
         the moment of the takeover).
         """
         nav = self.nav
-        if nav.active or nav.adopted_origin is None or nav.last_active_nav is None:
+        if nav.active or nav.silenced:
+            return msg
+        if nav.adopted_origin is None or nav.last_active_nav is None:
+            if nav.last_active_nav is None and not nav.waiting_for_other():
+                nav.ready(msg["t"], msg["src_ns"])  # no other navigator: start on our own
             return msg
         if abs(msg["t"] - nav.last_active_nav["t"]) > self.core.settings.max_obs_lag_s:
             return msg  # too old to continue from (or not on our timeline yet): wait

@@ -52,6 +52,9 @@ class SmootherShell:
         service.subscribe(keys.heading(vid), "heading", self.core.on_heading, latest=True)
 
     def _on_gps(self, msg: dict):
+        if self.core.wait_for_origin and not self.nav.waiting_for_other() \
+                and self.nav.last_active_nav is None:
+            self.core.wait_for_origin = False  # no other navigator: origin from our own fix
         adopted = self.nav.adopted_origin
         if not self.core.initialised and adopted is not None and adopted != self.core.origin:
             self.core.set_origin(*adopted)
