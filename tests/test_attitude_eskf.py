@@ -168,7 +168,10 @@ def test_roll_holds_bank_given_gps_speed_when_turning_coordinated():
         e = frames.wrap_pi(run.euler_rad[turning, 0] - true_roll[turning])
         errs[centripetal] = np.degrees(np.sqrt(np.mean(e ** 2)))
     assert errs[True] < 0.3, errs  # deg
-    assert errs[False] > 5 * errs[True], errs
+    # Uncompensated, the turn's centripetal acceleration tilts the measured
+    # gravity by the bank angle; the innovation-based de-weighting
+    # (acc_innov_gain) limits the damage, but the compensation still matters.
+    assert errs[False] > 2 * errs[True], errs
 
 
 def _aligned_core(**overrides):
@@ -303,7 +306,8 @@ def test_float_filter_matches_numpy_kalman_given_random_covariance():
     Phi = np.eye(6)
     Phi[EPS, BG] = -Asum
     s = SETTINGS
-    Q = np.diag([s.gyr_arw_rad_rt_s ** 2 * 0.1] * 3 + [s.gyr_bias_rw_rad_s_rt_s ** 2 * 0.1] * 3)
+    q_att = s.gyr_arw_rad_rt_s ** 2 * 0.1 + (s.gyr_scale_std * np.linalg.norm(w) * 0.1) ** 2
+    Q = np.diag([q_att] * 3 + [s.gyr_bias_rw_rad_s_rt_s ** 2 * 0.1] * 3)
     P_pred = Phi @ P @ Phi.T + Q
     r = diag["innov_var"][0] - P_pred[1, 1]
     R = np.eye(2) * r
@@ -320,7 +324,12 @@ def test_float_filter_matches_numpy_kalman_given_random_covariance():
     np.testing.assert_allclose(frames.quat_normalize(core.q), frames.quat_normalize(q_expected),
                                atol=1e-12)
     np.testing.assert_allclose(core.bias_b_rad_s, dx[BG], atol=1e-15)
-    assert diag["test_ratio"] == pytest.approx(kalman.test_ratio(innov, S, s.gate_chi2))
+    # The gate uses the model's R; the motion term (acc_innov_gain) only lowers the gain.
+    dev = abs(np.linalg.norm(fsum / 10) - G0_M_S2)
+    r_model = (s.acc_noise_m_s2_rt_hz ** 2 / 0.1 + s.acc_dyn_std_m_s2 ** 2
+               + (s.acc_dev_gain * dev) ** 2) / G0_M_S2 ** 2
+    S_gate = S - np.eye(2) * (r - r_model)
+    assert diag["test_ratio"] == pytest.approx(kalman.test_ratio(innov, S_gate, s.gate_chi2))
 
 
 def _gps(t, speed, fix=1):

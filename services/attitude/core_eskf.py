@@ -11,7 +11,8 @@ Propagation (rates bias-corrected, integrated with the exact quaternion
 exponential per sample)::
 
     d(eps)/dt = -C_nb (db + n_g),   d(db)/dt = n_b
-    Phi = [[I, -sum(C_nb dt)], [0, I]],  Q = diag(arw^2 T I, bias_rw^2 T I)
+    Phi = [[I, -sum(C_nb dt)], [0, I]],
+    Q = diag((arw^2 T + (scale_std * angle turned)^2) I, bias_rw^2 T I)
 
 The covariance is propagated once per accelerometer window of length T
 (``acc_update_period_s``): the transition of the window is exact because
@@ -26,7 +27,9 @@ its direction ``u`` would be ``[0, 0, -1]`` with no error.  To first order
 ``[0, 0]``, with the constant ``H = [[0, 1, 0, 0, 0, 0], [-1, 0, 0, 0, 0, 0]]``:
 yaw error and gyro bias are reached only through their correlations.
 ``R`` grows smoothly with ``| |f| - g |`` (trust drops in manoeuvres and
-vibration); beyond ``acc_reject_m_s2`` the step is rejected ("|f| far from
+vibration) and with the innovation power beyond its prediction (a motion
+detector: along-track acceleration tilts the measured gravity but leaves
+``|f|`` near g; ``acc_innov_gain``); beyond ``acc_reject_m_s2`` the step is rejected ("|f| far from
 g"), and a test ratio above 1 rejects it too ("gate").  After
 ``gate_reset_s`` of gate failures the tilt is reset to the accelerometer's.
 An optional yaw observation (``on_heading``) is a 1-D update.
@@ -182,6 +185,8 @@ class EskfCore:
         self._dev_gain2 = settings.acc_dev_gain ** 2
         self._period_s = settings.acc_update_period_s
         self._gate_failed_s = 0.0  # time since the last fused correction, all gated
+        self._innov_excess_var = 0.0  # running mean of the innovation power beyond S, rad^2
+        self._innov_mean = [0.0, 0.0]  # slow running mean of the innovation, rad
         self._reset_window()
 
     # ---- inputs -------------------------------------------------------
@@ -261,6 +266,7 @@ class EskfCore:
         for i in range(9):
             A[i] += C[i] * dt
         self._T += dt
+        self._angle_rad += math.sqrt(wx * wx + wy * wy + wz * wz) * dt
         # Specific force minus the kinematic acceleration a_b = dv/dt + omega x v
         # (thesis eq. 2.20, v_b = [V, 0, 0]): a_b = [dV/dt, wz V, -wy V].
         ab = self.acc_bias_b_m_s2
@@ -319,6 +325,7 @@ class EskfCore:
     def _reset_window(self):
         self._A = [0.0] * 9  # sum of C_nb dt over the window
         self._T = 0.0
+        self._angle_rad = 0.0  # angle turned over the window
         self._fn = [0.0, 0.0, 0.0]  # sum of C_nb f_b
         self._n = 0
 
@@ -340,7 +347,10 @@ class EskfCore:
         Bs = ((b00, b01, b02), (b10, b11, b12), (b20, b21, b22))
         W = [[ti[0] * c0 + ti[1] * c1 + ti[2] * c2 for c0, c1, c2 in Bs] for ti in (t0, t1, t2)]
         V = [[zi[0] * c0 + zi[1] * c1 + zi[2] * c2 for c0, c1, c2 in Bs] for zi in z]
-        qa, qb = self._qa * T, self._qb * T
+        # Gyro scale-factor and misalignment error: attitude error in
+        # proportion to the angle turned (Groves eq. 4.x error model).
+        qa = self._qa * T + (self.settings.gyr_scale_std * self._angle_rad) ** 2
+        qb = self._qb * T
         for i in range(3):
             Pi = P[e + i]
             for j in range(i, 3):
@@ -371,12 +381,34 @@ class EskfCore:
         inv_f = 1.0 / f_m_s2 if f_m_s2 > 0.0 else 0.0
         v0, v1 = -mx * inv_f, -my * inv_f
         P0, P1 = P[0], P[1]
+        # Motion detector on the innovation: a calibrated gyro keeps the tilt
+        # within sqrt(P) over seconds, so innovation power persistently above
+        # its prediction S is acceleration the accelerometer cannot tell from
+        # gravity (along-track acceleration leaves | |f| - g | at a^2 / 2g).
+        # Its running mean (time constant acc_innov_time_s) joins R.
+        m = self._innov_mean
+        b = min(T / s.acc_innov_mean_time_s, 1.0)
+        m[0] += b * (v0 - m[0])
+        m[1] += b * (v1 - m[1])
+        d0, d1 = v0 - m[0], v1 - m[1]
+        excess = max(0.5 * (d0 * d0 + d1 * d1) - 0.5 * (P0[0] + P1[1]) - r, 0.0)
+        a = min(T / s.acc_innov_time_s, 1.0)
+        self._innov_excess_var += a * (excess - self._innov_excess_var)
+        # The gate tests the innovation against the model's S (base R); the
+        # detected motion only lowers the gain of what passes it.
         s00 = P1[1] + r
         s01 = -P1[0]
         s11 = P0[0] + r
         det = s00 * s11 - s01 * s01
         i00, i01, i11 = s11 / det, -s01 / det, s00 / det
         ratio = (v0 * (i00 * v0 + i01 * v1) + v1 * (i01 * v0 + i11 * v1)) / s.gate_chi2
+        r_motion = s.acc_innov_gain * self._innov_excess_var
+        if r_motion > 0.0:
+            r += r_motion
+            s00 += r_motion
+            s11 += r_motion
+            det = s00 * s11 - s01 * s01
+            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
         if dev_m_s2 > s.acc_reject_m_s2:
             self._refresh_std()
             return diag_message(imu, (v0, v1), (s00, s11), ratio, False, "|f| far from g")
@@ -448,6 +480,8 @@ class EskfCore:
                 self.P[i][j] = self.P[j][i] = 0.0
             self.P[i][i] = var
         self._gate_failed_s = 0.0
+        self._innov_excess_var = 0.0
+        self._innov_mean = [0.0, 0.0]
 
     def _refresh_std(self):
         qw, qx, qy, qz = self.q

@@ -45,6 +45,11 @@ class AttitudeSettings:
         gyr_arw_rad_rt_s: gyro angle random walk (white rate noise density).
         gyr_bias_rw_rad_s_rt_s: gyro bias random walk.
         gyr_bias_init_std_rad_s: gyro bias 1 sigma after the rest average.
+        gyr_scale_std: gyro scale-factor and misalignment error (fraction):
+            attitude variance grows by ``(gyr_scale_std * angle turned)^2``
+            per window.  Keeps S honest in fast rotations, where the
+            innovation would otherwise look like acceleration to the motion
+            detector below (BROAD's fast trial: 2.4 deg without it).
         tilt_init_std_rad: roll/pitch 1 sigma after levelling (covers an
             accelerometer bias of ~20 mg, which no 6-state filter observes).
         acc_noise_m_s2_rt_hz: accelerometer white noise density.
@@ -55,6 +60,19 @@ class AttitudeSettings:
             from g.
         acc_reject_m_s2: beyond this ``| |f| - g |`` the correction is
             rejected outright ("|f| far from g").
+        acc_innov_gain, acc_innov_time_s: motion detector on the
+            innovation.  Innovation power above its predicted variance
+            (``0.5 |innov|^2 - mean(P_tilt) - R``, rad^2), averaged with time
+            constant ``acc_innov_time_s``, is added to R times
+            ``acc_innov_gain``; the innovation's own slow mean (time constant
+            ``acc_innov_mean_time_s``) is taken out first, so a lasting tilt
+            error (which the correction must remove) does not lock the
+            accelerometer out.  The gate tests the innovation against the
+            model's R; the motion term only lowers the gain.  With no velocity source an along-track
+            acceleration ``a`` tilts the measured gravity by ``a / g`` while
+            ``| |f| - g |`` stays at ``a^2 / 2g``: only the innovation shows
+            it, and a calibrated gyro deserves more trust than an
+            accelerating accelerometer.  0 turns it off.
         gate_reset_s: after this long with every correction failing the gate
             (and none fused), the tilt is reset to the accelerometer's and
             its covariance re-initialised (``tilt_init_std_rad``): a wrong
@@ -101,11 +119,15 @@ class AttitudeSettings:
     gyr_arw_rad_rt_s: float = math.radians(0.03)
     gyr_bias_rw_rad_s_rt_s: float = 2.0e-5
     gyr_bias_init_std_rad_s: float = 3.0e-4
+    gyr_scale_std: float = 0.005
     tilt_init_std_rad: float = 0.02
     acc_noise_m_s2_rt_hz: float = 0.0055
     acc_dyn_std_m_s2: float = 0.1
     acc_dev_gain: float = 1.0
     acc_reject_m_s2: float = 2.0
+    acc_innov_gain: float = 30.0
+    acc_innov_time_s: float = 1.0
+    acc_innov_mean_time_s: float = 10.0
     acc_update_period_s: float = 0.1
     gate_reset_s: float = 10.0
     centripetal: bool = True
@@ -130,11 +152,13 @@ class AttitudeSettings:
             raise ValueError("need 0 < dt_min_s < dt_max_s")
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_noise_m_s2_rt_hz",
-                    "acc_reject_m_s2", "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
+                    "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
+                    "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
                     "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2",
                     "heading_std_rad", "heading_gate_chi2")
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
-        if self.acc_dyn_std_m_s2 < 0.0 or self.acc_dev_gain < 0.0:
-            raise ValueError("acc_dyn_std_m_s2 and acc_dev_gain must be >= 0")
+        for name in ("acc_dyn_std_m_s2", "acc_dev_gain", "acc_innov_gain", "gyr_scale_std"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be >= 0")
