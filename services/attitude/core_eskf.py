@@ -348,7 +348,7 @@ class EskfCore:
         W = [[ti[0] * c0 + ti[1] * c1 + ti[2] * c2 for c0, c1, c2 in Bs] for ti in (t0, t1, t2)]
         V = [[zi[0] * c0 + zi[1] * c1 + zi[2] * c2 for c0, c1, c2 in Bs] for zi in z]
         # Gyro scale-factor and misalignment error: attitude error in
-        # proportion to the angle turned (Groves eq. 4.x error model).
+        # proportion to the angle turned (Groves 2013 ch. 4, gyro errors).
         qa = self._qa * T + (self.settings.gyr_scale_std * self._angle_rad) ** 2
         qb = self._qb * T
         for i in range(3):

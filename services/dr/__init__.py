@@ -4,8 +4,10 @@ Integrates the IMU's specific force, rotated into NED by the attitude
 service's ``q``, to velocity and position (thesis section 2.6, eqs.
 2.18-2.22), in one of two modes:
 
-* ``default``: a small Kalman filter over position, velocity and
-  accelerometer bias with zero-velocity updates at detected stops and, when
+* ``default``: a small Kalman filter over position, velocity,
+  accelerometer bias and the incoming attitude's tilt error, with
+  zero-velocity updates at detected stops (the first one of each stop also
+  corrects the position the leg's velocity error left) and, when
   a speed source is present, GPS speed-and-course or odometer speed as
   velocity observations.  GPS positions are used only to set the origin.
 * ``seed``: the thesis's own conditioning (section 5.4): static bias

@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.dr.detector import StationaryDetector
-from services.dr.kalman import BIAS, N_STATES, POS, VEL, gated_update
+from services.dr.kalman import BIAS, BIAS_TILT, N_STATES, POS, TILT, VEL, gated_update
 from services.dr.seed import SeedConditioner
 from services.dr.settings import DrSettings
 from shared import G0_M_S2, messages
@@ -147,6 +147,7 @@ class DrCore:
         self.P = np.zeros((N_STATES, N_STATES))
         self.P[VEL, VEL] = np.eye(3) * s.initial_vel_std_m_s ** 2
         self.P[BIAS, BIAS] = np.eye(3) * s.initial_acc_bias_std_m_s2 ** 2
+        # TILT: set from the attitude's std when integration starts.
         window = max(2, round(s.stationary_window_s * s.imu_rate_hz))
         self.detector = StationaryDetector(
             window, s.stationary_acc_std_m_s2, s.stationary_acc_change_m_s2,
@@ -156,6 +157,7 @@ class DrCore:
         self._next_nhc_t_s = -math.inf
         self._last_zupt_t_s: float | None = None
         self._stationary_since_s = math.inf
+        self._stationary_last_s = -math.inf  # time of the latest stationary step
         self._zupt_rejected_since_s: float | None = None
         self._obs: list[_Obs] = []
         # The latest steps, for observations stamped in the past and roll-back.
@@ -279,10 +281,12 @@ class DrCore:
         q = np.asarray(att["q"], dtype=float)
         q = q / np.linalg.norm(q)
         if not self.started:
-            if max(att["std"][0], att["std"][1]) > s.start_max_tilt_std_rad:
+            if (not att.get("aligned", True)
+                    or max(att["std"][0], att["std"][1]) > s.start_max_tilt_std_rad):
                 return  # attitude not yet levelled: integrating it would only add error
             self.started = True
             self.t0_s = self.t_s = t
+            self.P[TILT, TILT] = np.diag(np.square(att["std"][:2]))
             self._q_prev = q
             self._emit(t, src_ns, res)
             return
@@ -303,12 +307,20 @@ class DrCore:
             step = _Step(t, dt, C_nb, f_b, att["std"], self.x.copy(), self.P.copy())
             acc_n = self._propagate(dt, C_nb, f_b, att["std"])
             gyr_b = np.asarray(imu["gyr"], dtype=float) - np.asarray(att["gyro_bias"])
-            bias_std = float(np.sqrt(np.trace(self.P[BIAS, BIAS])))
+            # The detector's offset estimate: bias and tilt error in NED
+            # (3 sigma of their sum widens its mean-acceleration test).
+            J = self._offset_jacobian(C_nb)
+            offset_n = C_nb @ self.x[BIAS] - self._tilt_acc_n(-G_N_M_S2)
+            offset_std = float(np.sqrt(np.trace(J @ self.P[BIAS_TILT, BIAS_TILT] @ J.T)))
             was_stationary = self.stationary
             self.stationary = step.stationary = self.detector.step(
-                f_b, acc_n, C_nb @ self.x[BIAS], gyr_b, 3.0 * bias_std)
-            if self.stationary and not was_stationary:
-                self._stationary_since_s = t
+                f_b, acc_n, offset_n, gyr_b, 3.0 * offset_std)
+            if self.stationary:
+                # A rest begins after motion longer than zupt_rollback_s; a
+                # shorter "motion" is the detector flickering within the rest.
+                if not was_stationary and t - self._stationary_last_s > s.zupt_rollback_s:
+                    self._stationary_since_s = t
+                self._stationary_last_s = t
         self._hist.append(step)
         if not self.seed_mode:
             if was_stationary and not self.stationary and s.zupt_rollback_s > 0:
@@ -333,8 +345,7 @@ class DrCore:
         if steps[-1].t_s - self._stationary_since_s < 2.0 * s.zupt_rollback_s:
             return  # a short rest (or the detector flickering): keep what it learnt
         first = len(steps) - 1
-        while (first > 0 and steps[first - 1].stationary
-               and steps[-1].t_s - steps[first - 1].t_s <= s.zupt_rollback_s):
+        while first > 0 and steps[-1].t_s - steps[first - 1].t_s <= s.zupt_rollback_s:
             first -= 1
         self.x, self.P = steps[first].x0.copy(), steps[first].P0.copy()
         for i, st in enumerate(steps[first:], start=first):
@@ -348,31 +359,48 @@ class DrCore:
 
     def _propagate(self, dt: float, C_nb: np.ndarray, f_b: np.ndarray,
                    att_std_rad) -> np.ndarray:
-        """Mechanisation and covariance propagation, F and Q (9, 9).
+        """Mechanisation and covariance propagation, F and Q (11, 11).
+
+        ``a_n = f_n + f_n x psi + g_n`` with ``f_n = C_nb (f_b - b)`` (the
+        incoming attitude corrected by the tilt-error estimate).  The tilt
+        error is a first-order Gauss-Markov process of the attitude's
+        reported roll/pitch std and correlation time ``tilt_corr_time_s``
+        (the ``f_n x psi`` term of the INS error model, Groves 2013 ch. 14).
 
         Returns the gravity-free acceleration a_n (3,) m/s^2 of the step.
         """
         s = self.settings
         v0 = self.x[VEL].copy()
-        a_n = gravity_free_acc_n(C_nb, f_b - self.x[BIAS])
+        f_n = C_nb @ (f_b - self.x[BIAS])
+        a_n = f_n + self._tilt_acc_n(f_n) + G_N_M_S2
         self.x[VEL] = v0 + a_n * dt
         self.x[POS] += 0.5 * (v0 + self.x[VEL]) * dt
         F = np.eye(N_STATES)
         F[POS, VEL] = np.eye(3) * dt
-        F[POS, BIAS] = -0.5 * dt * dt * C_nb
-        F[VEL, BIAS] = -dt * C_nb
-        # Velocity increment noise: white accelerometer noise per sample, plus
-        # the attitude's tilt error (g * tilt std on the horizontal axes) as a
-        # correlated error of correlation time tau: PSD 2 sigma^2 tau.
-        tilt_var = G0_M_S2 ** 2 * 0.5 * (att_std_rad[0] ** 2 + att_std_rad[1] ** 2)
+        J = self._offset_jacobian(C_nb, f_n)  # d a_n / d [bias, tilt]
+        F[POS, BIAS_TILT] = 0.5 * dt * dt * J
+        F[VEL, BIAS_TILT] = dt * J
+        phi = math.exp(-dt / s.tilt_corr_time_s)
+        F[TILT, TILT] = np.eye(2) * phi
         dv_var = np.full(3, (s.acc_noise_std_m_s2 * dt) ** 2)
-        dv_var[:2] += 2.0 * tilt_var * s.tilt_corr_time_s * dt
         G = np.vstack([0.5 * dt * np.eye(3), np.eye(3)])  # (6, 3): dv into pos and vel
         Q = np.zeros((N_STATES, N_STATES))
         Q[0:6, 0:6] = G @ np.diag(dv_var) @ G.T
         Q[BIAS, BIAS] = np.eye(3) * s.acc_bias_rw_m_s2_rt_s ** 2 * dt
+        Q[TILT, TILT] = np.diag(np.square(att_std_rad[:2])) * (1.0 - phi * phi)
         self.P = F @ self.P @ F.T + Q
         return a_n
+
+    def _tilt_acc_n(self, f_n: np.ndarray) -> np.ndarray:
+        """Acceleration (3,) m/s^2 the tilt-error estimate adds: ``f_n x psi``."""
+        psi_n, psi_e = self.x[TILT]
+        return np.array([-f_n[2] * psi_e, f_n[2] * psi_n, f_n[0] * psi_e - f_n[1] * psi_n])
+
+    @staticmethod
+    def _offset_jacobian(C_nb: np.ndarray, f_n: np.ndarray = -G_N_M_S2) -> np.ndarray:
+        """d a_n / d [bias (3), tilt (2)]: (3, 5); ``[-C_nb, [f_n x][:, :2]]``."""
+        return np.hstack([-C_nb, np.array([[0.0, -f_n[2]], [f_n[2], 0.0],
+                                           [-f_n[1], f_n[0]]])])
 
     def _seed_step(self, t: float, dt: float, C_nb: np.ndarray, f_b: np.ndarray):
         """Thesis fig 3.2 static calibration, then section 5.4 conditioning."""
@@ -430,8 +458,10 @@ class DrCore:
         H[:, VEL] = np.eye(3)
         R = np.eye(3) * s.zupt_vel_std_m_s ** 2
         innov = self.x[VEL].copy()
+        onset = self._last_zupt_t_s is None or self._last_zupt_t_s < self._stationary_since_s
+        corrects = s.zupt_position == "always" or (s.zupt_position == "onset" and onset)
         fused = self._fuse(t, src_ns, "zupt", innov, H, R, res,
-                           consider=None if s.zupt_corrects_position else POS)
+                           consider=None if corrects else POS)
         if fused:
             self._last_zupt_t_s, self._zupt_rejected_since_s = t, None
             return

@@ -1,9 +1,14 @@
 """State layout of the DR filter and its gated update (on ``shared.kalman``).
 
-State x (9,): position NED (m), velocity NED (m/s), accelerometer bias in
-the body frame (m/s^2).  The bias state also absorbs the body-fixed part of
-the attitude's tilt error (an accelerometer-aided attitude filter levels on
-the biased specific force), which is why it lives in the body frame.
+State x (11,): position NED (m), velocity NED (m/s), accelerometer bias in
+the body frame (m/s^2), and the north and east components of the incoming
+attitude's error (rad): the true attitude is ``C_nb = (I - [psi x]) C_in``
+with ``psi = [psi_n, psi_e, 0]`` (a small-angle attitude error, Groves 2013
+ch. 14; yaw error is not estimated).  At rest a tilt error and a bias look
+the same (``f_n x psi`` is ``g [-psi_e, psi_n, 0]``), so a zero-velocity
+update learns their sum exactly; they separate when the heading changes
+between stops, and a tilt error that grew during a leg shows as a velocity
+error at its end that the zero-velocity update attributes to both.
 """
 
 from __future__ import annotations
@@ -15,7 +20,9 @@ from shared.kalman import gain, innovation_covariance, joseph_update, test_ratio
 POS = slice(0, 3)
 VEL = slice(3, 6)
 BIAS = slice(6, 9)
-N_STATES = 9
+TILT = slice(9, 11)
+BIAS_TILT = slice(6, 11)  # both together: the acceleration offset's states
+N_STATES = 11
 
 
 def gated_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray, R: np.ndarray,

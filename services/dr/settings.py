@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 MODES = ("default", "seed")
+ZUPT_POSITION = ("hold", "onset", "always")
 
 
 @dataclass(frozen=True)
@@ -22,8 +23,10 @@ class DrSettings:
             partner; the oldest beyond it is dropped and counted.
         max_obs_lag_s: a speed observation older than this (behind the
             integration time) is stale and dropped.
-        start_max_tilt_std_rad: integration starts once the attitude's roll
-            and pitch std are both below this.
+        start_max_tilt_std_rad: integration starts once the attitude is
+            ``aligned`` (attitude extension field; absent counts as aligned)
+            and its roll and pitch std are both below this: the attitude
+            service levels at its start-up rest and its q jumps then.
     Stationary detector (default mode)
         stationary_window_s: length of the test window.
         stationary_acc_std_m_s2: std of ``|f|`` over the window must be below.
@@ -37,19 +40,27 @@ class DrSettings:
         stationary_gyr_rad_s: rms of the bias-corrected ``|omega|`` must be below.
     Filter noise (default mode)
         acc_noise_std_m_s2: white accelerometer noise, 1 sigma per sample.
-        tilt_corr_time_s: correlation time of the attitude error; the
-            attitude message's roll/pitch std times g becomes acceleration
-            noise with this correlation time.
+        tilt_corr_time_s: correlation time of the incoming attitude's
+            roll/pitch error, modelled as two Gauss-Markov states of the
+            filter with the attitude message's std as their sigma.  A long
+            time: at rest a zero-velocity update learns tilt plus bias, which
+            stays valid over the next leg; the attitude's error during
+            accelerations shows as velocity error at the next stop.
         acc_bias_rw_m_s2_rt_s: accelerometer bias random walk.
         initial_vel_std_m_s, initial_acc_bias_std_m_s2: initial 1 sigma.
         use_zupt: zero-velocity updates at detected stops.
         zupt_vel_std_m_s: 1 sigma of a zero-velocity observation.
-        zupt_corrects_position: False (default): a zero-velocity update
-            leaves position alone (a Schmidt "consider" update), so position
-            holds still at every stop.  True: it also corrects position
-            through its correlation with velocity and bias, which makes the
-            error at stops several times smaller but moves the published
-            position during the stop (by decimetres after a long leg).
+        zupt_position: what a zero-velocity update does to position.
+            "onset" (default): the first fused update of each rest corrects
+            position once, through its correlation with the velocity, bias
+            and tilt errors that grew together over the leg (the smoother-like
+            correction of the whole leg, made at stop detection); every later
+            update of that rest leaves position alone (a Schmidt "consider"
+            update), so position holds still for the rest of the stop.
+            "hold": no update ever corrects position (the position does not
+            move at all once the stop is detected).  "always": every update
+            corrects position (it keeps creeping during the stop as the bias
+            and tilt estimates settle).
         zupt_reset_after_s: stationary this long with every zero-velocity
             update rejected by the gate means the velocity estimate, not the
             detector, is wrong: velocity is reset to zero (and position
@@ -103,13 +114,13 @@ class DrSettings:
     stationary_acc_mean_window_s: float = 0.1
     stationary_gyr_rad_s: float = 0.03
     acc_noise_std_m_s2: float = 0.04
-    tilt_corr_time_s: float = 2.0
+    tilt_corr_time_s: float = 60.0
     acc_bias_rw_m_s2_rt_s: float = 2e-4
     initial_vel_std_m_s: float = 0.5
     initial_acc_bias_std_m_s2: float = 1.5
     use_zupt: bool = True
     zupt_vel_std_m_s: float = 0.01
-    zupt_corrects_position: bool = False
+    zupt_position: str = "onset"
     zupt_rollback_s: float = 1.0
     zupt_reset_after_s: float = 1.0
     gate_chi2_by_dof: tuple[float, float, float] = (15.13, 18.42, 21.11)
@@ -137,6 +148,9 @@ class DrSettings:
     def __post_init__(self):
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
+        if self.zupt_position not in ZUPT_POSITION:
+            raise ValueError(f"zupt_position must be one of {ZUPT_POSITION}, "
+                             f"not {self.zupt_position!r}")
         origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
         if any(v is None for v in origin) and any(v is not None for v in origin):
             raise ValueError("origin_lat_deg, origin_lon_deg, origin_alt_m: give all or none")
