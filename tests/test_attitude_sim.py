@@ -44,3 +44,15 @@ def test_seed_mode_reproduces_thesis_tilt_given_bench():
     _, err, _ = _run("bench", AttitudeSettings(mode="seed"))
     rms_deg = np.degrees(np.sqrt(np.mean(err ** 2, axis=0)))
     assert np.all(rms_deg < 0.5), rms_deg
+
+
+def test_sigma_covers_peak_errors_given_rover_accelerations_when_filtering():
+    # Starting and braking tilt the measured gravity by a / g while |f| stays
+    # near g; the innovation-based motion detector must keep the tilt error
+    # small and inside the reported sigma there (dead reckoning consumes it).
+    run, err, _ = _run("rover", AttitudeSettings(), seed=1)
+    std = run.std_rad[run.aligned, :2]
+    assert np.degrees(np.abs(err).max()) < 0.4  # deg, roll and pitch (was 0.63 before it)
+    assert np.mean(np.abs(err) > 3.0 * std) < 0.003
+    ratio = np.sqrt(np.mean((err / std) ** 2, axis=0))
+    assert np.all((0.3 < ratio) & (ratio < 1.5)), ratio

@@ -178,3 +178,25 @@ def test_error_within_reported_sigma_given_board_errors_when_driving(rover, rove
     rms = float(np.sqrt(np.mean(z ** 2)))
     assert 0.2 < rms < 2.0, rms
     assert np.mean(np.abs(z) < 3.0) > 0.95
+
+
+def test_first_stop_error_within_30_percent_given_attitude_core_when_driving_imu_only():
+    # What a user runs: the attitude service's default core, DR from the IMU
+    # alone (zero-velocity updates, no GPS positions, no speed source).  The
+    # first leg is the longest (82 m in 44 s); seed mode is 78 % off there.
+    truth = make_truth("rover", seed=2, duration_s=70.0)
+    stream = sim_stream(truth, seed=2, attitude="core")[0]
+    att0 = next(m for kind, m in stream if kind == "attitude" and m["aligned"])
+    k0 = int(round((att0["t"] - truth.t_s[0]) * truth.imu_rate_hz))
+    dpsi = att0["yaw"] - float(quat_to_euler(truth.q_nb[k0])[2])  # the core's yaw is relative
+    c, s = np.cos(dpsi), np.sin(dpsi)
+    true_pos = truth.pos_n_m @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T
+    k, pos, _, _, dropped = _run_rover(truth, stream, use_gps_speed=False, use_odometry=False)
+    assert not dropped
+    row = {int(kk): i for i, kk in enumerate(k)}
+    a, b = stop_intervals(truth)[1]
+    dist_m = np.sum(np.linalg.norm(np.diff(truth.pos_n_m[:b + 1], axis=0), axis=1))
+    err_m = np.linalg.norm(pos[row[b]] - true_pos[b])
+    assert err_m < 0.30 * dist_m, (err_m, dist_m)
+    one_s = int(round(truth.imu_rate_hz))
+    assert np.linalg.norm(pos[row[b]] - pos[row[a + one_s]]) < 0.05  # m, held after onset
