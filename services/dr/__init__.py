@@ -6,8 +6,8 @@ service's ``q``, to velocity and position (thesis section 2.6, eqs.
 
 * ``default``: a small Kalman filter over position, velocity,
   accelerometer bias and the incoming attitude's tilt error, with
-  zero-velocity updates at detected stops (the first one of each stop also
-  corrects the position the leg's velocity error left) and, when
+  zero-velocity updates at detected stops (position held at stops; optionally
+  the first one of each stop corrects the position the leg left) and, when
   a speed source is present, GPS speed-and-course or odometer speed as
   velocity observations.  GPS positions are used only to set the origin.
 * ``seed``: the thesis's own conditioning (section 5.4): static bias

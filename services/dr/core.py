@@ -147,7 +147,13 @@ class DrCore:
         self.P = np.zeros((N_STATES, N_STATES))
         self.P[VEL, VEL] = np.eye(3) * s.initial_vel_std_m_s ** 2
         self.P[BIAS, BIAS] = np.eye(3) * s.initial_acc_bias_std_m_s2 ** 2
-        # TILT: set from the attitude's std when integration starts.
+        # TILT starts at zero variance: the attitude's levelling at its rest is
+        # the reference (at rest a tilt and a bias are one offset, which the
+        # zero-velocity updates give entirely to the bias, as the attitude
+        # service's acc_level_at_rest does); the states carry how the
+        # attitude's error changes from then on.  Starting them at the
+        # attitude's std instead split that offset by the priors, and the
+        # wrong split showed after every turn (tests/bench/bench_dr.py).
         window = max(2, round(s.stationary_window_s * s.imu_rate_hz))
         self.detector = StationaryDetector(
             window, s.stationary_acc_std_m_s2, s.stationary_acc_change_m_s2,
@@ -286,7 +292,6 @@ class DrCore:
                 return  # attitude not yet levelled: integrating it would only add error
             self.started = True
             self.t0_s = self.t_s = t
-            self.P[TILT, TILT] = np.diag(np.square(att["std"][:2]))
             self._q_prev = q
             self._emit(t, src_ns, res)
             return

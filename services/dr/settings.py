@@ -51,16 +51,15 @@ class DrSettings:
         use_zupt: zero-velocity updates at detected stops.
         zupt_vel_std_m_s: 1 sigma of a zero-velocity observation.
         zupt_position: what a zero-velocity update does to position.
-            "onset" (default): the first fused update of each rest corrects
-            position once, through its correlation with the velocity, bias
-            and tilt errors that grew together over the leg (the smoother-like
-            correction of the whole leg, made at stop detection); every later
-            update of that rest leaves position alone (a Schmidt "consider"
-            update), so position holds still for the rest of the stop.
-            "hold": no update ever corrects position (the position does not
-            move at all once the stop is detected).  "always": every update
-            corrects position (it keeps creeping during the stop as the bias
-            and tilt estimates settle).
+            "hold" (default): it leaves position alone (a Schmidt "consider"
+            update), so position holds still at every stop.  "onset": the
+            first fused update of each rest corrects position once, through
+            its correlation with the velocity, bias and tilt errors that grew
+            together over the leg (the smoother-like correction of the leg,
+            made at stop detection), then position is held: smaller error at
+            stops, but the position jumps (metres after a long leg) when the
+            stop is detected.  "always": every update corrects position (it
+            keeps creeping during the stop as the estimates settle).
         zupt_reset_after_s: stationary this long with every zero-velocity
             update rejected by the gate means the velocity estimate, not the
             detector, is wrong: velocity is reset to zero (and position
@@ -120,7 +119,7 @@ class DrSettings:
     initial_acc_bias_std_m_s2: float = 1.5
     use_zupt: bool = True
     zupt_vel_std_m_s: float = 0.01
-    zupt_position: str = "onset"
+    zupt_position: str = "hold"
     zupt_rollback_s: float = 1.0
     zupt_reset_after_s: float = 1.0
     gate_chi2_by_dof: tuple[float, float, float] = (15.13, 18.42, 21.11)

@@ -12,10 +12,14 @@ seed
     The thesis's conditioning (``[dr] mode = "seed"``).
 zupt
     Default mode from the IMU alone: stationary detector + zero-velocity
-    updates + accelerometer bias in a 9-state filter; position held at stops.
-zupt_corrects_position
-    The same with ``zupt_corrects_position = true``: the stop also corrects
-    position (smaller error at stops, but the position moves during them).
+    updates, accelerometer bias and attitude tilt error in an 11-state
+    filter; position held at stops (``zupt_position = "hold"``).
+zupt_onset
+    The same with ``zupt_position = "onset"``: the first update of each stop
+    corrects position once (a jump at stop detection), then it is held.
+zupt_always
+    The same with ``zupt_position = "always"``: every update corrects
+    position (it creeps during the stop).
 gps_speed
     Default mode with GPS speed and course as velocity observations (no GPS
     positions; the first fix only sets the origin).  Rover: with the ground
@@ -36,9 +40,12 @@ Metrics (3-D unless "horiz"): error at each stop against the distance driven
 since the start; the position change over each stationary interval of the
 truth (``stop_change_m``: all of it, including the correction the first
 zero-velocity updates make; ``stop_hold_m``: from 1 s into the stop to its
-end); the worst error over distance once 10 m and once 50 m are driven, and
-at the end; rms(err/sigma) of the horizontal error against the reported
-``pos_std``.
+end); ``onset_jump_m``: the largest single-step position correction from
+1 s before the stop to its end (a step's position change minus what the
+previous velocity explains: the onset correction itself, which may fall
+just before the truth's stationary interval starts); the worst error over
+distance once 10 m and once 50 m are driven, and at the end; rms(err/sigma)
+of the horizontal error against the reported ``pos_std``.
 """
 
 from __future__ import annotations
@@ -62,8 +69,8 @@ HELI_SEEDS = (1,)
 MODES = {
     "seed": dict(mode="seed"),
     "zupt": dict(use_gps_speed=False, use_odometry=False),
-    "zupt_corrects_position": dict(use_gps_speed=False, use_odometry=False,
-                                   zupt_corrects_position=True),
+    "zupt_onset": dict(use_gps_speed=False, use_odometry=False, zupt_position="onset"),
+    "zupt_always": dict(use_gps_speed=False, use_odometry=False, zupt_position="always"),
     "gps_speed": dict(use_odometry=False),
     "odom": dict(use_gps_speed=False, nhc=True),
 }
@@ -94,8 +101,9 @@ def heading_frame(truth, stream) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def score(truth, k: np.ndarray, pos: np.ndarray, std, C_frame: np.ndarray) -> dict:
-    """Figures of one run; k (M,) truth indices of the positions pos (M, 3)."""
+def score(truth, k: np.ndarray, pos: np.ndarray, std, C_frame: np.ndarray,
+          vel: np.ndarray | None = None) -> dict:
+    """Figures of one run; k (M,) truth indices of the positions pos (M, 3), vel (M, 3)."""
     true_pos = truth.pos_n_m @ C_frame.T
     dist = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(truth.pos_n_m, axis=0), axis=1))]
     e = pos - true_pos[k]
@@ -109,6 +117,10 @@ def score(truth, k: np.ndarray, pos: np.ndarray, std, C_frame: np.ndarray) -> di
         out[f"max_err_horiz_over_dist_after_{d_min}m"] = float(np.max(err_h[m] / d[m]))
     stops = []
     one_s = int(round(truth.imu_rate_hz))
+    jump = None
+    if vel is not None:
+        dt = np.diff(truth.t_s[k])[:, None]
+        jump = np.r_[0.0, np.linalg.norm(np.diff(pos, axis=0) - vel[:-1] * dt, axis=1)]
     for a, b in stop_intervals(truth)[1:]:  # the first one is the start
         if a not in row or b not in row:
             continue
@@ -116,11 +128,15 @@ def score(truth, k: np.ndarray, pos: np.ndarray, std, C_frame: np.ndarray) -> di
                       "err_m": float(err[row[b]]), "err_over_dist": float(err[row[b]] / dist[b]),
                       "stop_change_m": float(np.linalg.norm(pos[row[b]] - pos[row[a]])),
                       "stop_hold_m": float(np.linalg.norm(pos[row[b]] - pos[row[a + one_s]]))})
+        if jump is not None:
+            stops[-1]["onset_jump_m"] = float(np.max(jump[max(row[a] - one_s, 0):row[b] + 1]))
     out["stops"] = stops
     if stops:
         out["worst_stop_err_over_dist"] = max(s["err_over_dist"] for s in stops)
         out["max_stop_change_m"] = max(s["stop_change_m"] for s in stops)
         out["max_stop_hold_m"] = max(s["stop_hold_m"] for s in stops)
+        if jump is not None:
+            out["max_onset_jump_m"] = max(s["onset_jump_m"] for s in stops)
     if std is not None:
         moving = k > 13 * truth.imu_rate_hz
         z = e[moving, :2] / np.maximum(std[moving, :2], 1e-9)
@@ -159,7 +175,8 @@ def bench_scenario(name: str, seed: int) -> dict:
             t0 = time.perf_counter()
             nav, diag, dropped = run(DrSettings(**kw), stream)
             k, pos, std = nav_arrays(nav, truth)
-            runs[mode] = score(truth, k, pos, std, C_frame)
+            vel = np.array([m["vel_ned"] for m in nav])
+            runs[mode] = score(truth, k, pos, std, C_frame, vel)
             runs[mode]["run_s"] = time.perf_counter() - t0
             runs[mode]["us_per_imu_sample"] = 1e6 * runs[mode]["run_s"] / len(nav)
             runs[mode]["dropped"] = len(dropped)
@@ -196,6 +213,7 @@ def summarise(results: dict) -> dict:
             for mode, rs in modes.items():
                 worst = {}
                 for key in ("worst_stop_err_over_dist", "max_stop_change_m", "max_stop_hold_m",
+                            "max_onset_jump_m",
                             "max_err_over_dist_after_10m", "max_err_over_dist_after_50m",
                             "max_err_horiz_over_dist_after_10m",
                             "max_err_horiz_over_dist_after_50m", "final_err_m",
