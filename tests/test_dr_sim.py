@@ -181,6 +181,7 @@ def test_error_within_reported_sigma_given_board_errors_when_driving(rover, rove
 
 
 def test_first_stop_error_within_30_percent_given_attitude_core_when_driving_imu_only():
+    # (worst of seeds 1-3 over all stops: tests/bench/results/dr.json, rover/core/zupt)
     # What a user runs: the attitude service's default core, DR from the IMU
     # alone (zero-velocity updates, no GPS positions, no speed source).  The
     # first leg is the longest (82 m in 44 s); seed mode is 78 % off there.
@@ -198,5 +199,4 @@ def test_first_stop_error_within_30_percent_given_attitude_core_when_driving_imu
     dist_m = np.sum(np.linalg.norm(np.diff(truth.pos_n_m[:b + 1], axis=0), axis=1))
     err_m = np.linalg.norm(pos[row[b]] - true_pos[b])
     assert err_m < 0.30 * dist_m, (err_m, dist_m)
-    one_s = int(round(truth.imu_rate_hz))
-    assert np.linalg.norm(pos[row[b]] - pos[row[a + one_s]]) < 0.05  # m, held after onset
+    assert np.linalg.norm(pos[row[b]] - pos[row[a]]) < 0.05  # m: held over the whole stop
