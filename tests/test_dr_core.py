@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from services.dr.core import DrCore, gravity_free_acc_n, mid_quat
 from services.dr.detector import StationaryDetector
+from services.dr.kalman import BIAS, BIAS_TILT, TILT
 from services.dr.seed import HysteresisBand, SignRule, butterworth2
 from services.dr.settings import DrSettings
 from shared import G0_M_S2, messages
@@ -307,3 +308,37 @@ def test_settings_load_from_dr_table_given_toml_and_reject_typos():
         section({"dr": {"origin_lat_deg": 1.0}}, "dr", DrSettings)
     with pytest.raises(ConfigError):
         section({"dr": {"zupt_std": 0.1}}, "dr", DrSettings)
+
+
+def test_bias_and_tilt_jacobian_matches_finite_differences_given_random_state():
+    rng = np.random.default_rng(11)
+    C_nb = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+    f_b = rng.normal(size=3) * 3.0 + C_nb.T @ np.array([0.0, 0.0, -G0_M_S2])
+    core = DrCore(DrSettings())
+    x0 = np.r_[rng.normal(size=3) * 0.1, rng.normal(size=2) * 0.01]  # bias m/s^2, tilt rad
+
+    def acc_n(x):  # the mechanisation's a_n as a function of [bias, tilt]
+        core.x[BIAS_TILT] = x
+        f_n = C_nb @ (f_b - core.x[BIAS])
+        return f_n + core._tilt_acc_n(f_n) + np.array([0.0, 0.0, G0_M_S2])
+
+    h = 1e-6
+    numeric = np.column_stack([(acc_n(x0 + h * e) - acc_n(x0 - h * e)) / (2 * h)
+                               for e in np.eye(5)])
+    core.x[BIAS_TILT] = x0
+    analytic = core._offset_jacobian(C_nb, C_nb @ (f_b - x0[:3]))
+    np.testing.assert_allclose(analytic, numeric, atol=1e-6)  # m/s^2 per (m/s^2 | rad)
+
+
+def test_tilt_error_removed_given_wrong_attitude_when_estimated():
+    # A tilt of the incoming attitude by psi (NED) is undone exactly by the
+    # state: C_true = (I - [psi x]) C_in, to first order.
+    psi = np.array([0.01, -0.02, 0.0])  # rad
+    C_true = euler_to_dcm(0.1, -0.05, 1.0)
+    C_in = Rotation.from_rotvec(psi).as_matrix() @ C_true
+    f_b = C_true.T @ np.array([1.0, 0.5, -G0_M_S2])
+    core = DrCore(DrSettings())
+    core.x[TILT] = psi[:2]
+    f_n = C_in @ f_b
+    a_n = f_n + core._tilt_acc_n(f_n) + np.array([0.0, 0.0, G0_M_S2])
+    np.testing.assert_allclose(a_n, C_true @ f_b + [0.0, 0.0, G0_M_S2], atol=5e-3)  # m/s^2

@@ -401,11 +401,12 @@ class DrCore:
         psi_n, psi_e = self.x[TILT]
         return np.array([-f_n[2] * psi_e, f_n[2] * psi_n, f_n[0] * psi_e - f_n[1] * psi_n])
 
-    @staticmethod
-    def _offset_jacobian(C_nb: np.ndarray, f_n: np.ndarray = -G_N_M_S2) -> np.ndarray:
-        """d a_n / d [bias (3), tilt (2)]: (3, 5); ``[-C_nb, [f_n x][:, :2]]``."""
-        return np.hstack([-C_nb, np.array([[0.0, -f_n[2]], [f_n[2], 0.0],
-                                           [-f_n[1], f_n[0]]])])
+    def _offset_jacobian(self, C_nb: np.ndarray, f_n: np.ndarray = -G_N_M_S2) -> np.ndarray:
+        """d a_n / d [bias (3), tilt (2)]: (3, 5); ``[-(I - [psi x]) C_nb, [f_n x][:, :2]]``."""
+        psi_n, psi_e = self.x[TILT]
+        psi_x = np.array([[0.0, 0.0, psi_e], [0.0, 0.0, -psi_n], [-psi_e, psi_n, 0.0]])
+        return np.hstack([-(C_nb - psi_x @ C_nb), np.array([[0.0, -f_n[2]], [f_n[2], 0.0],
+                                                             [-f_n[1], f_n[0]]])])
 
     def _seed_step(self, t: float, dt: float, C_nb: np.ndarray, f_b: np.ndarray):
         """Thesis fig 3.2 static calibration, then section 5.4 conditioning."""
