@@ -8,6 +8,7 @@ from __future__ import annotations
 import dataclasses
 
 from shared import keys
+from shared.ordering import AidingQueue
 from shared.runtime import Service, load_service_config, service_args
 
 from .core import SampleRejected, make_core
@@ -25,19 +26,29 @@ class AttitudeShell:
         vid = service.vid
         self._att = service.publisher(keys.attitude(vid), "attitude")
         self._diag = service.publisher(keys.diag(vid, SERVICE), "diag")
+        # Velocity aiding enters at a point fixed by time stamps, not by arrival
+        # (shared.ordering), so a replay at any speed gives the same attitude.
+        self._aiding = AidingQueue()
         service.subscribe(keys.imu(vid), "imu", self.on_imu)
         if settings.mode == "eskf":
-            service.subscribe(keys.gps(vid), "gps", self.core.on_gps, latest=True)
-            service.subscribe(keys.nav(vid), "nav", self.core.on_nav, latest=True)
+            service.subscribe(keys.gps(vid), "gps",
+                              lambda m: self._aiding.push(m, self.core.on_gps))
+            service.subscribe(keys.nav(vid), "nav", self.on_nav)
         if settings.mode == "eskf" and settings.heading_aiding:
-            service.subscribe(keys.heading(vid), "heading", self.on_heading, latest=True)
+            service.subscribe(keys.heading(vid), "heading",
+                              lambda m: self._aiding.push(m, self.on_heading))
 
     def on_heading(self, msg: dict):
         diag = self.core.on_heading(msg)
         if diag is not None:
             self._diag.put(diag)
 
+    def on_nav(self, msg: dict):
+        if msg["source"] == "smoother":  # dead reckoning's velocity drifts too fast to help
+            self._aiding.push(msg, self.core.on_nav)
+
     def on_imu(self, msg: dict):
+        self._aiding.release(msg["t"])
         try:
             att, diag = self.core.on_imu(msg)
         except SampleRejected as exc:

@@ -17,6 +17,7 @@ from services.dr.core import SOURCE, DrCore, DrResult
 from services.dr.settings import DrSettings
 from shared import keys
 from shared.navigator import NavigatorOutput
+from shared.ordering import AidingQueue, SeqPairer
 from shared.runtime import Service, load_service_config, service_args
 
 NAME = "dr"
@@ -31,12 +32,24 @@ class DrShell:
         self.nav = NavigatorOutput(service, SOURCE, standby)
         vid = service.vid
         self._diag = service.publisher(keys.diag(vid, NAME), "diag")
-        service.subscribe(keys.imu(vid), "imu", lambda m: self._handle(self.core.on_imu(m)))
+        # Inputs reach the core in an order fixed by seq and t, never by
+        # arrival (shared.ordering): a replay at any speed gives the same nav.
+        self._pairs = SeqPairer()
+        self._aiding = AidingQueue()
+        on_gps = lambda m: self._handle(self.core.on_gps(m))  # noqa: E731
+        on_odom = lambda m: self._handle(self.core.on_odom(m))  # noqa: E731
+        service.subscribe(keys.imu(vid), "imu", lambda m: self._step(self._pairs.add_imu(m)))
         service.subscribe(keys.attitude(vid), "attitude",
-                          lambda m: self._handle(self.core.on_attitude(m)))
-        service.subscribe(keys.gps(vid), "gps", lambda m: self._handle(self.core.on_gps(m)))
-        service.subscribe(keys.odometry(vid), "odom",
-                          lambda m: self._handle(self.core.on_odom(m)))
+                          lambda m: self._step(self._pairs.add_derived(m)))
+        service.subscribe(keys.gps(vid), "gps", lambda m: self._aiding.push(m, on_gps))
+        service.subscribe(keys.odometry(vid), "odom", lambda m: self._aiding.push(m, on_odom))
+
+    def _step(self, pairs: list):
+        for imu, attitude in pairs:
+            self._aiding.release(imu["t"])
+            self._handle(self.core.on_imu(imu))
+            if attitude is not None:
+                self._handle(self.core.on_attitude(attitude))
 
     def _handle(self, res: DrResult):
         for reason in res.dropped:

@@ -1,7 +1,9 @@
 """The heading service: the core on the bus (``python -m services.heading``).
 
-Subscribes ``imu`` (FIFO: every sample; the compass uses the fresh mag
-ones), ``attitude`` and ``gps`` (latest value); publishes ``heading``,
+Subscribes ``imu`` (every sample; the compass uses the fresh mag ones),
+``attitude`` (matched to its IMU sample by seq) and ``gps`` (applied at a
+time-stamped point of the IMU stream: ``shared.ordering``, so estimates do
+not depend on arrival order); publishes ``heading``,
 ``diag/heading`` and, on every change, the calibration on ``calib/mag``.
 
 The calibration is a queryable on ``keys.calib_mag(vid)``: a get without
@@ -39,6 +41,7 @@ from services.heading.calib import CalibrationError
 from services.heading.core import HeadingCore, SampleDropped, calib_message
 from services.heading.settings import HeadingSettings
 from shared import keys, messages
+from shared.ordering import AidingQueue, SeqPairer
 from shared.runtime import Service, load_service_config, service_args
 
 _ENVELOPE = tuple(messages.COMMON)
@@ -86,11 +89,24 @@ class HeadingShell:
             "diag": service.publisher(keys.diag(vid, "heading"), "diag"),
             "calib_mag": service.publisher(keys.calib_mag(vid), "calib_mag", sensor_stream=False),
         }
-        service.subscribe(keys.imu(vid), "imu", self.on_input(self.core.on_imu))
-        service.subscribe(keys.attitude(vid), "attitude", self.on_input(self.core.on_attitude),
-                          latest=True)
-        service.subscribe(keys.gps(vid), "gps", self.on_input(self.core.on_gps), latest=True)
+        self._pairs = SeqPairer()
+        self._aiding = AidingQueue()
+        self._on_imu = self.on_input(self.core.on_imu)
+        self._on_attitude = self.on_input(self.core.on_attitude)
+        on_gps = self.on_input(self.core.on_gps)
+        service.subscribe(keys.imu(vid), "imu", lambda m: self.step(self._pairs.add_imu(m)))
+        service.subscribe(keys.attitude(vid), "attitude",
+                          lambda m: self.step(self._pairs.add_derived(m)))
+        service.subscribe(keys.gps(vid), "gps", lambda m: self._aiding.push(m, on_gps))
         service.queryable(keys.calib_mag(vid), self.on_query)
+
+    def step(self, pairs: list):
+        """Feed (imu, its attitude or None) pairs to the core, GPS at its due point."""
+        for imu, attitude in pairs:
+            self._aiding.release(imu["t"])
+            if attitude is not None:
+                self._on_attitude(attitude)
+            self._on_imu(imu)
 
     def on_input(self, step):
         def handle(msg):

@@ -21,6 +21,7 @@ from services.smoother.core import SOURCE, Outputs, SmootherCore
 from services.smoother.settings import SmootherSettings
 from shared import keys
 from shared.navigator import NavigatorOutput
+from shared.ordering import AidingQueue
 from shared.runtime import BusSettings, Service, load_service_config, service_args
 
 NAME = "smoother"
@@ -46,10 +47,19 @@ class SmootherShell:
         self.nav = NavigatorOutput(service, SOURCE, standby)
         vid = service.vid
         self._diag = service.publisher(keys.diag(vid, NAME), "diag")
-        service.subscribe(keys.imu(vid), "imu", lambda m: self._handle(self.core.on_imu(m)))
-        service.subscribe(keys.gps(vid), "gps", self._on_gps)
-        service.subscribe(keys.attitude(vid), "attitude", self.core.on_attitude, latest=True)
-        service.subscribe(keys.heading(vid), "heading", self.core.on_heading, latest=True)
+        # GPS, attitude and heading enter at points fixed by time stamps, not by
+        # arrival (shared.ordering): a replay at any speed gives the same nav.
+        self._aiding = AidingQueue()
+        service.subscribe(keys.imu(vid), "imu", self._on_imu)
+        service.subscribe(keys.gps(vid), "gps", lambda m: self._aiding.push(m, self._on_gps))
+        service.subscribe(keys.attitude(vid), "attitude",
+                          lambda m: self._aiding.push(m, self.core.on_attitude))
+        service.subscribe(keys.heading(vid), "heading",
+                          lambda m: self._aiding.push(m, self.core.on_heading))
+
+    def _on_imu(self, msg: dict):
+        self._aiding.release(msg["t"])
+        self._handle(self.core.on_imu(msg))
 
     def _on_gps(self, msg: dict):
         if self.core.wait_for_origin and not self.nav.waiting_for_other() \
