@@ -37,8 +37,9 @@ def _publish_until_done(session, key, proc, make_payload, period_s=0.01):
 
 
 def test_tap_prints_decoded_samples_rate_and_invalid_ones_given_a_live_key(router, session):
-    tap = _ins("tap", "ins/uav0/**", "--json", "--count", "60", "--router", router)
-    key = keys.imu("uav0")
+    # a vehicle id of its own: other tests' services publish on uav0
+    tap = _ins("tap", "ins/clitap/**", "--json", "--count", "60", "--router", router)
+    key = keys.imu("clitap")
 
     def payload(n):
         if n % 10 == 5:

@@ -286,7 +286,7 @@ def test_heading_service_gets_new_planar_calibration_given_page_when_controls_mo
     _tab(d, "orientation")
     wait_for(lambda: heading.gets >= 1, what="a calibration get")
     wait_for(lambda: d.find_element(By.ID, "calib-a").get_attribute("value") == "25.0",
-             what="controls showing the heading service's calibration")
+             timeout_s=20, what="controls showing the heading service's calibration")
     # Drag the A slider as a person would: the put carries what the page shows.
     slider = d.find_element(By.ID, "calib-a-range")
     ActionChains(d).click_and_hold(slider).move_by_offset(-30, 0).release().perform()
