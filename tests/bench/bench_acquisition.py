@@ -325,6 +325,23 @@ def run_latency(seconds: float) -> dict:
         os.rmdir(tmp)
 
 
+def host_sleep_jitter(seconds: float) -> dict:
+    """How late a plain 5 ms sleep wakes up on this host: the floor under any latency tail.
+
+    A latency p99 is bounded below by the scheduler's own wake-up jitter; a
+    virtual machine that stalls for tens of ms shows it here with no bus at all.
+    """
+    late_ms = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        t = time.monotonic()
+        time.sleep(0.005)
+        late_ms.append((time.monotonic() - t - 0.005) * 1e3)
+    q = np.percentile(late_ms, [50, 99, 100])
+    return {"samples": len(late_ms), "p50_ms": round(float(q[0]), 3),
+            "p99_ms": round(float(q[1]), 3), "max_ms": round(float(q[2]), 3)}
+
+
 # ---- 3. NMEA against gpsd ----------------------------------------------------
 
 def gpsd_agreement() -> dict | None:
@@ -352,6 +369,7 @@ def main():
     parsing = bench_parsing(args.frames)
     os.sched_setaffinity(0, set(range(os.cpu_count())))
     latency = run_latency(args.seconds)
+    latency["host_sleep_5ms_lateness"] = host_sleep_jitter(args.seconds)
     result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "processor": platform.processor() or platform.machine()},
               "parsing": parsing, "latency": latency, "gpsd_agreement": gpsd_agreement()}
