@@ -439,3 +439,18 @@ def test_yaw_observation_jacobian_matches_central_differences():
         num.append(frames.wrap_pi(yp - ym) / (2 * h))
     tp = math.tan(-0.6)
     np.testing.assert_allclose(num, [tp * math.cos(2.2), tp * math.sin(2.2), 1.0], atol=1e-8)
+
+
+def test_yaw_takes_the_compass_heading_given_it_starts_unknown_when_heading_aiding():
+    # The core levels at 0 yaw; the vehicle actually faces 2.5 rad. A calibrated
+    # heading (or one from GPS course) must bring yaw there; an uncalibrated
+    # magnetic one must not be trusted.
+    msgs, _ = synthetic(lambda t, q: (0.0, 0.0, 0.0), 20.0, **NOISY)
+    for source, calibrated, expect_rad in (("mag", True, 2.5), ("gps_course", False, 2.5),
+                                           ("mag", False, 0.0)):
+        headings = [{"v": 1, "t": m["t"], "src_ns": 0, "calibrated": calibrated, "field": 30.0,
+                     "heading": 2.5, "heading_true": None, "heading_source": source,
+                     "heading_std": 0.05} for k, m in enumerate(msgs) if k % 10 == 0]
+        core = EskfCore(dataclasses.replace(SETTINGS, heading_aiding=True))
+        run = replay(core, msgs, heading=headings)
+        assert run.euler_rad[-1, 2] == pytest.approx(expect_rad, abs=0.05), (source, calibrated)

@@ -200,14 +200,18 @@ class EskfCore:
         """Yaw observation from the heading service (``heading_aiding``).
 
         Returns its diag record, or None when aiding is off, the core is not
-        aligned yet or the compass is not calibrated.  With
+        aligned yet, or the heading rests on an uncalibrated compass (a
+        heading from GPS course is used before the compass is calibrated).
+        R is the larger of ``heading_std_rad`` and the heading's own
+        ``heading_std`` when it reports one.  With
         ``e' = Rz(yaw)^T eps``: ``d yaw = e'_z + tan(pitch) e'_x``, so
         ``H = [tan(pitch) cos(yaw), tan(pitch) sin(yaw), 1, 0, 0, 0]``.  The
         covariance is that of the last accelerometer window (at most
         ``acc_update_period_s`` old).
         """
         s = self.settings
-        if not (s.heading_aiding and self.aligned and heading["calibrated"]):
+        trusted = heading["calibrated"] or heading.get("heading_source") == "gps_course"
+        if not (s.heading_aiding and self.aligned and trusted):
             return None
         measured = heading["heading_true"]
         if measured is None:
@@ -225,7 +229,8 @@ class EskfCore:
         h = (tp * math.cos(yaw), tp * math.sin(yaw), 1.0)
         P = self.P
         PH = [row[0] * h[0] + row[1] * h[1] + row[2] for row in P]
-        r = s.heading_std_rad ** 2
+        reported_std = heading.get("heading_std")
+        r = max(s.heading_std_rad, reported_std if isinstance(reported_std, float) else 0.0) ** 2
         S = PH[0] * h[0] + PH[1] * h[1] + PH[2] + r
         ratio = innov * innov / S / s.heading_gate_chi2
         if ratio > 1.0:
@@ -313,6 +318,8 @@ class EskfCore:
             P = [[0.0] * N_STATES for _ in range(N_STATES)]
             for i in range(2):
                 P[_EPS0 + i][_EPS0 + i] = s.tilt_init_std_rad ** 2
+            if s.heading_aiding:  # yaw starts at 0 but is unknown until the compass speaks
+                P[_EPS0 + 2][_EPS0 + 2] = math.pi ** 2
             for i in range(3):
                 P[_BG0 + i][_BG0 + i] = s.gyr_bias_init_std_rad_s ** 2
             self.P = P
