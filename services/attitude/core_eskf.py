@@ -447,7 +447,13 @@ class EskfCore:
 
     def _inject(self, dx: list):
         """Error-state correction into the nominal state: q <- dq(eps) q, b <- b + db."""
-        ew, ex, ey, ez = rotvec_quat(dx[_EPS0], dx[_EPS0 + 1], dx[_EPS0 + 2])
+        self._rotate_in_nav(rotvec_quat(dx[_EPS0], dx[_EPS0 + 1], dx[_EPS0 + 2]))
+        b = self.bias_b_rad_s
+        self.bias_b_rad_s = (b[0] + dx[_BG0], b[1] + dx[_BG0 + 1], b[2] + dx[_BG0 + 2])
+
+    def _rotate_in_nav(self, e: tuple):
+        """q <- e * q, renormalised: a rotation e expressed in the NED frame."""
+        ew, ex, ey, ez = e
         qw, qx, qy, qz = self.q
         nw = ew * qw - ex * qx - ey * qy - ez * qz
         nx = ew * qx + ex * qw + ey * qz - ez * qy
@@ -455,8 +461,6 @@ class EskfCore:
         nz = ew * qz + ex * qy - ey * qx + ez * qw
         k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
         self.q = (nw * k, nx * k, ny * k, nz * k)
-        b = self.bias_b_rad_s
-        self.bias_b_rad_s = (b[0] + dx[_BG0], b[1] + dx[_BG0 + 1], b[2] + dx[_BG0 + 2])
 
     def _reset_tilt(self, dx: float, dy: float, dz: float):
         """Rotate q about a horizontal NED axis (yaw kept) so that gravity points
@@ -473,14 +477,7 @@ class EskfCore:
             ax, ay = ax / s_ang, ay / s_ang
         else:
             ax, ay = 1.0, 0.0
-        ew, ex, ey, ez = rotvec_quat(angle * ax, angle * ay, 0.0)
-        qw, qx, qy, qz = self.q
-        nw = ew * qw - ex * qx - ey * qy - ez * qz
-        nx = ew * qx + ex * qw + ey * qz - ez * qy
-        ny = ew * qy - ex * qz + ey * qw + ez * qx
-        nz = ew * qz + ex * qy - ey * qx + ez * qw
-        k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self.q = (nw * k, nx * k, ny * k, nz * k)
+        self._rotate_in_nav(rotvec_quat(angle * ax, angle * ay, 0.0))
         var = self.settings.tilt_init_std_rad ** 2
         for i in (_EPS0, _EPS0 + 1):
             for j in range(N_STATES):
