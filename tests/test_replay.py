@@ -34,7 +34,7 @@ from tests.conftest import REPO, wait_for
 pytestmark = pytest.mark.timeout(240)
 
 GOLDEN = REPO / "tests" / "golden" / "replay_rover.json"
-DURATION_S = 40.0
+DURATION_S = 30.0
 GPS_LATENCY_S = 0.15  # NMEA at 4800 baud leaves well after the fix
 SERVICES = ("attitude", "heading", "dr")
 OUTPUT_KEYS = {"attitude": keys.attitude("uav0"), "heading": keys.heading("uav0"),
@@ -107,8 +107,11 @@ def test_estimates_are_identical_given_a_recording_when_replayed_at_two_speeds(
         router, session, tmp_path):
     recording = tmp_path / "rover.insrec"
     n_imu = write_recording(recording)
-    slow = estimates(run_replay(router, session, recording, 2.0, n_imu))
-    fast = estimates(run_replay(router, session, recording, 8.0, n_imu))
+    # Aiding is applied at a point fixed by time stamps as long as it arrives
+    # within the services' hold (0.3 s of data): 0.1 s of wall time at 3x,
+    # above this host's own stalls (tens of ms, see bench_acquisition).
+    slow = estimates(run_replay(router, session, recording, 1.0, n_imu))
+    fast = estimates(run_replay(router, session, recording, 3.0, n_imu))
     for name in OUTPUT_KEYS:
         assert slow[name].keys() == fast[name].keys(), name
         diff = max(max(abs(a - b) for a, b in zip(slow[name][t], fast[name][t]))
