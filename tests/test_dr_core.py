@@ -342,3 +342,33 @@ def test_tilt_error_removed_given_wrong_attitude_when_estimated():
     f_n = C_in @ f_b
     a_n = f_n + core._tilt_acc_n(f_n) + np.array([0.0, 0.0, G0_M_S2])
     np.testing.assert_allclose(a_n, C_true @ f_b + [0.0, 0.0, G0_M_S2], atol=5e-3)  # m/s^2
+
+
+def test_velocity_is_reset_to_gps_given_gps_speed_rejected_for_seconds():
+    # The filter is sure it moves north at 5 m/s; GPS keeps saying east at 5 m/s.
+    q = euler_to_quat(0.0, 0.0, 0.0)
+    f_b = [0.0, 0.0, -G0_M_S2]
+    settings = DrSettings(use_zupt=False, origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
+                          origin_alt_m=ORIGIN[2])
+    core = DrCore(settings)
+    feed(core, f_b, q, 10)
+    core.adopt(ORIGIN, messages.make(
+        "nav", t=0.09, src_ns=0, source="smoother", pos_ned=[0.0, 0.0, 0.0],
+        vel_ned=[5.0, 0.0, 0.0], lat=None, lon=None, alt=None, pos_std=[0.1, 0.1, 0.1]))
+    diags, k = [], 10
+    for _ in range(16):
+        results = [core.on_gps(gps_msg(k * DT_S, *ORIGIN, speed=5.0, course=math.pi / 2))]
+        for _ in range(100):
+            core.on_imu(imu_msg(k, f_b))
+            results.append(core.on_attitude(att_msg(k, q)))
+            k += 1
+        diags += [m for r in results for kind, m in r.out if kind == "diag"]
+    speed = [d for d in diags if d["source"] == "gps_speed"]
+    i_reset = next(i for i, d in enumerate(speed)
+                   if (d["reason"] or "").startswith("velocity reset"))
+    last_fused = max((i for i in range(i_reset) if speed[i]["fused"]), default=-1)
+    run_start = speed[last_fused + 1]["t"]  # the first of the rejections that led to it
+    assert speed[i_reset]["t"] - run_start >= settings.speed_reset_after_s
+    before = np.linalg.norm(speed[i_reset]["innov"])
+    after = np.linalg.norm(speed[i_reset + 1]["innov"])
+    assert after < 0.5 * before, (before, after)  # m/s: back near the GPS velocity

@@ -165,6 +165,7 @@ class DrCore:
         self._stationary_since_s = math.inf
         self._stationary_last_s = -math.inf  # time of the latest stationary step
         self._zupt_rejected_since_s: float | None = None
+        self._speed_rejected_since_s: float | None = None
         self._obs: list[_Obs] = []
         # The latest steps, for observations stamped in the past and roll-back.
         keep_s = max(s.max_obs_lag_s, s.zupt_rollback_s)
@@ -495,7 +496,41 @@ class DrCore:
 
     def _fuse_obs(self, obs: _Obs, res: DrResult | None):
         unit = self._gps_speed if obs.source == "gps_speed" else self._odom
-        self._fuse(obs.t_s, obs.src_ns, obs.source, *unit(obs), res)
+        innov, H, R = unit(obs)
+        fused = self._fuse(obs.t_s, obs.src_ns, obs.source, innov, H, R, res)
+        if obs.source == "gps_speed":
+            self._reset_if_speed_keeps_failing(obs, fused, innov, R, res)
+
+    def _reset_if_speed_keeps_failing(self, obs: _Obs, fused: bool, innov: np.ndarray,
+                                      R: np.ndarray, res: DrResult | None):
+        """After ``speed_reset_after_s`` of rejected GPS speed, take the GPS velocity.
+
+        The gate protects against a bad fix; a filter whose own velocity is
+        wrong (integrated in a frame whose yaw was not known yet, or after a
+        long unaided stretch) would otherwise reject every good fix forever.
+        """
+        s = self.settings
+        if fused:
+            self._speed_rejected_since_s = None
+            return
+        if self._speed_rejected_since_s is None:
+            self._speed_rejected_since_s = obs.t_s
+        if obs.t_s - self._speed_rejected_since_s < s.speed_reset_after_s:
+            return
+        horiz = slice(VEL.start, VEL.start + 2)
+        self.x[horiz] -= innov  # the velocity at the fix time minus the fix's own
+        self.P[horiz, :] = self.P[:, horiz] = 0.0
+        self.P[horiz, horiz] = R
+        widen = 0.5 * float(np.linalg.norm(innov)) * s.speed_reset_after_s
+        self.P[POS, POS] += np.eye(3) * widen ** 2
+        self._speed_rejected_since_s = None
+        if res is not None:
+            res.out.append(("diag", {
+                "v": messages.VERSION, "t": obs.t_s, "src_ns": obs.src_ns,
+                "source": "gps_speed", "innov": innov.tolist(),
+                "innov_var": np.diag(R).tolist(), "test_ratio": 0.0, "fused": True,
+                "reason": f"velocity reset after {s.speed_reset_after_s:g} s of rejected "
+                          "GPS speed"}))
 
     def _gps_speed(self, obs: _Obs):
         """Horizontal velocity from GPS speed and course: (innov (2,), H (2, 9), R (2, 2)).

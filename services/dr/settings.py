@@ -64,6 +64,10 @@ class DrSettings:
             update rejected by the gate means the velocity estimate, not the
             detector, is wrong: velocity is reset to zero (and position
             variance widened) instead of drifting on forever.
+        speed_reset_after_s: GPS speed and course rejected by the gate for
+            this long means the velocity estimate is wrong (say, it was
+            integrated before the yaw was known): horizontal velocity is reset
+            to the GPS velocity and position variance widened.
         zupt_rollback_s: when the vehicle starts moving, the zero-velocity
             updates of up to this long before are undone (the detector sees a
             smooth start late); 0 turns it off.
@@ -122,6 +126,7 @@ class DrSettings:
     zupt_position: str = "hold"
     zupt_rollback_s: float = 1.0
     zupt_reset_after_s: float = 1.0
+    speed_reset_after_s: float = 5.0
     gate_chi2_by_dof: tuple[float, float, float] = (15.13, 18.42, 21.11)
     origin_lat_deg: float | None = None
     origin_lon_deg: float | None = None
@@ -158,7 +163,8 @@ class DrSettings:
                     "stationary_acc_mean_m_s2", "stationary_acc_mean_window_s",
                     "stationary_gyr_rad_s", "acc_noise_std_m_s2",
                     "tilt_corr_time_s", "initial_vel_std_m_s", "initial_acc_bias_std_m_s2",
-                    "zupt_vel_std_m_s", "zupt_reset_after_s", "gps_speed_std_m_s",
+                    "zupt_vel_std_m_s", "zupt_reset_after_s", "speed_reset_after_s",
+                    "gps_speed_std_m_s",
                     "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
                     "handover_vel_std_m_s", "imu_rate_hz", "seed_lowpass_hz",
                     "seed_highpass_hz", "seed_band_m_s")
