@@ -285,13 +285,16 @@ def test_heading_service_gets_new_planar_calibration_given_page_when_controls_mo
     d, heading = world["driver"], world["heading"]
     _tab(d, "orientation")
     wait_for(lambda: heading.gets >= 1, what="a calibration get")
-    wait_for(lambda: d.find_element(By.ID, "calib-a").get_attribute("value") == "25.0",
+    # the calibration the heading service holds now (a page may have put one already)
+    held_a_uT = heading.planar["planar_a_uT"]
+    wait_for(lambda: d.find_element(By.ID, "calib-a").get_attribute("value")
+             == f"{held_a_uT:.1f}",
              timeout_s=20, what="controls showing the heading service's calibration")
     # Drag the A slider as a person would: the put carries what the page shows.
     slider = d.find_element(By.ID, "calib-a-range")
     ActionChains(d).click_and_hold(slider).move_by_offset(-30, 0).release().perform()
     shown_a_uT = float(d.find_element(By.ID, "calib-a").get_attribute("value"))
-    assert shown_a_uT != 25.0
+    assert shown_a_uT != held_a_uT
     wait_for(lambda: heading.puts and heading.puts[-1]["planar_a_uT"] == shown_a_uT,
              what=f"a put of A = {shown_a_uT}")
     # Type the ellipse's own parameters into the boxes.

@@ -17,7 +17,7 @@ const PANEL_STREAMS = {
 const S = {
   hist: {}, maxRows: 3000, tab: "acquisition", link: "connecting", lastFrameMs: 0,
   ages: {}, stale: {}, latest: {}, staleAfter: 3, mag: null, calib: null,
-  mesh: Vehicle.BUILTIN, editedMs: 0, ws: null, backoffMs: 500, pending: [], status: [],
+  mesh: Vehicle.BUILTIN, editedMs: -Infinity, ws: null, backoffMs: 500, pending: [], status: [],
   magRedraw: false,
 };
 
