@@ -15,8 +15,9 @@ adopts the origin the active one publishes (``adopted_origin``), so
 re-publishes its origin once a second so late subscribers get it.
 
 A standby navigator that hears no other navigator within ``alone_after_s``
-of its start is the only one: it then starts on its own (origin from its
-own first fix) and claims when ready.  A navigator silenced by another's
+of first asking (when its core first has something to publish) is the
+only one: it then starts on its own (origin from its own first fix) and
+claims when ready.  A navigator silenced by another's
 claim stays silent: only a new process may claim again.
 """
 
@@ -50,7 +51,7 @@ class NavigatorOutput:
         self.active = not standby
         self.silenced = False
         self.alone_after_s = alone_after_s
-        self._started_s = time.monotonic()
+        self._waiting_since_s: float | None = None
         self.origin: tuple[float, float, float] | None = None
         self.adopted_origin: tuple[float, float, float] | None = None
         self.last_active_nav: dict | None = None  # latest nav of the other navigator
@@ -69,9 +70,14 @@ class NavigatorOutput:
             self.silenced = True
 
     def waiting_for_other(self) -> bool:
-        """True while in standby, no other navigator heard, and still within ``alone_after_s``."""
-        return (not self.active and self.last_active_nav is None
-                and time.monotonic() - self._started_s < self.alone_after_s)
+        """True while in standby, no other navigator heard, and within ``alone_after_s``
+        of the first time this was asked."""
+        if self.active or self.last_active_nav is not None:
+            return False
+        now_s = time.monotonic()
+        if self._waiting_since_s is None:
+            self._waiting_since_s = now_s
+        return now_s - self._waiting_since_s < self.alone_after_s
 
     def _on_origin(self, msg: dict):
         if not self.active:
