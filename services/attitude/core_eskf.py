@@ -159,6 +159,18 @@ class VelocityInput:
         self.speed_m_s = speed_m_s
 
 
+def _unit_product(p: tuple, q: tuple) -> tuple:
+    """Hamilton product p * q of [w, x, y, z] tuples, renormalised (plain floats: hot path)."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    nw = pw * qw - px * qx - py * qy - pz * qz
+    nx = pw * qx + px * qw + py * qz - pz * qy
+    ny = pw * qy - px * qz + py * qw + pz * qx
+    nz = pw * qz + px * qy - py * qx + pz * qw
+    k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return (nw * k, nx * k, ny * k, nz * k)
+
+
 class EskfCore:
     """Quaternion ESKF attitude core (see the module docstring).
 
@@ -257,15 +269,7 @@ class EskfCore:
         wy = gyr[1] - by
         wz = gyr[2] - bz
         # q <- q * exp(w dt): body rates, exact over the sample (rate held constant).
-        dw, dx, dy, dz = rotvec_quat(wx * dt, wy * dt, wz * dt)
-        qw, qx, qy, qz = self.q
-        nw = qw * dw - qx * dx - qy * dy - qz * dz
-        nx = qw * dx + qx * dw + qy * dz - qz * dy
-        ny = qw * dy - qx * dz + qy * dw + qz * dx
-        nz = qw * dz + qx * dy - qy * dx + qz * dw
-        k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        qw, qx, qy, qz = nw * k, nx * k, ny * k, nz * k
-        self.q = (qw, qx, qy, qz)
+        self.q = qw, qx, qy, qz = _unit_product(self.q, rotvec_quat(wx * dt, wy * dt, wz * dt))
         C = quat_to_dcm(qw, qx, qy, qz)
         A = self._A
         for i in range(9):
@@ -453,14 +457,7 @@ class EskfCore:
 
     def _rotate_in_nav(self, e: tuple):
         """q <- e * q, renormalised: a rotation e expressed in the NED frame."""
-        ew, ex, ey, ez = e
-        qw, qx, qy, qz = self.q
-        nw = ew * qw - ex * qx - ey * qy - ez * qz
-        nx = ew * qx + ex * qw + ey * qz - ez * qy
-        ny = ew * qy - ex * qz + ey * qw + ez * qx
-        nz = ew * qz + ex * qy - ey * qx + ez * qw
-        k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-        self.q = (nw * k, nx * k, ny * k, nz * k)
+        self.q = _unit_product(e, self.q)
 
     def _reset_tilt(self, dx: float, dy: float, dz: float):
         """Rotate q about a horizontal NED axis (yaw kept) so that gravity points
