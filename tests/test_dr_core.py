@@ -372,3 +372,32 @@ def test_velocity_is_reset_to_gps_given_gps_speed_rejected_for_seconds():
     before = np.linalg.norm(speed[i_reset]["innov"])
     after = np.linalg.norm(speed[i_reset + 1]["innov"])
     assert after < 0.5 * before, (before, after)  # m/s: back near the GPS velocity
+
+
+@pytest.mark.parametrize("yaw_std_rad, holds", [(math.pi, True), (1e-3, False)])
+def test_gps_velocity_rules_given_an_attitude_whose_yaw_is_not_referenced_yet(yaw_std_rad, holds):
+    # The vehicle drives north (accelerates, cruises, brakes); the attitude's
+    # yaw says 120 deg because nothing has referenced it to north yet, and
+    # says so with a std of pi.  GPS speed and course are true.  With that std
+    # the filter must take the GPS velocity and stay within 2 % of distance;
+    # told the yaw is good to 1 mrad it trusts the wrong frame (the contrast).
+    q_wrong = euler_to_quat(0.0, 0.0, math.radians(120.0))
+    core = DrCore(DrSettings(origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
+                             origin_alt_m=ORIGIN[2], use_zupt=False))  # cruise reads as rest
+    std = (1e-3, 1e-3, yaw_std_rad)
+    pos_n = vel_n = 0.0
+    last = None
+    for k in range(int(40.0 * RATE_HZ)):
+        t = k * DT_S
+        acc_n = 0.5 if 5.0 <= t < 9.0 else -0.5 if 30.0 <= t < 34.0 else 0.0
+        pos_n += vel_n * DT_S + 0.5 * acc_n * DT_S ** 2
+        vel_n += acc_n * DT_S
+        if k % 100 == 50:
+            core.on_gps(gps_msg(t, *ORIGIN, speed=abs(vel_n), course=0.0 if vel_n > 1.0 else None))
+        core.on_imu(imu_msg(k, (acc_n, 0.0, -G0_M_S2)))
+        out = navs(core.on_attitude(att_msg(k, q_wrong, std=std)))
+        last = out[-1] if out else last
+    distance_m = pos_n
+    error_m = math.hypot(last["pos_ned"][0] - pos_n, last["pos_ned"][1])
+    assert distance_m > 40.0
+    assert (error_m < 0.02 * distance_m) == holds, error_m

@@ -41,7 +41,17 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from services.dr.detector import StationaryDetector
-from services.dr.kalman import BIAS, BIAS_TILT, N_STATES, POS, TILT, VEL, gated_update
+from services.dr.kalman import (
+    BIAS,
+    BIAS_TILT,
+    N_STATES,
+    POS,
+    TILT,
+    VEL,
+    YAW,
+    gated_update,
+    yaw_error_moments,
+)
 from services.dr.seed import SeedConditioner
 from services.dr.settings import DrSettings
 from shared import G0_M_S2, messages
@@ -103,6 +113,21 @@ def gravity_free_acc_n(C_nb: np.ndarray, f_b_m_s2: np.ndarray) -> np.ndarray:
     written the other way round: g_b = C_bn [0, 0, g]).
     """
     return C_nb @ f_b_m_s2 + G_N_M_S2
+
+
+def _yaw_jacobian(a_n: np.ndarray) -> np.ndarray:
+    """d (Rz(dpsi) a_n) / d [c, s]: (3, 2); ``Rz a = a + c [a_n, a_e, 0] + s [-a_e, a_n, 0]``."""
+    return np.array([[a_n[0], -a_n[1]], [a_n[1], a_n[0]], [0.0, 0.0]])
+
+
+def _body_vel_yaw_jacobian(C_bn_rows: np.ndarray, vel_n_m_s: np.ndarray) -> np.ndarray:
+    """d (rows of C_bn applied to v_n) / d [c, s]: (k, 2).
+
+    With ``C_nb = Rz(dpsi) C_in``: ``C_bn v = C_in^T Rz(-dpsi) v``, and
+    ``Rz(-dpsi) v = v + c [v_n, v_e, 0] + s [v_e, -v_n, 0]``.
+    """
+    v = vel_n_m_s
+    return C_bn_rows @ np.array([[v[0], v[1]], [v[1], -v[0]], [0.0, 0.0]])
 
 
 def mid_quat(q_a: np.ndarray, q_b: np.ndarray) -> np.ndarray:
@@ -386,6 +411,10 @@ class DrCore:
         J = self._offset_jacobian(C_nb, f_n)  # d a_n / d [bias, tilt]
         F[POS, BIAS_TILT] = 0.5 * dt * dt * J
         F[VEL, BIAS_TILT] = dt * J
+        # The yaw error turns the horizontal specific force: Rz(dpsi) f_n.
+        turn = _yaw_jacobian(f_n)
+        F[POS, YAW] = 0.5 * dt * dt * turn
+        F[VEL, YAW] = dt * turn
         phi = math.exp(-dt / s.tilt_corr_time_s)
         F[TILT, TILT] = np.eye(2) * phi
         dv_var = np.full(3, (s.acc_noise_std_m_s2 * dt) ** 2)
@@ -395,7 +424,27 @@ class DrCore:
         Q[BIAS, BIAS] = np.eye(3) * s.acc_bias_rw_m_s2_rt_s ** 2 * dt
         Q[TILT, TILT] = np.diag(np.square(att_std_rad[:2])) * (1.0 - phi * phi)
         self.P = F @ self.P @ F.T + Q
+        self._follow_attitude_yaw_std(att_std_rad[2])
         return a_n
+
+    def _follow_attitude_yaw_std(self, yaw_std_rad: float):
+        """Give the yaw consider states the moments of the attitude's reported yaw std.
+
+        Each row and column is scaled by one factor (a congruence, so P stays
+        positive semi-definite): the correlations the yaw error has built
+        with velocity and position are kept, its size is the attitude's.
+        From zero variance (the start) each simply takes its moment.
+        """
+        P = self.P
+        for i, target in zip(range(YAW.start, YAW.stop), yaw_error_moments(yaw_std_rad)):
+            var = P[i, i]
+            if var <= 1e-300:
+                P[i, :] = P[:, i] = 0.0
+                P[i, i] = target
+                continue
+            k = math.sqrt(target / var)
+            P[i, :] *= k
+            P[:, i] *= k
 
     def _tilt_acc_n(self, f_n: np.ndarray) -> np.ndarray:
         """Acceleration (3,) m/s^2 the tilt-error estimate adds: ``f_n x psi``."""
@@ -560,6 +609,7 @@ class DrCore:
         vel, C_nb = self._state_at(obs.t_s)
         H = np.zeros((1, N_STATES))
         H[0, VEL] = C_nb[:, 0]  # body x in NED: v_b,x = C_nb[:, 0] . v_n
+        H[0, YAW] = _body_vel_yaw_jacobian(C_nb[:, 0:1].T, vel)[0]
         R = np.array([[self.settings.odom_speed_std_m_s ** 2]])
         return np.array([C_nb[:, 0] @ vel - obs.msg["speed"]]), H, R
 
@@ -568,6 +618,7 @@ class DrCore:
         C_bn_yz = C_nb.T[1:]
         H = np.zeros((2, N_STATES))
         H[:, VEL] = C_bn_yz
+        H[:, YAW] = _body_vel_yaw_jacobian(C_bn_yz, self.x[VEL])
         R = np.eye(2) * self.settings.nhc_vel_std_m_s ** 2
         return C_bn_yz @ self.x[VEL], H, R
 
@@ -575,8 +626,9 @@ class DrCore:
               R: np.ndarray, res: DrResult | None, consider: slice | None = None) -> bool:
         """One gated update and its diag record (none when ``res`` is None: a replay)."""
         gate_chi2 = self.settings.gate_chi2_by_dof[len(innov) - 1]
+        held = YAW if consider is None else np.r_[consider, YAW]
         self.x, self.P, innov_var, ratio, fused = gated_update(
-            self.x, self.P, innov, H, R, gate_chi2, consider)
+            self.x, self.P, innov, H, R, gate_chi2, held)
         if res is not None:
             res.out.append(("diag", {
                 "v": messages.VERSION, "t": t, "src_ns": src_ns, "source": source,
