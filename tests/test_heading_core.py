@@ -91,12 +91,12 @@ def test_heading_within_1_deg_given_hard_and_soft_iron_when_auto_calibrated_whil
     core = HeadingCore(HeadingSettings(expected_field_uT=FIELD_UT))
     out = run(core, msgs)
     assert out["calib_mag"], "no calibration accepted"
-    cal = out["calib_mag"][0]
+    first, cal = out["calib_mag"][0], out["calib_mag"][-1]  # refined as coverage grows
     assert cal["method"] == "ellipsoid" and cal["source"] == "auto"
     assert cal["hard_iron_uT"] == pytest.approx(HARD_B_UT, abs=0.5)
-    t_cal = cal["t"]
     assert not out["heading"][0]["calibrated"] and out["heading"][-1]["calibrated"]
-    assert heading_rms_deg(out["heading"], truth, t_cal + 2.0) < 1.0
+    assert heading_rms_deg(out["heading"], truth, first["t"] + 2.0) < 1.0
+    assert heading_rms_deg(out["heading"], truth, cal["t"] + 2.0) < 0.5
     assert heading_rms_deg(out["heading"], truth, 0.0) > 3.0  # before: uncalibrated
     assert out["heading"][-1]["field"] == pytest.approx(FIELD_UT, abs=1.5)
 
@@ -195,11 +195,28 @@ def test_gps_course_preferred_given_an_uncalibrated_compass_when_moving():
     msgs, truth = stream(turning, 20.0)
     core = HeadingCore(HeadingSettings(auto_calibrate=False))
     out = run(core, msgs, gps_messages(truth, speed_m_s=2.0))
-    skipped = [d for d in out["diag"] if d["reason"] == "uncalibrated: gps course in use"]
+    skipped = [d for d in out["diag"] if d["reason"] == "uncalibrated: heading known better"]
     assert skipped and all(not d["fused"] for d in skipped)
     assert out["heading"][-1]["heading_source"] == "gps_course"
     assert not out["heading"][-1]["calibrated"]
     assert heading_rms_deg(out["heading"], truth, 5.0) < 1.5
+
+
+def test_heading_held_on_the_gyro_given_an_uncalibrated_compass_when_stopped_after_gps_course():
+    # 20 s turning with GPS course, then 20 s still facing one way (no course
+    # at zero speed): the uncalibrated compass, tens of degrees off, must not
+    # drag the GPS-course heading to its own error.
+    def motion(t):
+        return 0.0, 0.0, frames.wrap_pi(0.25 * min(t, 20.0))  # stops at 5 rad
+    msgs, truth = stream(motion, 40.0)
+    gps = [g | {"speed": 2.0 if g["t"] < 20.0 else 0.0} for g in gps_messages(truth, 2.0)]
+    core = HeadingCore(HeadingSettings(auto_calibrate=False))
+    out = run(core, msgs, gps)
+    still = [h for h in out["heading"] if h["t"] >= 22.0]
+    assert still and all(h["heading_source"] == "gyro" for h in still)
+    assert heading_rms_deg(still, truth, 22.0) < 1.0
+    compass = [d for d in out["diag"] if d["source"] == "mag" and d["t"] >= 22.0]
+    assert math.degrees(math.sqrt(np.mean(np.square([d["innov"][0] for d in compass])))) > 10.0
 
 
 def test_no_fit_accepted_given_a_sensor_calibrated_already_when_tumbling():

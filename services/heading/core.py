@@ -46,6 +46,7 @@ from services.heading.calib import (
     heading_coverage,
     level_field,
     planar_calibration,
+    sphere_coverage,
 )
 from services.heading.settings import HeadingSettings
 from shared import messages
@@ -294,12 +295,15 @@ class HeadingCore:
                          self._tilt_heading_std_rad(m, d, gyr_norm_rad_s))
         if disturbed is None:
             self._collect(mag_raw, d)
-            if cal is None and imu["t"] - st.last_gps_fused_t <= s.gps_max_age_s:
-                # an uncalibrated compass (tens of degrees off) would only
-                # pull a GPS-course heading away
+            if cal is None and st.filt.initialised and st.filt.P[0, 0] < std * std:
+                # An uncalibrated compass is off by tens of degrees, and by
+                # the same amount sample after sample: fused at the IMU rate
+                # as if its errors were independent it would drag a better
+                # heading (GPS course, or the gyro since) to its own error.
+                # It serves only while the heading is known worse than it.
                 out.append(("diag", self._diag(imu, "mag", self._innov(z),
                                                st.filt.P[0, 0] + std * std, False,
-                                               "uncalibrated: gps course in use")))
+                                               "uncalibrated: heading known better")))
             else:
                 out.append(self._correct(imu, "mag", z, std * std))
         else:
@@ -414,7 +418,8 @@ class HeadingCore:
         if heading_coverage(np.array([x[2] for x in st.samples])) < s.calib_min_heading_coverage:
             return None
         current = self.calibration
-        if current is not None and current.residual_rms_uT(mag) <= s.calib_replace_residual_uT:
+        if (current is not None and current.residual_rms_uT(mag) <= s.calib_replace_residual_uT
+                and not self._better_covered(current, mag)):
             return None  # the calibration in force still fits these samples
         try:
             if s.calib_method == "planar":
@@ -430,6 +435,14 @@ class HeadingCore:
             return None
         self.set_calibration(cal)
         return cal
+
+    def _better_covered(self, current: Calibration, mag_raw: np.ndarray) -> bool:
+        """Do the samples cover more directions than the automatic fit in force did?"""
+        covered = current.quality.coverage if current.quality is not None else None
+        if current.source != "auto" or covered is None:
+            return False
+        gain = self.settings.calib_refine_coverage_gain
+        return sphere_coverage(current.apply(mag_raw)) >= covered + gain
 
     def _acceptable(self, cal: Calibration, raw_rms_uT: float) -> bool:
         """Quality gates; raw_rms_uT: spread of the raw magnitudes (a fit must

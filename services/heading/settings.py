@@ -47,7 +47,10 @@ class HeadingSettings:
             fit (largest offset; largest over smallest singular value of A).
         calib_replace_residual_uT: an auto fit replaces a calibration in
             force only if that one's rms on the current samples exceeds this
-            (it has gone bad: new environment, moved sensor).
+            (it has gone bad: new environment, moved sensor), or if the
+            current samples cover more directions than the fit in force did
+            by ``calib_refine_coverage_gain`` (a sphere-coverage fraction; an
+            automatic fit only: a better-determined fit of the same sensor).
 
     Disturbance
         field_gate_frac: a calibrated magnitude off the expected one by more
@@ -108,6 +111,7 @@ class HeadingSettings:
     calib_max_hard_iron_uT: float = 300.0
     calib_max_soft_iron_ratio: float = 1.6
     calib_replace_residual_uT: float = 3.0
+    calib_refine_coverage_gain: float = 0.03
 
     field_gate_frac: float = 0.15
     dip_gate_deg: float = 8.0
