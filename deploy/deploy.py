@@ -53,7 +53,8 @@ def local_endpoint(router: str) -> str:
 
 
 def load_profile(name: str) -> dict:
-    path = PROFILES / f"{name}.toml"
+    """A profile by name (``deploy/profiles/NAME.toml``) or by path to a ``.toml`` file."""
+    path = Path(name) if name.endswith(".toml") else PROFILES / f"{name}.toml"
     if not path.is_file():
         names = ", ".join(sorted(p.stem for p in PROFILES.glob("*.toml")))
         raise DeployError(f"no profile {name!r} (profiles: {names})")
