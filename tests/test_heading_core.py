@@ -202,6 +202,24 @@ def test_gps_course_preferred_given_an_uncalibrated_compass_when_moving():
     assert heading_rms_deg(out["heading"], truth, 5.0) < 1.5
 
 
+def test_gps_course_compared_at_its_fix_time_given_fixes_delivered_late_in_a_fast_turn():
+    # 20 deg/s, fixes (t = their epoch) reaching the service 0.4 s after
+    # their t: compared with the heading of now they would be 8 deg behind.
+    turning = lambda t: (0.0, 0.0, frames.wrap_pi(0.35 * t))  # noqa: E731
+    msgs, truth = stream(turning, 20.0)
+    gps = gps_messages(truth, speed_m_s=12.0, period_s=1.0)
+    core = HeadingCore(HeadingSettings(auto_calibrate=False))
+    out = {"heading": [], "diag": []}
+    for m in msgs:
+        while gps and gps[0]["t"] <= m["t"] - 0.4:
+            for kind, o in core.on_gps(gps.pop(0)):
+                out[kind].append(o)
+        for kind, o in core.on_imu(m):
+            out.setdefault(kind, []).append(o)
+    assert out["heading"][-1]["heading_source"] == "gps_course"
+    assert heading_rms_deg(out["heading"], truth, 5.0) < 1.0
+
+
 def test_heading_held_on_the_gyro_given_an_uncalibrated_compass_when_stopped_after_gps_course():
     # 20 s turning with GPS course, then 20 s still facing one way (no course
     # at zero speed): the uncalibrated compass, tens of degrees off, must not

@@ -181,6 +181,8 @@ class HeadingState:
     last_kept_dir: np.ndarray | None = None
     last_fit_t: float = -math.inf
     samples: deque = field(default_factory=deque)  # (mag_raw (3,), down (3,), heading)
+    turned_rad: float = 0.0  # heading turned by the gyro since the start (unwrapped)
+    turned_hist: deque = field(default_factory=deque)  # (t, turned_rad) of recent steps
 
 
 # ---- the core ---------------------------------------------------------------
@@ -229,7 +231,9 @@ class HeadingCore:
             return []
         if self.calibration is not None and st.t_imu - st.last_mag_fused_t <= s.mag_timeout_s:
             return []  # the compass is in charge
-        z = wrap_2pi(course - (s.declination_rad or 0.0))
+        # The course is of the fix's time; the vehicle has turned since (22 deg/s
+        # in the heli's turns, and a fix is 0.1-0.5 s old when it arrives).
+        z = wrap_2pi(course - (s.declination_rad or 0.0) + self._turned_since(msg["t"]))
         std = math.hypot(s.gps_course_std_m_s / speed, math.radians(s.gps_course_min_std_deg))
         return [self._correct(msg, "gps_course", z, std * std)]
 
@@ -257,6 +261,13 @@ class HeadingCore:
         roll, pitch = level_from_acc(imu["acc"])
         return roll, pitch, [0.0, 0.0, 0.0]
 
+    def _turned_since(self, t: float) -> float:
+        """Heading turned by the gyro from time t to the latest IMU sample (rad)."""
+        hist = self.state.turned_hist
+        then = next((turned for ti, turned in reversed(hist) if ti <= t),
+                    hist[0][1] if hist else self.state.turned_rad)
+        return self.state.turned_rad - then
+
     def _predict(self, t: float, rate_rad_s: float, gyr_norm_rad_s: float, pitch_rad: float):
         """Propagate with the Euler yaw rate.
 
@@ -273,6 +284,10 @@ class HeadingCore:
         if dt > s.dt_max_s:  # a gap: no prediction across it, trust the heading less
             f.P[0, 0] += (math.radians(s.uncal_heading_std_deg)) ** 2
             return
+        st.turned_rad += (rate_rad_s - f.x[1]) * dt
+        st.turned_hist.append((t, st.turned_rad))
+        while t - st.turned_hist[0][0] > s.gps_max_age_s:
+            st.turned_hist.popleft()
         F = np.array([[1.0, -dt], [0.0, 1.0]])
         sec = 1.0 / max(abs(math.cos(pitch_rad)), 0.05)
         tilt_rate_err = gyr_norm_rad_s * math.radians(s.tilt_std_deg) * sec
