@@ -115,6 +115,73 @@ def test_horizontal_error_below_raw_gps_given_heli_when_glitch_counted(heli):
     assert rms(nav_err) < 0.95 * rms(gps_err)
 
 
+GPS_ERROR_STATE = dict(gps_bias_std_m=1.5, gps_bias_tau_s=100.0, gps_uere_m=0.4,
+                       gps_min_std_m=0.2)
+"""The receiver's slow error as a state, sized for the simulated receiver."""
+
+
+def test_sigma_tells_the_error_and_beats_raw_gps_given_gps_error_state_when_glitch_left_out():
+    """The receiver's error wanders (Gauss-Markov, 1.5 m, 100 s): with it as a
+    state fixes are not averaged as if independent, so the published sigma is
+    the size of the error, and the error below the raw fix's."""
+    truth = make_truth("heli", seed=0, duration_s=240.0)
+    errors = SensorErrors()
+    samples = simulate_imu(truth, errors, seed=0)
+    core = SmootherCore(SmootherSettings(**GPS_ERROR_STATE))
+    result = run(core, merged(imu_messages(samples, truth), simulate_gps(truth, errors, seed=0)),
+                 LocalFrame(*truth.origin_deg_m))
+    frame = LocalFrame(*truth.origin_deg_m)
+    (g0, g1, _), = truth.gps_glitches
+    fixes = [m for m in simulate_gps(truth, SensorErrors(), seed=0)
+             if m["lat"] is not None and not g0 <= m["t"] < g1 and m["t"] >= 1.0]
+    t = np.array([m["t"] for m in fixes])
+    gps_n = np.array([frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in fixes])
+    k = np.searchsorted(truth.t_s, t)
+    gps_err = np.linalg.norm(gps_n[:, :2] - truth.pos_n_m[k, :2], axis=1)
+    i = np.searchsorted(result.t_s, t).clip(0, len(result.t_s) - 1)
+    nav_err = horizontal_error_m(result, truth)[i]
+    std_h = np.hypot(result.pos_std_m[i, 0], result.pos_std_m[i, 1])
+    rms = lambda x: math.sqrt(np.mean(x ** 2))  # noqa: E731
+    assert rms(nav_err) < 1.0 * rms(gps_err)
+    assert 0.6 < rms(nav_err / std_h) < 1.5
+
+
+def test_gps_bias_factor_jacobians_given_lever_arm_when_central_differences():
+    import gtsam
+    from gtsam.symbol_shorthand import G, X
+
+    from services.smoother.core import gauss_markov_factor, gps_bias_factor
+    pose = gtsam.Pose3(gtsam.Rot3.Ypr(0.7, -0.2, 0.3), np.array([3.0, -1.0, 2.0]))
+    g = np.array([0.4, -0.3, 1.1])
+    values = gtsam.Values()
+    values.insert(X(0), pose)
+    values.insert(G(0), g)
+    values.insert(G(1), -g)
+    lever = np.array([0.5, -0.2, -0.3])
+    noise = gtsam.noiseModel.Unit.Create(3)
+    for factor, keys in ((gps_bias_factor(X(0), G(0), np.array([1.0, 2.0, 3.0]), lever, noise),
+                          (X(0), G(0))),
+                         (gauss_markov_factor(G(0), G(1), 0.9, [1.0] * 3), (G(0), G(1)))):
+        lin = factor.linearize(values)
+        A = lin.jacobian()[0]
+        col = 0
+        for key in keys:
+            dim = 6 if key == X(0) else 3
+            for j in range(dim):
+                d = np.zeros(dim)
+                d[j] = 1e-6
+                plus, minus = gtsam.Values(values), gtsam.Values(values)
+                if key == X(0):
+                    plus.update(key, pose.retract(d))
+                    minus.update(key, pose.retract(-d))
+                else:
+                    plus.update(key, values.atVector(key) + d)
+                    minus.update(key, values.atVector(key) - d)
+                numeric = (factor.unwhitenedError(plus) - factor.unwhitenedError(minus)) / 2e-6
+                assert np.allclose(A[:, col], numeric, atol=1e-6)
+                col += 1
+
+
 def rest_stream(duration_s: float, t0_s: float = 100.0):
     """A level vehicle at rest at the Quito origin: IMU 100 Hz, GPS 1 Hz, exact."""
     lat0, lon0, alt0 = (-0.21, -78.49, 2800.0)

@@ -11,9 +11,15 @@ The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
   (NED velocity), ``B(k)`` (accelerometer and gyro biases) at
   ``keyframe_rate_hz``, joined by ``CombinedImuFactor`` (preintegrated IMU
   plus the bias random walk), NED variant (``MakeSharedD``: gravity down);
-* ``GPSFactorArm`` on the antenna position (lever arm in body) of the
+* a GPS factor on the antenna position (lever arm in body) of the
   keyframe nearest each fix, the fix moved to the keyframe's time with the
-  keyframe's velocity; Huber-robust, sigma from HDOP and fix quality;
+  keyframe's velocity; Huber-robust, sigma from HDOP and fix quality.  The
+  receiver's error is a slowly wandering part plus white noise: the slow
+  part is a state ``G(n)`` (NED m, one per fused epoch) chained by
+  first-order Gauss-Markov factors (Groves 3.4.3; Brown and Hwang 8.x),
+  so that fixes are not averaged as if their errors were independent (which
+  would make the estimate and its sigma over-confident); with
+  ``gps_bias_std_m`` 0 it is ``GPSFactorArm`` with white noise;
 * a velocity prior on ``V(k)`` from the GPS speed and course (north, east;
   loose in down): it is what holds the solution through an outage;
 * priors on the first keyframe from a static alignment.
@@ -34,7 +40,7 @@ from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
-from gtsam.symbol_shorthand import B, V, X
+from gtsam.symbol_shorthand import B, G, V, X
 
 from services.smoother.settings import SmootherSettings
 from shared import messages
@@ -45,7 +51,8 @@ SOURCE = "smoother"
 COUNTERS = (
     "imu_used", "imu_dropped", "resets", "keyframes", "gps_received", "gps_used",
     "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_no_fix", "gps_dropped_bad",
-    "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "yaw_alignments",
+    "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "vel_gate_timeouts",
+    "yaw_alignments",
 )
 """``SmootherCore.counters``: every GPS epoch ends used, down-weighted, rejected by
 the gate, without fix, dropped bad or dropped stale (older than the lag);
@@ -82,6 +89,36 @@ class _Fix:
     vel_std_m_s: float             # its sigma per axis
 
 
+def gauss_markov_factor(key_a: int, key_b: int, a: float, std_m) -> gtsam.CustomFactor:
+    """``g_b = a g_a + w``, ``w ~ N(0, diag(std_m^2))``: one step of a first-order
+    Gauss-Markov process between two (3,) vector states."""
+    def error(this, values, H):
+        if H is not None:
+            H[0] = -a * np.eye(3)
+            H[1] = np.eye(3)
+        return values.atVector(key_b) - a * values.atVector(key_a)
+    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std_m, float)),
+                              [key_a, key_b], error)
+
+
+def gps_bias_factor(key_x: int, key_g: int, pos_n_m, lever_b_m, noise) -> gtsam.CustomFactor:
+    """A fix ``pos_n_m`` (3,) NED m of the antenna at ``p + C_nb l`` (pose ``key_x``,
+    lever arm ``lever_b_m`` (3,) body m) plus the receiver's slow error ``key_g``
+    (3,) NED m; residual = predicted - measured.  Jacobian wrt the Pose3 tangent
+    [dtheta, dp] (body) is [-C_nb [l]x, C_nb], wrt the error the identity."""
+    pos_n_m = np.asarray(pos_n_m, float)
+    lever_b_m = np.asarray(lever_b_m, float)
+
+    def error(this, values, H):
+        pose = values.atPose3(key_x)
+        C_nb = pose.rotation().matrix()
+        if H is not None:
+            H[0] = np.hstack([-C_nb @ skew(lever_b_m), C_nb])
+            H[1] = np.eye(3)
+        return pose.translation() + C_nb @ lever_b_m + values.atVector(key_g) - pos_n_m
+    return gtsam.CustomFactor(noise, [key_x, key_g], error)
+
+
 def level_from_specific_force(f_b_m_s2) -> tuple[float, float]:
     """Roll and pitch (rad) from the mean specific force at rest (thesis eq. 3.1).
 
@@ -112,6 +149,11 @@ class SmootherCore:
             self.set_origin(*settings.configured_origin)
         self._lever_b_m = np.asarray(settings.lever_arm_b_m, float)
         self._imu_params = self._make_imu_params(settings)
+        # sigma (3,) NED m of the receiver's slow error, None: white errors only
+        self._gps_bias_std_n_m = (
+            settings.gps_bias_std_m * np.array([1.0, 1.0, settings.gps_vertical_factor])
+            if settings.gps_bias_std_m > 0 else None)
+        self._g_count = 0  # GPS error nodes G(n) made so far
         self._imu_t: float | None = None
         self._attitude: dict | None = None
         self._heading: dict | None = None
@@ -253,6 +295,9 @@ class SmootherCore:
         self._pending: list[_Fix] = []
         self._yaw_refs: deque = deque()
         self._gps_rejected_since: float | None = None  # t of the first of the rejected fixes
+        self._vel_rejected_since: float | None = None  # same for the GPS velocity
+        self._g_nodes: list[tuple[float, int]] = []  # (t, n) of the G(n) in the smoother
+        self._g_new: list[tuple[float, int]] = []    # those of the update being built
         self._kf_t: list[float] = []   # keyframe times; index = keyframe number - self._k0
         self._k0 = 0
 
@@ -261,7 +306,19 @@ class SmootherCore:
         # Measured while sizing: Cholesky failed on the second update of this
         # graph (indeterminant system); QR is robust to it.
         params.setFactorization("QR")
-        params.setRelinearizeThreshold(self.settings.relinearize_threshold)
+        # Per kind of variable.  Every factor here is linear in the receiver's
+        # slow error and nearly so in position and velocity (the IMU factor's
+        # Jacobians depend on them only through differences): a fix that shifts
+        # the whole window by decimetres (with the slow error state it does)
+        # would otherwise relinearise, and re-eliminate, the whole window.
+        tr = self.settings.relinearize_threshold
+        tr_pv = self.settings.relinearize_pos_vel_threshold
+        thresholds = gtsam.ISAM2ThresholdMap()
+        thresholds.insert(("x", np.array([tr] * 3 + [tr_pv] * 3)))
+        thresholds.insert(("v", np.full(3, tr_pv)))
+        thresholds.insert(("b", np.full(6, tr)))
+        thresholds.insert(("g", np.full(3, np.inf)))
+        params.setRelinearizeThreshold(thresholds)
         params.relinearizeSkip = 1
         # marginalising removes factors every update: reuse their slots, or the
         # factor index keeps growing with the run
@@ -308,7 +365,10 @@ class SmootherCore:
         # Pose3 noise lives in the body tangent space [rotation, translation]:
         # rotate the NED-frame covariances into it (Sigma_b = C_bn Sigma_n C_nb).
         rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [yaw_std ** 2])
-        pos_cov_n = np.diag(fix.pos_var_n_m2)
+        # the fix is position + slow error + white: the position's prior has both
+        # (the slow error starts as its own prior, uncorrelated: a little lost)
+        g_var_n = np.zeros(3) if self._gps_bias_std_n_m is None else self._gps_bias_std_n_m ** 2
+        pos_cov_n = np.diag(fix.pos_var_n_m2 + g_var_n)
         pose_cov = np.zeros((6, 6))
         pose_cov[:3, :3] = C_nb.T @ rot_cov_n @ C_nb
         pose_cov[3:, 3:] = C_nb.T @ pos_cov_n @ C_nb
@@ -327,7 +387,8 @@ class SmootherCore:
         bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std ** 2
 
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, bias)
-        self._start_smoother(0, t0, pose, pose_cov, vel_n, np.diag(vel_std ** 2), bias, bias_cov)
+        self._start_smoother(0, t0, pose, pose_cov, vel_n, np.diag(vel_std ** 2), bias, bias_cov,
+                             np.zeros(3), np.diag(g_var_n))
         self._yaw_aligned = yaw_std < s.loose_yaw_std_rad
         self._yaw_refs = deque()  # (t, vel_ne_m_s, preintegration since) of recent fixes
         self._init_fix = None
@@ -337,11 +398,13 @@ class SmootherCore:
                                    "initial position prior"))
         self.counters["gps_used"] += 1
 
-    def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov):
+    def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov,
+                        gps_err_n_m, gps_err_cov):
         """A new smoother whose first keyframe ``k`` at ``t`` has these priors.
 
         pose_cov (6, 6) in the Pose3 body tangent space [rotation, translation];
-        vel_cov (3, 3) NED; bias_cov (6, 6) [acc, gyro].
+        vel_cov (3, 3) NED; bias_cov (6, 6) [acc, gyro]; gps_err_n_m (3,) and
+        gps_err_cov (3, 3) NED: the receiver's slow error (unused without it).
         """
         Gaussian = gtsam.noiseModel.Gaussian.Covariance
         graph = gtsam.NonlinearFactorGraph()
@@ -352,8 +415,17 @@ class SmootherCore:
         values.insert(X(k), pose)
         values.insert(V(k), vel_n)
         values.insert(B(k), bias)
+        stamps = {X(k): t, V(k): t, B(k): t}
+        self._g_nodes, self._g_new = [], []
+        if self._gps_bias_std_n_m is not None:
+            n = self._g_count
+            self._g_count += 1
+            graph.add(gtsam.PriorFactorVector(G(n), gps_err_n_m, Gaussian(gps_err_cov)))
+            values.insert(G(n), gps_err_n_m)
+            stamps[G(n)] = t
+            self._g_nodes = [(t, n)]
         self._smoother = self._new_smoother()
-        self._smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        self._smoother.update(graph, values, stamps)
         self._k0 = k
         self._kf_t = [t]
         self._state = gtsam.NavState(pose, vel_n)
@@ -392,25 +464,41 @@ class SmootherCore:
 
     def _restart_with_yaw_turned(self, turn_rad: float, fix: _Fix, out: Outputs):
         """Restart the smoother at its latest keyframe with the attitude turned by
-        ``turn_rad`` about down; position, vertical velocity and biases carry over
-        with their marginal covariances, the horizontal velocity is the fix's."""
+        ``turn_rad`` about down; vertical velocity, biases and the receiver's slow
+        error carry over with their marginal covariances; the horizontal
+        velocity is the fix's, and so is the position: the old one was carried
+        with the wrong yaw since the vehicle began to move.  Roll, pitch and the
+        horizontal accelerometer bias start again from the alignment's priors:
+        at rest only their sum is seen, and linearised about a yaw of unknown
+        sign their marginals had shrunk to centimetres per second squared when
+        the bias could be half a metre per second squared off (the turns that
+        tell them apart then looked like velocity glitches)."""
         s = self.settings
         k = self._k0 + len(self._kf_t) - 1
-        pose_cov = self._smoother.marginalCovariance(X(k))
         vel_cov = self._smoother.marginalCovariance(V(k))
         bias_cov = self._smoother.marginalCovariance(B(k))
         C_old = self._state.attitude().matrix()
         C_nb = gtsam.Rot3.Yaw(turn_rad).matrix() @ C_old
-        rot_cov_n = C_old @ pose_cov[:3, :3] @ C_old.T
-        rot_cov_n[2, :] = rot_cov_n[:, 2] = 0.0
-        rot_cov_n[2, 2] = s.yaw_align_std_rad ** 2
-        pos_cov_n = C_old @ pose_cov[3:, 3:] @ C_old.T
+        rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [s.yaw_align_std_rad ** 2])
+        # accelerometer bias: the vertical (NED) part keeps its marginal
+        acc_cov_n = C_old @ bias_cov[:3, :3] @ C_old.T
+        acc_cov_n = np.diag([s.acc_bias_std_m_s2 ** 2] * 2 + [acc_cov_n[2, 2]])
+        bias_cov = bias_cov.copy()
+        bias_cov[:3, :] = bias_cov[:, :3] = 0.0
+        bias_cov[:3, :3] = C_old.T @ acc_cov_n @ C_old
+        g_n, g_cov = np.zeros(3), np.zeros((3, 3))
+        if self._g_nodes:
+            g_n = self._smoother.calculateEstimateVector(G(self._g_nodes[-1][1]))
+            g_cov = self._smoother.marginalCovariance(G(self._g_nodes[-1][1]))
+        vel_n = np.array([*fix.vel_ne_m_s, self._state.velocity()[2]])
+        pos_n = (fix.pos_n_m - g_n - C_nb @ self._lever_b_m
+                 - vel_n * (fix.t - self._kf_t[-1]))
+        pos_cov_n = np.diag(fix.pos_var_n_m2) + g_cov
         new_pose_cov = np.zeros((6, 6))
         new_pose_cov[:3, :3] = C_nb.T @ rot_cov_n @ C_nb
         new_pose_cov[3:, 3:] = C_nb.T @ pos_cov_n @ C_nb
-        vel_n = np.array([*fix.vel_ne_m_s, self._state.velocity()[2]])
         new_vel_cov = np.diag([fix.vel_std_m_s ** 2] * 2 + [vel_cov[2, 2]])
-        pose = gtsam.Pose3(gtsam.Rot3(C_nb), self._state.position())
+        pose = gtsam.Pose3(gtsam.Rot3(C_nb), pos_n)
         for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
             # their keyframes are gone with the old smoother
             self.counters["gps_dropped_stale"] += 1
@@ -418,7 +506,7 @@ class SmootherCore:
                                        "older than the yaw alignment restart"))
         self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
         self._start_smoother(k, self._kf_t[-1], pose, new_pose_cov, vel_n, new_vel_cov,
-                             self._bias, bias_cov)
+                             self._bias, bias_cov, g_n, g_cov)
 
     def _initial_yaw(self, fix: _Fix, speed: float) -> tuple[float, float]:
         s = self.settings
@@ -490,8 +578,9 @@ class SmootherCore:
             i -= 1
         return i
 
-    def _gps_factors(self, graph, out: Outputs):
-        """Gate the fixes whose keyframe has been optimised; add those that pass."""
+    def _gps_factors(self, graph, values, stamps, out: Outputs):
+        """Gate the fixes whose keyframe has been optimised; add those that pass
+        (with their new slow-error nodes: ``values``, ``stamps``)."""
         s = self.settings
         waiting = []
         oldest = self._oldest_usable()
@@ -508,10 +597,10 @@ class SmootherCore:
                 out.dropped.append("gps fix older than the smoother lag")
                 continue
             k = self._k0 + i
-            dt = fix.t - self._kf_t[i]
+            t_kf = self._kf_t[i]
+            dt = fix.t - t_kf
             pose = self._smoother.calculateEstimatePose3(X(k))
             vel_n = self._smoother.calculateEstimateVector(V(k))
-            pose_cov = self._smoother.marginalCovariance(X(k))
             vel_cov = self._smoother.marginalCovariance(V(k))
             C_nb = pose.rotation().matrix()
             # antenna position at the fix time: p + C_nb l + v dt; its Jacobian
@@ -519,7 +608,25 @@ class SmootherCore:
             pred_n = pose.translation() + C_nb @ self._lever_b_m + vel_n * dt
             J = np.hstack([-C_nb @ skew(self._lever_b_m), C_nb])
             R = np.diag(fix.pos_var_n_m2) + vel_cov * dt * dt
-            S = J @ pose_cov @ J.T + R
+            if self._gps_bias_std_n_m is None:
+                S = J @ self._smoother.marginalCovariance(X(k)) @ J.T + R
+            else:
+                # the receiver's slow error at t_kf: a new node one Gauss-Markov step
+                # after the latest (g = a g_last + w), or, for a late fix or a second
+                # fix in this update, the existing node nearest in time (R then
+                # carries the step)
+                t_g, n_g = min(self._g_nodes, key=lambda node: abs(node[0] - t_kf))
+                chain = not self._g_new and (t_g, n_g) == self._g_nodes[-1] and t_kf > t_g
+                a, q_var = self._gauss_markov(abs(t_kf - t_g))
+                if not chain:
+                    a, R = 1.0, R + np.diag(q_var)
+                    q_var = np.zeros(3)
+                joint = self._smoother.getISAM2().jointMarginalCovariance([X(k), G(n_g)])
+                JP_xg = J @ joint.at(X(k), G(n_g))
+                g_last_n = self._smoother.calculateEstimateVector(G(n_g))
+                pred_n = pred_n + a * g_last_n
+                S = (J @ joint.at(X(k), X(k)) @ J.T + a * (JP_xg + JP_xg.T)
+                     + a * a * joint.at(G(n_g), G(n_g)) + np.diag(q_var) + R)
             innov = pred_n - fix.pos_n_m
             ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_gate_chi2
             # Rejected for longer than the timeout: the prediction, not GPS, is
@@ -554,8 +661,13 @@ class SmootherCore:
                 noise = gtsam.noiseModel.Robust.Create(
                     gtsam.noiseModel.mEstimator.Huber.Create(max(knee, 1e-3)),
                     gtsam.noiseModel.Gaussian.Covariance(R))
-                graph.add(gtsam.GPSFactorArm(X(k), fix.pos_n_m - vel_n * dt, self._lever_b_m,
-                                             noise))
+                pos_kf_n = fix.pos_n_m - vel_n * dt  # the fix moved to the keyframe's time
+                if self._gps_bias_std_n_m is None:
+                    graph.add(gtsam.GPSFactorArm(X(k), pos_kf_n, self._lever_b_m, noise))
+                else:
+                    if chain:
+                        n_g = self._new_gps_error_node(graph, values, stamps, t_kf)
+                    graph.add(gps_bias_factor(X(k), G(n_g), pos_kf_n, self._lever_b_m, noise))
                 self._gps_rejected_since = None
                 out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
                                            True, reason))
@@ -579,31 +691,69 @@ class SmootherCore:
         innov = vel_n[:2] - vel_ne
         S = vel_cov[:2, :2] + np.eye(2) * fix.vel_std_m_s ** 2
         ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_vel_gate_chi2
-        fused = ratio <= 1.0
+        # as for positions: rejected for longer than the timeout, the prediction
+        # is what went wrong (e.g. an accelerometer bias taken for tilt at rest,
+        # found out in the first turns)
+        timed_out = (self._vel_rejected_since is not None
+                     and fix.t - self._vel_rejected_since > s.gps_gate_timeout_s)
+        fused = ratio <= 1.0 or timed_out
+        reason = None
         if fused:
+            self._vel_rejected_since = None
+            if ratio > 1.0:
+                reason = "fused after the gate timeout"
+                self.counters["vel_gate_timeouts"] += 1
             self.counters["vel_used"] += 1
             meas = np.array([*vel_ne, vel_n[2]])
             sigmas = np.array([fix.vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
             graph.add(gtsam.PriorFactorVector(V(k), meas, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
         else:
+            if self._vel_rejected_since is None:
+                self._vel_rejected_since = fix.t
+            reason = "innovation gate"
             self.counters["vel_rejected_gate"] += 1
         out.diag.append(self._diag(fix.t, fix.src_ns, "gps_vel", innov, np.diag(S), ratio, fused,
-                                   None if fused else "innovation gate"))
+                                   reason))
+
+    def _gauss_markov(self, dt_s: float) -> tuple[float, np.ndarray]:
+        """The receiver's slow error over dt_s: g(t + dt) = a g(t) + w, var(w) (3,)."""
+        a = math.exp(-dt_s / self.settings.gps_bias_tau_s)
+        return a, self._gps_bias_std_n_m ** 2 * (1.0 - a * a)
+
+    def _new_gps_error_node(self, graph, values, stamps, t: float) -> int:
+        """A node G(n) of the receiver's slow error at t, one Gauss-Markov step
+        after the latest node; returns n."""
+        t_last, n_last = self._g_nodes[-1]
+        a, q_var = self._gauss_markov(t - t_last)
+        n = self._g_count
+        self._g_count += 1
+        graph.add(gauss_markov_factor(G(n_last), G(n), a, np.sqrt(q_var)))
+        values.insert(G(n), a * self._smoother.calculateEstimateVector(G(n_last)))
+        stamps[G(n)] = t
+        self._g_new.append((t, n))
+        return n
 
     # ---- keyframes ---------------------------------------------------------
     def _add_keyframe(self, t: float, out: Outputs):
+        s = self.settings
         k_prev = self._k0 + len(self._kf_t) - 1
         k = k_prev + 1
         graph = gtsam.NonlinearFactorGraph()
         graph.add(gtsam.CombinedImuFactor(X(k_prev), V(k_prev), X(k), V(k), B(k_prev), B(k),
                                           self._pim))
-        self._gps_factors(graph, out)
         predicted = self._pim.predict(self._state, self._bias)
         values = gtsam.Values()
         values.insert(X(k), predicted.pose())
         values.insert(V(k), predicted.velocity())
         values.insert(B(k), self._bias)
-        self._smoother.update(graph, values, {X(k): t, V(k): t, B(k): t})
+        stamps = {X(k): t, V(k): t, B(k): t}
+        self._gps_factors(graph, values, stamps, out)
+        if (self._gps_bias_std_n_m is not None and not self._g_new
+                and self._g_nodes[-1][0] < t - 0.5 * s.lag_s):
+            # no fix for half the lag (an outage): a node without a fix keeps the
+            # chain inside the lag (its last node would be marginalised otherwise)
+            self._new_gps_error_node(graph, values, stamps, t)
+        self._smoother.update(graph, values, stamps)
         self._kf_t.append(t)
         self.counters["keyframes"] += 1
         # forget keyframe times the smoother has marginalised
@@ -611,6 +761,10 @@ class SmootherCore:
         if drop:
             del self._kf_t[:drop]
             self._k0 += drop
+        if self._gps_bias_std_n_m is not None:
+            horizon = self._kf_t[self._oldest_usable()]
+            self._g_nodes = [node for node in self._g_nodes + self._g_new if node[0] >= horizon]
+            self._g_new = []
         self._state = gtsam.NavState(self._smoother.calculateEstimatePose3(X(k)),
                                      self._smoother.calculateEstimateVector(V(k)))
         self._bias = self._smoother.calculateEstimateConstantBias(B(k))

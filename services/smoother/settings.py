@@ -20,7 +20,10 @@ class SmootherSettings:
         keyframe_rate_hz: keyframes per second (IMU preintegrated between them).
         lag_s: span of keyframes kept in the fixed-lag smoother; older ones
             are marginalised, which bounds the cost of every update.
-        relinearize_threshold: iSAM2 relinearisation threshold (tangent units).
+        relinearize_threshold: iSAM2 relinearisation threshold of attitude
+            (rad) and biases (m/s^2, rad/s).
+        relinearize_pos_vel_threshold: the same for position (m) and velocity
+            (m/s), in which the factors are nearly linear.
 
     IMU (continuous-time densities; GTSAM's ``PreintegrationCombinedParams``)
         acc_noise_m_s2_rt_hz: accelerometer white noise, m/s^2/sqrt(Hz).
@@ -59,17 +62,31 @@ class SmootherSettings:
         track_velocity_max_gap_s: a receiver that reports no speed: two fixes
             at most this far apart give the initial velocity and course.
 
-    GPS
-        gps_uere_m: user equivalent range error; horizontal sigma is
-            ``hdop * uere`` (Groves eq. 9.94-style DOP scaling).
+    GPS (error = a slowly wandering part, estimated, + a white part)
+        gps_uere_m: user equivalent range error of the white (epoch to epoch)
+            part; its horizontal sigma is ``hdop * uere`` (Groves eq.
+            9.94-style DOP scaling).  With no slow-error state (the default)
+            it stands for the whole error.
         gps_min_std_m: floor on that sigma.
-        gps_vertical_factor: vertical sigma over horizontal.
+        gps_bias_std_m: sigma of the slowly wandering part of the receiver's
+            horizontal error (atmosphere, orbits, multipath: Groves 9.3), per
+            axis; > 0 makes it a first-order Gauss-Markov state of the graph,
+            one node per fused epoch (then set gps_uere_m to the white part
+            alone: 0.4 m, floor 0.2 m, for the LS20031-class receiver the
+            simulator models, with 1.5 m and 100 s here).  Off by default:
+            it brings the published sigma to the size of the error and the
+            error below the raw fix's, but each fused fix then costs an
+            iSAM2 re-elimination of most of the window (README, figures).
+            0 treats the whole error as white.
+        gps_bias_tau_s: its correlation time.
+        gps_vertical_factor: vertical sigma over horizontal (both parts).
         gps_dgps_factor: sigma multiplier for fix quality 2 (DGPS) and better.
         gps_default_hdop: HDOP used when a fix reports none.
         gps_gate_chi2: chi-square gate on the position innovation (3 dof;
             16.27 is the 99.9 % point); the test ratio is NIS over it.
-        gps_gate_timeout_s: fixes rejected for longer than this are fused
-            again (the prediction has lost them, not the receiver).
+        gps_gate_timeout_s: fixes (or GPS velocities) rejected for longer
+            than this are fused again (the prediction has lost them, not the
+            receiver).
         gps_huber_k: Huber knee, in sigmas of the position innovation.
         gps_vel_std_m_s: GPS horizontal velocity sigma (receivers of the LS20031
             class specify 0.1 m/s).
@@ -87,6 +104,7 @@ class SmootherSettings:
     keyframe_rate_hz: float = 5.0
     lag_s: float = 15.0
     relinearize_threshold: float = 0.05
+    relinearize_pos_vel_threshold: float = 1.0
 
     acc_noise_m_s2_rt_hz: float = 0.01
     gyr_arw_rad_s_rt_hz: float = 1.0e-3
@@ -119,6 +137,8 @@ class SmootherSettings:
 
     gps_uere_m: float = 2.0
     gps_min_std_m: float = 0.5
+    gps_bias_std_m: float = 0.0
+    gps_bias_tau_s: float = 100.0
     gps_vertical_factor: float = 1.5
     gps_dgps_factor: float = 0.5
     gps_default_hdop: float = 2.0
@@ -135,7 +155,8 @@ class SmootherSettings:
     origin_alt_m: float | None = None
 
     def __post_init__(self):
-        positive = ("keyframe_rate_hz", "lag_s", "acc_noise_m_s2_rt_hz", "gyr_arw_rad_s_rt_hz",
+        positive = ("keyframe_rate_hz", "lag_s", "relinearize_threshold",
+                    "relinearize_pos_vel_threshold", "acc_noise_m_s2_rt_hz", "gyr_arw_rad_s_rt_hz",
                     "acc_bias_rw_m_s3_rt_hz", "gyr_bias_rw_rad_s2_rt_hz", "imu_max_dt_s",
                     "gravity_m_s2", "align_window_s", "align_min_s", "init_fix_max_age_s",
                     "attitude_std_rad", "heading_std_rad",
@@ -145,11 +166,13 @@ class SmootherSettings:
                     "acc_bias_rest_std_m_s2",
                     "vel_std_m_s", "gps_uere_m", "gps_min_std_m", "gps_vertical_factor",
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
-                    "gps_huber_k",
+                    "gps_huber_k", "gps_bias_tau_s",
                     "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+        if self.gps_bias_std_m < 0:
+            raise ValueError("gps_bias_std_m must be >= 0")
         if self.lag_s * self.keyframe_rate_hz < 3:
             raise ValueError("lag_s must span at least 3 keyframes")
         origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)

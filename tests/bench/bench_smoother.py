@@ -15,6 +15,8 @@ white, 0.1 m/s velocity noise, a 20 s outage at 150 s, a 40 m glitch for
   tell from motion, then dominates both);
 * the same at IMU rate against a GPS-only navigator extrapolating the last
   fix with its velocity (what a user wanting 100 Hz positions would pick);
+* consistency at those epochs: RMS of the published horizontal sigma and
+  RMS of error / sigma (1 when the sigma tells the truth);
 * outage: largest horizontal error over its first 10 s and over all 20 s,
   beside the same core fed positions only (GPS speed and course removed);
 * glitch: fixes accepted, largest error from its start to 2 s after its end;
@@ -82,7 +84,7 @@ def rss_mb() -> float:
 
 def replay(core: SmootherCore, items, frame: LocalFrame, smoothed_every: int = 0) -> dict:
     """Feed the core; nav positions in ``frame``, keyframe update costs, smoothed keyframes."""
-    t, pos, diag, wall, cpu, kf_t = [], [], [], [], [], []
+    t, pos, std, diag, wall, cpu, kf_t = [], [], [], [], [], [], []
     smoothed: dict[float, np.ndarray] = {}
     for kind, msg in items:
         n_kf = core.counters["keyframes"]
@@ -100,21 +102,29 @@ def replay(core: SmootherCore, items, frame: LocalFrame, smoothed_every: int = 0
         if out.nav is not None:
             t.append(msg["t"])
             pos.append(frame.to_ned(out.nav["lat"], out.nav["lon"], out.nav["alt"]))
-    return dict(t=np.array(t), pos=np.array(pos), diag=diag, wall=np.array(wall),
+            std.append(out.nav["pos_std"])
+    return dict(t=np.array(t), pos=np.array(pos), std=np.array(std), diag=diag,
+                wall=np.array(wall),
                 cpu=np.array(cpu), kf_t=np.array(kf_t), smoothed=smoothed)
 
 
-def heli_seed(seed: int) -> dict:
+GPS_ERROR_STATE = dict(gps_bias_std_m=1.5, gps_bias_tau_s=100.0, gps_uere_m=0.4,
+                       gps_min_std_m=0.2)
+"""The receiver's slow error as a state (off by default), sized for the simulated receiver."""
+
+
+def heli_seed(seed: int, over: dict | None = None) -> dict:
     truth = make_truth("heli", seed=seed)
     errors = SensorErrors()
     samples = simulate_imu(truth, errors, seed=seed)
     imu = imu_messages(samples, truth)
     gps = simulate_gps(truth, errors, seed=seed)
     frame = LocalFrame(*truth.origin_deg_m)
-    core = SmootherCore(SmootherSettings())
+    settings = SmootherSettings(**(over or {}))
+    core = SmootherCore(settings)
     r = replay(core, merged(imu, gps), frame)
     pos_only = [m | {"speed": None, "course": None} for m in gps]
-    r_pos = replay(SmootherCore(SmootherSettings()), merged(imu, pos_only), frame)
+    r_pos = replay(SmootherCore(settings), merged(imu, pos_only), frame)
 
     def err_h(res):
         k = np.searchsorted(truth.t_s, res["t"])
@@ -134,6 +144,7 @@ def heli_seed(seed: int) -> dict:
     flying = t_fix >= 1.0  # after the first fix (the initialisation)
     i_nav = np.searchsorted(r["t"], t_fix).clip(0, len(r["t"]) - 1)
     nav_at_fix = e[i_nav]
+    std_at_fix = np.hypot(r["std"][i_nav, 0], r["std"][i_nav, 1])
     # GPS-only at IMU rate: last fix extrapolated with its velocity
     j = np.searchsorted(t_fix, r["t"], side="right") - 1
     ok = j >= 0
@@ -155,6 +166,10 @@ def heli_seed(seed: int) -> dict:
         "ratio_h_vs_gps_without_glitch": rms(nav_at_fix[flying & ~glitch])
         / rms(gps_err[flying & ~glitch]),
         "ratio_h_vs_gps_extrapolated_imu_rate": rms(e[ok]) / rms(extrap_err),
+        # consistency: the published horizontal sigma against the real error
+        "pos_std_h_rms_at_fixes_m": rms(std_at_fix[flying & ~glitch]),
+        "err_over_std_h_rms_at_fixes": rms(nav_at_fix[flying & ~glitch]
+                                           / std_at_fix[flying & ~glitch]),
         "outage_first_10_s_max_m": float(e[first10].max()),
         "outage_max_m": float(e[outage].max()),
         "outage_positions_only_first_10_s_max_m": float(e_pos[first10_pos].max()),
@@ -280,13 +295,18 @@ def main():
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--long-s", type=float, default=1800.0)
     args = p.parse_args()
-    results = {"heli": [], "settings": dataclasses.asdict(SmootherSettings())}
+    results = {"heli": [], "settings": dataclasses.asdict(SmootherSettings()),
+               "gps_error_state_settings": GPS_ERROR_STATE}
     for seed in range(args.seeds):
         res = heli_seed(seed)
         results["heli"].append(res)
+        res["gps_error_state"] = {k: v for k, v in heli_seed(seed, GPS_ERROR_STATE).items()
+                                  if k != "seed"}
         print(f"heli seed {seed}: ratio vs GPS at fixes {res['ratio_h_vs_gps_with_glitch']:.3f} "
               f"(without glitch {res['ratio_h_vs_gps_without_glitch']:.3f}), vs GPS extrapolated "
-              f"{res['ratio_h_vs_gps_extrapolated_imu_rate']:.3f}; outage first 10 s "
+              f"{res['ratio_h_vs_gps_extrapolated_imu_rate']:.3f}; sigma_h "
+              f"{res['pos_std_h_rms_at_fixes_m']:.2f} m, err/sigma "
+              f"{res['err_over_std_h_rms_at_fixes']:.2f}; outage first 10 s "
               f"{res['outage_first_10_s_max_m']:.2f} m, max {res['outage_max_m']:.2f} m "
               f"(positions only {res['outage_positions_only_first_10_s_max_m']:.2f} / "
               f"{res['outage_positions_only_max_m']:.2f} m); glitch accepted "
@@ -296,6 +316,16 @@ def main():
               f"{np.round(res['gyr_bias_rel_error'], 3).tolist()}; update ms median "
               f"{res['update_wall_ms']['median']:.2f} p99 {res['update_wall_ms']['p99']:.2f} "
               f"(cpu {res['update_cpu_ms']['median']:.2f} / {res['update_cpu_ms']['p99']:.2f})",
+              flush=True)
+        es = res["gps_error_state"]
+        print(f"  with the GPS error state: ratio {es['ratio_h_vs_gps_with_glitch']:.3f} (without "
+              f"glitch {es['ratio_h_vs_gps_without_glitch']:.3f}); sigma_h "
+              f"{es['pos_std_h_rms_at_fixes_m']:.2f} m, err/sigma "
+              f"{es['err_over_std_h_rms_at_fixes']:.2f}; outage {es['outage_first_10_s_max_m']:.2f}"
+              f" / {es['outage_max_m']:.2f} m; glitch accepted {es['glitch_fixes_accepted']}, max "
+              f"{es['glitch_max_error_m']:.2f} m; bias rel err acc "
+              f"{np.round(es['acc_bias_rel_error'], 3).tolist()}; update cpu ms median "
+              f"{es['update_cpu_ms']['median']:.2f} p99 {es['update_cpu_ms']['p99']:.2f}",
               flush=True)
     results["kitti"] = kitti_bench()
     print("kitti:", json.dumps(results["kitti"], indent=1), flush=True)
