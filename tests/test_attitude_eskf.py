@@ -454,3 +454,25 @@ def test_yaw_takes_the_compass_heading_given_it_starts_unknown_when_heading_aidi
         core = EskfCore(dataclasses.replace(SETTINGS, heading_aiding=True))
         run = replay(core, msgs, heading=headings)
         assert run.euler_rad[-1, 2] == pytest.approx(expect_rad, abs=0.05), (source, calibrated)
+
+
+def test_yaw_reset_to_the_heading_given_every_heading_rejected_for_the_reset_time():
+    # Yaw referenced to 1.0 rad and then sure of it; the calibrated compass
+    # then says 1.7 rad (40 deg away) for good: the gate rejects it for
+    # heading_reset_s, then yaw is reset to it.
+    msgs, _ = synthetic(lambda t, q: (0.0, 0.0, 0.0), 40.0, **NOISY)
+    headings = [{"v": 1, "t": m["t"], "src_ns": 0, "calibrated": True, "field": 30.0,
+                 "heading": 1.0 if m["t"] < 100.0 + REST_S + 10.0 else 1.7,
+                 "heading_true": None, "heading_source": "mag", "heading_std": 0.02}
+                for k, m in enumerate(msgs) if k % 10 == 0]
+    settings = dataclasses.replace(SETTINGS, heading_aiding=True)
+    run = replay(EskfCore(settings), msgs, heading=headings)
+    diags = [d for d in run.diags if d["source"] == "heading"]
+    rejected = [d for d in diags if not d["fused"]]
+    reset = [d for d in diags if (d["reason"] or "").startswith("reset")]
+    assert len(reset) == 1 and rejected
+    assert reset[0]["t"] - rejected[0]["t"] == pytest.approx(settings.heading_reset_s, abs=1.01)
+    assert run.euler_rad[-1, 2] == pytest.approx(1.7, abs=0.02)
+    # at most one heading fused per heading_period_s
+    t_fused = np.array([d["t"] for d in diags])
+    assert np.all(np.diff(t_fused) >= settings.heading_period_s - 1e-9)

@@ -42,6 +42,7 @@ Joseph form, symmetrised; tests check it against ``shared.kalman``.
 from __future__ import annotations
 
 import math
+from collections import deque
 
 from shared import G0_M_S2
 
@@ -58,6 +59,7 @@ from .settings import AttitudeSettings
 N_STATES = 6
 EPS = slice(0, 3)  # attitude error in NED, rad
 BG = slice(3, 6)   # gyro bias error, rad/s
+HEADING_LAG_MAX_S = 1.0  # yaw history kept to compare a late heading with its own time
 _EPS0 = EPS.start
 _BG0 = BG.start
 
@@ -199,6 +201,9 @@ class EskfCore:
         self._gate_failed_s = 0.0  # time since the last fused correction, all gated
         self._innov_excess_var = 0.0  # running mean of the innovation power beyond S, rad^2
         self._innov_mean = [0.0, 0.0]  # slow running mean of the innovation, rad
+        self._heading_tried_t = -math.inf  # time of the last heading considered
+        self._yaw_hist: deque = deque()  # (t, yaw rad) of the last HEADING_LAG_MAX_S
+        self._heading_rejected_since_t: float | None = None
         self._reset_window()
 
     # ---- inputs -------------------------------------------------------
@@ -225,6 +230,10 @@ class EskfCore:
         trusted = heading["calibrated"] or heading.get("heading_source") == "gps_course"
         if not (s.heading_aiding and self.aligned and trusted):
             return None
+        t = heading["t"]
+        if t - self._heading_tried_t < s.heading_period_s:
+            return None
+        self._heading_tried_t = t
         measured = heading["heading_true"]
         if measured is None:
             measured = heading["heading"]
@@ -232,7 +241,10 @@ class EskfCore:
         sp = 2.0 * (qw * qy - qz * qx)
         pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        innov = math.remainder(yaw - measured, 2.0 * _PI)
+        # The heading is of its own t; the vehicle may have turned since (the
+        # heli's turns are 22 deg/s, the heading arrives tens of ms later).
+        yaw_then = next((y for ty, y in reversed(self._yaw_hist) if ty <= t), yaw)
+        innov = math.remainder(yaw_then - measured, 2.0 * _PI)
         cp = math.cos(pitch)
         if abs(cp) < 0.1:  # within ~6 deg of pitch +-90 yaw means nothing
             return diag_message(heading, (innov,), (0.0,), 0.0, False,
@@ -246,7 +258,16 @@ class EskfCore:
         S = PH[0] * h[0] + PH[1] * h[1] + PH[2] + r
         ratio = innov * innov / S / s.heading_gate_chi2
         if ratio > 1.0:
+            since = self._heading_rejected_since_t
+            if since is None:
+                self._heading_rejected_since_t = t
+            elif t - since >= s.heading_reset_s:
+                self._reset_yaw(innov, r)
+                return diag_message(heading, (innov,), (S,), ratio, True,
+                                    f"reset: rejected for {s.heading_reset_s:g} s",
+                                    source="heading")
             return diag_message(heading, (innov,), (S,), ratio, False, "gate", source="heading")
+        self._heading_rejected_since_t = None
         K = [v / S for v in PH]
         # Joseph form with L = I - K h^T: M = P - K PH^T, N = M - (M h) K^T + r K K^T.
         M = [[p - k * ph for p, ph in zip(row, PH)] for row, k in zip(P, K)]
@@ -301,6 +322,11 @@ class EskfCore:
         sp = 2.0 * (qw * qy - qz * qx)
         pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
         yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        if self.settings.heading_aiding:
+            hist = self._yaw_hist
+            hist.append((imu["t"], yaw))
+            while imu["t"] - hist[0][0] > HEADING_LAG_MAX_S:
+                hist.popleft()
         q_out = (qw, qx, qy, qz) if qw >= 0.0 else (-qw, -qx, -qy, -qz)
         return attitude_message(imu, roll, pitch, yaw, q_out, self.std, self.bias_b_rad_s,
                                 True), diag
@@ -454,6 +480,17 @@ class EskfCore:
         self._rotate_in_nav(rotvec_quat(dx[_EPS0], dx[_EPS0 + 1], dx[_EPS0 + 2]))
         b = self.bias_b_rad_s
         self.bias_b_rad_s = (b[0] + dx[_BG0], b[1] + dx[_BG0 + 1], b[2] + dx[_BG0 + 2])
+
+    def _reset_yaw(self, innov_rad: float, var_rad2: float):
+        """Turn q about NED down by -innov (yaw becomes the heading); yaw variance var."""
+        self._rotate_in_nav(rotvec_quat(0.0, 0.0, -innov_rad))
+        k = _EPS0 + 2
+        for row in self.P:
+            row[k] = 0.0
+        self.P[k] = [0.0] * N_STATES
+        self.P[k][k] = var_rad2
+        self._heading_rejected_since_t = None
+        self._refresh_std()
 
     def _rotate_in_nav(self, e: tuple):
         """q <- e * q, renormalised: a rotation e expressed in the NED frame."""

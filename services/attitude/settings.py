@@ -99,6 +99,13 @@ class AttitudeSettings:
             only and the heading service owns heading.
         heading_std_rad: 1 sigma of that observation.
         heading_gate_chi2: its gate (1 dof; 10.83 is 99.9 %).
+        heading_period_s: at most one heading fused per period: the heading
+            service's output is filtered, its errors are correlated over
+            seconds, and fused at the IMU rate as if independent they would
+            make the yaw (and the gyro z bias learnt from it) overconfident.
+        heading_reset_s: after this long of headings all rejected by the
+            gate the yaw, not the compass, is taken as wrong: it is reset to
+            the heading (its variance to the observation's).
 
     seed (thesis eqs. 2.14, 3.1-3.13)
         lwma_samples: N of the linear weighted moving average (eq. 3.1).
@@ -138,6 +145,8 @@ class AttitudeSettings:
     heading_aiding: bool = False
     heading_std_rad: float = 0.05
     heading_gate_chi2: float = 10.83
+    heading_period_s: float = 1.0
+    heading_reset_s: float = 5.0
 
     lwma_samples: int = 10
     seed_gyr_bias_floor_rad_s: float = 1.0e-4
@@ -155,7 +164,8 @@ class AttitudeSettings:
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
                     "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2",
-                    "heading_std_rad", "heading_gate_chi2")
+                    "heading_std_rad", "heading_gate_chi2", "heading_period_s",
+                    "heading_reset_s")
         for name in positive:
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0")
