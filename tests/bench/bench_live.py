@@ -78,8 +78,10 @@ def profile_toml(scenario: str, seed: int, navigator: str) -> str:
     return deploy.dump_toml(prof)
 
 
-def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: Path):
-    run_dir = Path(tempfile.mkdtemp(prefix="ins-live-"))
+def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: Path,
+                run_dir: Path | None = None):
+    """deploy/up the profile in ``run_dir`` (default: a new temporary dir), record, deploy/down."""
+    run_dir = Path(tempfile.mkdtemp(prefix="ins-live-")) if run_dir is None else run_dir
     profile = run_dir / "live.toml"
     profile.write_text(profile_toml(scenario, seed, navigator))
     router = f"tcp/127.0.0.1:{free_port()}"
@@ -88,7 +90,7 @@ def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: P
                          "--hmi", f"127.0.0.1:{free_port()}"],
                         env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
     if up.returncode != 0:
-        raise SystemExit(f"deploy/up failed:\n{up.stdout}\n{up.stderr}")
+        raise RuntimeError(f"deploy/up failed:\n{up.stdout}\n{up.stderr}")
     try:
         subprocess.run([sys.executable, "-m", "shared.cli", "record", str(out), "ins/**",
                         "--router", router, "--duration", str(seconds)],
@@ -184,7 +186,8 @@ def score(rec: dict[str, list[dict]]) -> dict:
             "stops": stops,
         }
         out["_series"] = {"t": (t_nav - t_nav[0]).tolist(), "err_h": err_h.tolist()}
-    gps = [m for m in rec.get("gps", []) if m.get("lat") is not None and tt[0] <= m["t"] <= tt[-1]]
+    gps = [m for m in rec.get("gps", []) if None not in (m.get("lat"), m.get("alt"))
+           and tt[0] <= m["t"] <= tt[-1]]
     if gps:
         g = np.array([sim.to_ned(m["lat"], m["lon"], m["alt"]) for m in gps])
         ge = g - at([m["t"] for m in gps], tp)

@@ -1,0 +1,36 @@
+"""The deployed default system against the simulator's truth, over the real bus.
+
+``deploy/up`` (every service, simulated rover) on free loopback ports, the
+bus recorded for 80 s by ``ins record``, then scored with the functions of
+``tests/bench/bench_live.py``.  What a user of the default system relies
+on: dead reckoning with GPS speed stays within 2 % of the distance driven
+(after the origin fix's own error), the heading and the attitude agree with
+the truth, and no service dropped anything.  The rover leaves after 12 s at
+rest, before the compass is calibrated: this is the start-up that once left
+dead reckoning 24 m off after 260 m.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from tests.bench.bench_live import load, record_live, score
+
+pytestmark = pytest.mark.timeout(300)
+
+
+def test_default_system_tracks_the_truth_given_the_simulated_rover_when_deployed(tmp_path):
+    path = tmp_path / "live.insrec"
+    record_live(80.0, "rover", 0, "dr", path, run_dir=tmp_path)
+    result = score(load(path))
+    nav = result["nav"]
+    assert nav["source"] == "dr" and nav["distance_m"] > 60.0, nav
+    assert nav["drift_h_end_share"] < 0.02, nav
+    assert nav["error_h_start_m"] < 10.0, nav  # the origin is a real fix
+    assert all(stop["error_h_m"] < 0.05 * stop["distance_m"] + 10.0 for stop in nav["stops"])
+    assert result["heading"]["rms_deg"] < 3.0, result["heading"]
+    att = result["attitude"]
+    assert att["roll_rms_deg"] < 0.5 and att["pitch_rms_deg"] < 0.5, att
+    assert att["yaw_rms_after_30_s_deg"] < 3.0, att
+    for service, counts in result["status"].items():
+        assert counts["dropped"] == 0, (service, counts)
