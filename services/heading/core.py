@@ -202,10 +202,16 @@ class HeadingCore:
         self.state = HeadingState(samples=deque(maxlen=settings.calib_max_samples))
 
     # ---- calibration ------------------------------------------------------
-    def set_calibration(self, cal: Calibration | None):
-        """Put ``cal`` in force now; the heading snaps to the compass next."""
+    def set_calibration(self, cal: Calibration | None, keep_samples: bool = False):
+        """Put ``cal`` in force now; the heading snaps to the compass next.
+
+        The samples collected for automatic fits are dropped (a new
+        calibration says the sensor or its surroundings changed) unless
+        ``keep_samples``: a refinement of a fit from the same samples and more.
+        """
         self.calibration = cal
-        self.state.samples.clear()
+        if not keep_samples:
+            self.state.samples.clear()
         self.state.reset_pending = "calibration changed"
 
     def update_calibration(self, update: dict, source: str = "manual") -> Calibration:
@@ -310,12 +316,14 @@ class HeadingCore:
                          self._tilt_heading_std_rad(m, d, gyr_norm_rad_s))
         if disturbed is None:
             self._collect(mag_raw, d)
-            if cal is None and st.filt.initialised and st.filt.P[0, 0] < std * std:
+            if (cal is None and st.last_gps_fused_t > -math.inf
+                    and st.filt.P[0, 0] < std * std):
                 # An uncalibrated compass is off by tens of degrees, and by
                 # the same amount sample after sample: fused at the IMU rate
-                # as if its errors were independent it would drag a better
-                # heading (GPS course, or the gyro since) to its own error.
-                # It serves only while the heading is known worse than it.
+                # as if its errors were independent it would drag a heading
+                # from GPS course (held on the gyro since) to its own error.
+                # Once GPS course has been had, it serves only while the
+                # heading is known worse than it; before, it is all there is.
                 out.append(("diag", self._diag(imu, "mag", self._innov(z),
                                                st.filt.P[0, 0] + std * std, False,
                                                "uncalibrated: heading known better")))
@@ -433,9 +441,11 @@ class HeadingCore:
         if heading_coverage(np.array([x[2] for x in st.samples])) < s.calib_min_heading_coverage:
             return None
         current = self.calibration
-        if (current is not None and current.residual_rms_uT(mag) <= s.calib_replace_residual_uT
-                and not self._better_covered(current, mag)):
-            return None  # the calibration in force still fits these samples
+        refine = False
+        if current is not None and current.residual_rms_uT(mag) <= s.calib_replace_residual_uT:
+            refine = self._better_covered(current, mag)
+            if not refine:
+                return None  # the calibration in force still fits these samples
         try:
             if s.calib_method == "planar":
                 cal = fit_planar(mag)
@@ -448,7 +458,7 @@ class HeadingCore:
         raw_rms_uT = float(np.sqrt(np.mean((norm - np.median(norm)) ** 2)))
         if not self._acceptable(cal, raw_rms_uT):
             return None
-        self.set_calibration(cal)
+        self.set_calibration(cal, keep_samples=refine)
         return cal
 
     def _better_covered(self, current: Calibration, mag_raw: np.ndarray) -> bool:
