@@ -345,3 +345,40 @@ def test_alignment_takes_attitude_and_heading_given_their_messages_when_initiali
                                 for k, m in merged(imu, gps)) if out.nav is not None]
     assert navs[-1]["yaw"] == pytest.approx(yaw, abs=0.02)
     assert navs[-1]["q"][0] == pytest.approx(math.cos(yaw / 2), abs=0.01)
+
+
+@pytest.mark.parametrize("max_gap_s, rejected", [(5.0, False), (1e9, True)])
+def test_sparse_fixes_not_refused_given_10_s_between_them_on_kitti(max_gap_s, rejected):
+    """Real data, GTSAM's example setting: every 10th KITTI fix, the first 270 s.
+    After 10 s on the IMU alone the prediction through a turn is 44 m off and
+    over-confident; a fix that long after the last is fused (Huber), not refused
+    (with the rule off, the contrast: refused, and the next one is worse)."""
+    data = kitti.load(data_dir("gtsam_kitti"))
+    t_end = data.t_imu_s[0] + 270.0
+    n = int(np.searchsorted(data.t_gps_s, t_end))
+    used = sorted({1, 2} | {i for i in range(n) if i % 10 == 0})
+    held = [i for i in range(n) if i not in used and i > 2]
+    imu = [m for m in kitti.imu_messages(data) if m["t"] < t_end]
+    core = SmootherCore(SmootherSettings(**(kitti.SETTINGS | {"gps_gate_max_gap_s": max_gap_s})))
+    result = run(core, merged(imu, kitti.gps_messages(data, used)),
+                 LocalFrame(*kitti.ORIGIN_DEG_M))
+    est = np.column_stack([np.interp(data.t_gps_s[held], result.t_s, result.pos_n_m[:, a])
+                           for a in range(3)])
+    rms_3d = math.sqrt(np.mean(np.linalg.norm(est - data.pos_n_m[held], axis=1) ** 2))
+    assert (core.counters["gps_rejected_gate"] > 0) == rejected, core.counters
+    assert (rms_3d < 12.0) != rejected, rms_3d  # m, real time (each estimate before the next fix)
+
+
+def test_sigma_counts_the_receivers_slow_error_given_the_white_gps_model(heli):
+    """Default (white) GPS model: the graph averages fixes whose slow errors are
+    one and the same; the published sigma adds that error back
+    (gps_unmodelled_std_m), so it is the size of the real error, not a third."""
+    truth, _, core, result = heli
+    moving = result.t_s > 60.0  # aligned, GPS in use
+    err = horizontal_error_m(result, truth)[moving]
+    std_h = np.hypot(result.pos_std_m[moving, 0], result.pos_std_m[moving, 1])
+    z = math.sqrt(np.mean((err / std_h) ** 2))
+    assert 0.5 < z < 2.0, z
+    s = core.settings.gps_unmodelled_std_m
+    graph_only = np.sqrt(np.maximum(std_h ** 2 - 2.0 * s * s, 1e-12))
+    assert math.sqrt(np.mean((err / graph_only) ** 2)) > 2.0  # what the marginal alone claims

@@ -50,7 +50,8 @@ from shared.frames import skew, wrap_2pi
 SOURCE = "smoother"
 COUNTERS = (
     "imu_used", "imu_dropped", "resets", "keyframes", "gps_received", "gps_used",
-    "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_no_fix", "gps_dropped_bad",
+    "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_ungated_after_gap",
+    "gps_no_fix", "gps_dropped_bad",
     "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "vel_gate_timeouts",
     "yaw_alignments",
 )
@@ -154,6 +155,10 @@ class SmootherCore:
             settings.gps_bias_std_m * np.array([1.0, 1.0, settings.gps_vertical_factor])
             if settings.gps_bias_std_m > 0 else None)
         self._g_count = 0  # GPS error nodes G(n) made so far
+        # the slow GPS error the white model leaves out of the graph (pos_std only)
+        unmodelled_m = 0.0 if self._gps_bias_std_n_m is not None else settings.gps_unmodelled_std_m
+        self._unmodelled_cov_n_m2 = np.diag(
+            (unmodelled_m * np.array([1.0, 1.0, settings.gps_vertical_factor])) ** 2)
         self._imu_t: float | None = None
         self._attitude: dict | None = None
         self._heading: dict | None = None
@@ -295,6 +300,7 @@ class SmootherCore:
         self._pending: list[_Fix] = []
         self._yaw_refs: deque = deque()
         self._gps_rejected_since: float | None = None  # t of the first of the rejected fixes
+        self._gps_fused_t: float | None = None  # t of the latest fused fix
         self._vel_rejected_since: float | None = None  # same for the GPS velocity
         self._g_nodes: list[tuple[float, int]] = []  # (t, n) of the G(n) in the smoother
         self._g_new: list[tuple[float, int]] = []    # those of the update being built
@@ -397,6 +403,7 @@ class SmootherCore:
         out.diag.append(self._diag(fix.t, fix.src_ns, "gps", [], [], 0.0, True,
                                    "initial position prior"))
         self.counters["gps_used"] += 1
+        self._gps_fused_t = fix.t
 
     def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov,
                         gps_err_n_m, gps_err_cov):
@@ -634,7 +641,9 @@ class SmootherCore:
             # reset-to-GPS of field filters, e.g. PX4 ekf2).
             timed_out = (self._gps_rejected_since is not None
                          and fix.t - self._gps_rejected_since > s.gps_gate_timeout_s)
-            if ratio > 1.0 and not timed_out:
+            after_gap = (self._gps_fused_t is not None
+                         and fix.t - self._gps_fused_t > s.gps_gate_max_gap_s)
+            if ratio > 1.0 and not timed_out and not after_gap:
                 if self._gps_rejected_since is None:
                     self._gps_rejected_since = fix.t
                 self.counters["gps_rejected_gate"] += 1
@@ -653,6 +662,11 @@ class SmootherCore:
                     knee = 1e9
                     self.counters["gps_gate_timeouts"] += 1
                     self.counters["gps_used"] += 1
+                elif ratio > 1.0:  # after_gap
+                    reason = (f"not gated: {fix.t - self._gps_fused_t:.1f} s since the last "
+                              f"fused fix; Huber weight {s.gps_huber_k / dist_S:.2f}")
+                    self.counters["gps_ungated_after_gap"] += 1
+                    self.counters["gps_down_weighted"] += 1
                 elif dist_S > s.gps_huber_k:
                     reason = f"down-weighted: Huber weight {s.gps_huber_k / dist_S:.2f}"
                     self.counters["gps_down_weighted"] += 1
@@ -669,6 +683,7 @@ class SmootherCore:
                         n_g = self._new_gps_error_node(graph, values, stamps, t_kf)
                     graph.add(gps_bias_factor(X(k), G(n_g), pos_kf_n, self._lever_b_m, noise))
                 self._gps_rejected_since = None
+                self._gps_fused_t = fix.t
                 out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
                                            True, reason))
             if fix.vel_ne_m_s is not None:
@@ -777,7 +792,7 @@ class SmootherCore:
         vel_n = np.asarray(state.velocity())
         C_nb = state.attitude().matrix()
         # Pose3 covariance is in the body tangent space: position block to NED.
-        pos_cov_n = C_nb @ self._pose_cov[3:, 3:] @ C_nb.T
+        pos_cov_n = C_nb @ self._pose_cov[3:, 3:] @ C_nb.T + self._unmodelled_cov_n_m2
         lat, lon, alt = self.frame.to_geodetic(pos_n)
         q = state.attitude().toQuaternion()
         return messages.make(

@@ -27,7 +27,8 @@ SETTINGS = dict(
     # error state) and its gravity;
     # the metadata's IMU densities (0.01 m/s^2, 1.75e-4 rad/s per rt(Hz)) proved
     # over-confident for this car (the gate then rejected good fixes), so wider ones
-    gps_uere_m=0.26, gps_min_std_m=0.1, gps_bias_std_m=0.0, gps_vertical_factor=1.0,
+    gps_uere_m=0.26, gps_min_std_m=0.1, gps_bias_std_m=0.0, gps_unmodelled_std_m=0.0,
+    gps_vertical_factor=1.0,
     gravity_m_s2=9.8,
     acc_noise_m_s2_rt_hz=0.1, gyr_arw_rad_s_rt_hz=2e-3, acc_bias_rw_m_s3_rt_hz=1e-2,
     gyr_bias_rw_rad_s2_rt_hz=2.91e-5, acc_bias_std_m_s2=0.1, gyr_bias_std_rad_s=5e-3)

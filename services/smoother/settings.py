@@ -79,11 +79,23 @@ class SmootherSettings:
             iSAM2 re-elimination of most of the window (README, figures).
             0 treats the whole error as white.
         gps_bias_tau_s: its correlation time.
+        gps_unmodelled_std_m: with no slow-error state (gps_bias_std_m 0), the
+            sigma per horizontal axis of that slow error, which the graph
+            then leaves out (vertical: times gps_vertical_factor): added in
+            quadrature to the published ``pos_std`` only (the graph averages
+            fixes whose slow errors are one and the same, so its marginal
+            alone would claim a third of the real error).  1.5 m: the
+            LS20031-class receiver the simulator models; 0 for RTK fixes.
         gps_vertical_factor: vertical sigma over horizontal (both parts).
         gps_dgps_factor: sigma multiplier for fix quality 2 (DGPS) and better.
         gps_default_hdop: HDOP used when a fix reports none.
         gps_gate_chi2: chi-square gate on the position innovation (3 dof;
             16.27 is the 99.9 % point); the test ratio is NIS over it.
+        gps_gate_max_gap_s: a fix more than this after the last fused one is
+            not gated (Huber only): after a long stretch on the IMU alone
+            (fixes held out, an outage) the linearised prediction is not
+            sure enough of itself to refuse a fix, and refusing it makes the
+            next one worse (KITTI, fixes 10 s apart: 44 m then 181 m).
         gps_gate_timeout_s: fixes (or GPS velocities) rejected for longer
             than this are fused again (the prediction has lost them, not the
             receiver).
@@ -139,11 +151,13 @@ class SmootherSettings:
     gps_min_std_m: float = 0.5
     gps_bias_std_m: float = 0.0
     gps_bias_tau_s: float = 100.0
+    gps_unmodelled_std_m: float = 1.5
     gps_vertical_factor: float = 1.5
     gps_dgps_factor: float = 0.5
     gps_default_hdop: float = 2.0
     gps_gate_chi2: float = 16.27
     gps_gate_timeout_s: float = 5.0
+    gps_gate_max_gap_s: float = 5.0
     gps_huber_k: float = 2.0
     gps_vel_std_m_s: float = 0.15
     gps_vel_gate_chi2: float = 13.82
@@ -166,13 +180,15 @@ class SmootherSettings:
                     "acc_bias_rest_std_m_s2",
                     "vel_std_m_s", "gps_uere_m", "gps_min_std_m", "gps_vertical_factor",
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
+                    "gps_gate_max_gap_s",
                     "gps_huber_k", "gps_bias_tau_s",
                     "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
-        if self.gps_bias_std_m < 0:
-            raise ValueError("gps_bias_std_m must be >= 0")
+        for name in ("gps_bias_std_m", "gps_unmodelled_std_m"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0")
         if self.lag_s * self.keyframe_rate_hz < 3:
             raise ValueError("lag_s must span at least 3 keyframes")
         origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
