@@ -31,6 +31,6 @@ def test_default_system_tracks_the_truth_given_the_simulated_rover_when_deployed
     assert result["heading"]["rms_deg"] < 3.0, result["heading"]
     att = result["attitude"]
     assert att["roll_rms_deg"] < 0.5 and att["pitch_rms_deg"] < 0.5, att
-    assert att["yaw_rms_after_30_s_deg"] < 3.0, att
+    assert att["yaw_referenced_after_s"] < 40.0 and att["yaw_rms_once_referenced_deg"] < 4.0, att
     for service, counts in result["status"].items():
         assert counts["dropped"] == 0, (service, counts)

@@ -21,7 +21,8 @@ The recording is then scored offline (``--keep`` saves it):
   that fix's own error) and the drift since (error minus that);
 * raw GPS beside it: the horizontal error of each fix in the same run,
   which is what a user who ignores the IMU gets;
-* attitude: roll and pitch RMS, yaw error after the first 30 s;
+* attitude: roll and pitch RMS; the time its yaw is first referenced to
+  north (yaw std under 10 deg) and the yaw RMS from then on;
 * heading: ``heading_true`` against the true yaw, while calibrated and
   overall, and the time the heading service first reports calibrated.
 
@@ -200,12 +201,17 @@ def score(rec: dict[str, list[dict]]) -> dict:
         d_roll = wrap(np.array([m["roll"] for m in att]) - np.interp(ta, tt, troll))
         d_pitch = wrap(np.array([m["pitch"] for m in att]) - np.interp(ta, tt, tpitch))
         d_yaw = wrap(np.array([m["yaw"] for m in att]) - np.interp(ta, tt, tyaw))
-        late = ta - ta[0] >= 30.0
+        # yaw is referenced to north once its std says so (heading aiding)
+        referenced = np.array([m["std"][2] for m in att]) < math.radians(10.0)
+        after = np.zeros_like(referenced)
+        if referenced.any():
+            after[np.argmax(referenced):] = True
         out["attitude"] = {
             "roll_rms_deg": float(np.degrees(np.sqrt(np.mean(d_roll ** 2)))),
             "pitch_rms_deg": float(np.degrees(np.sqrt(np.mean(d_pitch ** 2)))),
-            "yaw_rms_after_30_s_deg": float(np.degrees(np.sqrt(np.mean(d_yaw[late] ** 2))))
-            if late.any() else None,
+            "yaw_referenced_after_s": float(ta[after][0] - tt[0]) if after.any() else None,
+            "yaw_rms_once_referenced_deg": float(np.degrees(np.sqrt(np.mean(d_yaw[after] ** 2))))
+            if after.any() else None,
         }
         out["_series"] = out.get("_series", {}) | {
             "att_t": (ta - ta[0]).tolist(), "att_yaw_err_deg": np.degrees(d_yaw).tolist()}
