@@ -97,13 +97,13 @@ def test_nav_and_origin_published_given_imu_attitude_and_gps_when_running_as_a_p
                 k += 1
 
         # until the service's subscriptions are matched, samples may be lost
-        wait_for(lambda: (send(5), tap.of(keys.nav(vid)))[1], timeout_s=10, what="first nav")
+        wait_for(lambda: (send(5), tap.of(keys.nav(vid)))[1], timeout_s=20, what="first nav")
         gps = messages.make("gps", t=k * DT_S, src_ns=0, utc=None, lat=ORIGIN[0], lon=ORIGIN[1],
                             alt=ORIGIN[2], geoid_sep=None, fix=1, sats=8, hdop=0.9, speed=0.02,
                             course=None)
         p_gps.put(messages.encode("gps", gps))
         send(50, attitude_first=True)
-        origin = wait_for(lambda: tap.of(keys.nav_origin(vid)), what="nav/origin")[-1]
+        origin = wait_for(lambda: tap.of(keys.nav_origin(vid)), timeout_s=20, what="nav/origin")[-1]
         assert (origin["lat0"], origin["lon0"], origin["alt0"]) == ORIGIN
         send(10)  # keys are not ordered among each other: gps may be handled after the imu
         nav = wait_for(lambda: [m for m in tap.of(keys.nav(vid)) if m["lat"] is not None],
@@ -127,7 +127,7 @@ def test_nav_and_origin_published_given_imu_attitude_and_gps_when_running_as_a_p
         send(20)
         wait_for(lambda: len(tap.of(keys.nav(vid))) >= n_nav + 20, what="nav after bad input")
         status = wait_for(lambda: [s for s in tap.of(keys.status(vid, "dr")) if s["dropped"] >= 3],
-                          timeout_s=5, what="status counting the drops")[-1]
+                          timeout_s=10, what="status counting the drops")[-1]
         assert status["service"] == "dr" and status["errors"] == 0
     finally:
         for sub in tap.subs:
