@@ -9,7 +9,13 @@ import pytest
 from scipy import signal
 from scipy.spatial.transform import Rotation
 
-from services.dr.core import DrCore, gravity_free_acc_n, mid_quat
+from services.dr.core import (
+    DrCore,
+    _body_vel_yaw_jacobian,
+    _yaw_jacobian,
+    gravity_free_acc_n,
+    mid_quat,
+)
 from services.dr.detector import StationaryDetector
 from services.dr.kalman import BIAS, BIAS_TILT, TILT
 from services.dr.seed import HysteresisBand, SignRule, butterworth2
@@ -401,3 +407,21 @@ def test_gps_velocity_rules_given_an_attitude_whose_yaw_is_not_referenced_yet(ya
     error_m = math.hypot(last["pos_ned"][0] - pos_n, last["pos_ned"][1])
     assert distance_m > 40.0
     assert (error_m < 0.02 * distance_m) == holds, error_m
+
+
+def test_yaw_error_jacobians_match_finite_differences_given_random_vectors():
+    # c = cos(dpsi) - 1, s = sin(dpsi): the true C_nb is Rz(dpsi) C_in.  Both
+    # maps are linear in (c, s), so the Jacobians hold at any dpsi.
+    rng = np.random.default_rng(5)
+    a_n, v_n = rng.normal(size=3), rng.normal(size=3)
+    C_in = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
+
+    def Rz(d):
+        return Rotation.from_euler("z", d).as_matrix()
+
+    for dpsi in (0.0, 0.3, 2.5):
+        c, s = math.cos(dpsi) - 1.0, math.sin(dpsi)
+        np.testing.assert_allclose(a_n + _yaw_jacobian(a_n) @ [c, s], Rz(dpsi) @ a_n, atol=1e-12)
+        C_true = Rz(dpsi) @ C_in
+        np.testing.assert_allclose(C_in.T @ v_n + _body_vel_yaw_jacobian(C_in.T, v_n) @ [c, s],
+                                   C_true.T @ v_n, atol=1e-12)
