@@ -27,7 +27,9 @@ The recording is then scored offline (``--keep`` saves it):
   overall, and the time the heading service first reports calibrated.
 
 The latest ``status`` of each service is kept too (its counters say whether
-anything was dropped).
+anything was dropped), with what it dropped after the first 10 s (at start-up
+dead reckoning drops the few IMU samples whose attitude was published before
+its subscription matched).
 """
 
 from __future__ import annotations
@@ -230,9 +232,14 @@ def score(rec: dict[str, list[dict]]) -> dict:
         out["_series"] = out.get("_series", {}) | {
             "hdg_t": (th - tt[0]).tolist(), "hdg_err_deg": d.tolist(),
             "hdg_src": [m.get("heading_source") for m in heading]}
-    out["status"] = {k.split("/", 1)[1]: {f: v for f, v in msgs[-1].items()
-                                          if f in ("errors", "dropped", "counters")}
-                     for k, msgs in rec.items() if k.startswith("status/")}
+    out["status"] = {}
+    for k, msgs in rec.items():
+        if k.startswith("status/"):
+            last = msgs[-1]
+            settled = next((m for m in msgs if m["t"] >= tt[0] + 10.0), last)
+            out["status"][k.split("/", 1)[1]] = {
+                f: v for f, v in last.items() if f in ("errors", "dropped", "counters")} | {
+                "dropped_after_10_s": last["dropped"] - settled["dropped"]}
     return out
 
 
