@@ -100,16 +100,22 @@ def test_biases_estimated_within_a_third_given_heli_when_flown(heli):
                   <= np.abs(samples.gyr_bias_b_rad_s) / 3 + 1e-4)  # rad/s
 
 
-def test_horizontal_error_below_raw_gps_given_heli_when_glitch_counted(heli):
-    truth, _, _, result = heli
+def errors_at_fixes(result, truth, fixes) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(raw fix horizontal error (N,), navigator's at the fix times (N,), their
+    indices into result (N,)) for the gps messages ``fixes``."""
     frame = LocalFrame(*truth.origin_deg_m)
-    fixes = [m for m in simulate_gps(truth, SensorErrors(), seed=0) if m["lat"] is not None]
     t = np.array([m["t"] for m in fixes])
     gps_n = np.array([frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in fixes])
     k = np.searchsorted(truth.t_s, t)
     gps_err = np.linalg.norm(gps_n[:, :2] - truth.pos_n_m[k, :2], axis=1)
     i = np.searchsorted(result.t_s, t).clip(0, len(result.t_s) - 1)
-    nav_err = horizontal_error_m(result, truth)[i]
+    return gps_err, horizontal_error_m(result, truth)[i], i
+
+
+def test_horizontal_error_below_raw_gps_given_heli_when_glitch_counted(heli):
+    truth, _, _, result = heli
+    fixes = [m for m in simulate_gps(truth, SensorErrors(), seed=0) if m["lat"] is not None]
+    gps_err, nav_err, _ = errors_at_fixes(result, truth, fixes)
     rms = lambda x: math.sqrt(np.mean(x ** 2))  # noqa: E731
     # the glitch's 40 m count for the receiver, not for the smoother that rejected them
     assert rms(nav_err) < 0.95 * rms(gps_err)
@@ -130,16 +136,10 @@ def test_sigma_tells_the_error_and_beats_raw_gps_given_gps_error_state_when_glit
     core = SmootherCore(SmootherSettings(**GPS_ERROR_STATE))
     result = run(core, merged(imu_messages(samples, truth), simulate_gps(truth, errors, seed=0)),
                  LocalFrame(*truth.origin_deg_m))
-    frame = LocalFrame(*truth.origin_deg_m)
     (g0, g1, _), = truth.gps_glitches
     fixes = [m for m in simulate_gps(truth, SensorErrors(), seed=0)
              if m["lat"] is not None and not g0 <= m["t"] < g1 and m["t"] >= 1.0]
-    t = np.array([m["t"] for m in fixes])
-    gps_n = np.array([frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in fixes])
-    k = np.searchsorted(truth.t_s, t)
-    gps_err = np.linalg.norm(gps_n[:, :2] - truth.pos_n_m[k, :2], axis=1)
-    i = np.searchsorted(result.t_s, t).clip(0, len(result.t_s) - 1)
-    nav_err = horizontal_error_m(result, truth)[i]
+    gps_err, nav_err, i = errors_at_fixes(result, truth, fixes)
     std_h = np.hypot(result.pos_std_m[i, 0], result.pos_std_m[i, 1])
     rms = lambda x: math.sqrt(np.mean(x ** 2))  # noqa: E731
     assert rms(nav_err) < 1.0 * rms(gps_err)

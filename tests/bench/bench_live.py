@@ -50,6 +50,8 @@ import numpy as np
 from services.sim.scenarios import QUITO_ORIGIN_DEG_M
 from shared.cli import read_recording
 from shared.earth import LocalFrame
+from shared.frames import wrap_pi
+from tests.conftest import free_tcp_port
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "tests" / "bench" / "results"
@@ -60,13 +62,6 @@ def _deploy_module():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
-
-
-def free_port() -> int:
-    import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def profile_toml(scenario: str, seed: int, navigator: str) -> str:
@@ -87,10 +82,10 @@ def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: P
     run_dir = Path(tempfile.mkdtemp(prefix="ins-live-")) if run_dir is None else run_dir
     profile = run_dir / "live.toml"
     profile.write_text(profile_toml(scenario, seed, navigator))
-    router = f"tcp/127.0.0.1:{free_port()}"
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = os.environ | {"INS_RUN_DIR": str(run_dir / "run")}
     up = subprocess.run([str(REPO / "deploy" / "up"), str(profile), "--router", router,
-                         "--hmi", f"127.0.0.1:{free_port()}"],
+                         "--hmi", f"127.0.0.1:{free_tcp_port()}"],
                         env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
     if up.returncode != 0:
         raise RuntimeError(f"deploy/up failed:\n{up.stdout}\n{up.stderr}")
@@ -114,10 +109,6 @@ def load(path: Path) -> dict[str, list[dict]]:
             continue
         by_key.setdefault(suffix, []).append(msg)
     return by_key
-
-
-def wrap(a):
-    return (np.asarray(a) + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def score(rec: dict[str, list[dict]]) -> dict:
@@ -200,9 +191,9 @@ def score(rec: dict[str, list[dict]]) -> dict:
     att = [m for m in rec.get("attitude", []) if m.get("aligned") and tt[0] <= m["t"] <= tt[-1]]
     if att:
         ta = np.array([m["t"] for m in att])
-        d_roll = wrap(np.array([m["roll"] for m in att]) - np.interp(ta, tt, troll))
-        d_pitch = wrap(np.array([m["pitch"] for m in att]) - np.interp(ta, tt, tpitch))
-        d_yaw = wrap(np.array([m["yaw"] for m in att]) - np.interp(ta, tt, tyaw))
+        d_roll = wrap_pi(np.array([m["roll"] for m in att]) - np.interp(ta, tt, troll))
+        d_pitch = wrap_pi(np.array([m["pitch"] for m in att]) - np.interp(ta, tt, tpitch))
+        d_yaw = wrap_pi(np.array([m["yaw"] for m in att]) - np.interp(ta, tt, tyaw))
         # yaw is referenced to north once its std says so (heading aiding)
         referenced = np.array([m["std"][2] for m in att]) < math.radians(10.0)
         after = np.zeros_like(referenced)
@@ -221,7 +212,7 @@ def score(rec: dict[str, list[dict]]) -> dict:
                and tt[0] <= m["t"] <= tt[-1]]
     if heading:
         th = np.array([m["t"] for m in heading])
-        d = np.degrees(wrap(np.array([m["heading_true"] for m in heading])
+        d = np.degrees(wrap_pi(np.array([m["heading_true"] for m in heading])
                             - np.interp(th, tt, tyaw)))
         cal = np.array([bool(m["calibrated"]) for m in heading])
         out["heading"] = {
