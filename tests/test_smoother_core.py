@@ -121,21 +121,15 @@ def test_horizontal_error_below_raw_gps_given_heli_when_glitch_counted(heli):
     assert rms(nav_err) < 0.95 * rms(gps_err)
 
 
-GPS_ERROR_STATE = dict(gps_bias_std_m=1.5, gps_bias_tau_s=100.0, gps_uere_m=0.4,
-                       gps_min_std_m=0.2)
-"""The receiver's slow error as a state, sized for the simulated receiver."""
+WHITE_GPS = dict(gps_bias_std_m=0.0, gps_uere_m=2.0, gps_min_std_m=0.5)
+"""The receiver's whole error taken as white (no slow-error state)."""
 
 
-def test_sigma_tells_the_error_and_beats_raw_gps_given_gps_error_state_when_glitch_left_out():
+def test_sigma_tells_the_error_and_beats_raw_gps_given_gps_error_state_when_glitch_left_out(heli):
     """The receiver's error wanders (Gauss-Markov, 1.5 m, 100 s): with it as a
-    state fixes are not averaged as if independent, so the published sigma is
-    the size of the error, and the error below the raw fix's."""
-    truth = make_truth("heli", seed=0, duration_s=240.0)
-    errors = SensorErrors()
-    samples = simulate_imu(truth, errors, seed=0)
-    core = SmootherCore(SmootherSettings(**GPS_ERROR_STATE))
-    result = run(core, merged(imu_messages(samples, truth), simulate_gps(truth, errors, seed=0)),
-                 LocalFrame(*truth.origin_deg_m))
+    state (the default) fixes are not averaged as if independent, so the
+    published sigma is the size of the error, and the error below the raw fix's."""
+    truth, _, _, result = heli
     (g0, g1, _), = truth.gps_glitches
     fixes = [m for m in simulate_gps(truth, SensorErrors(), seed=0)
              if m["lat"] is not None and not g0 <= m["t"] < g1 and m["t"] >= 1.0]
@@ -369,11 +363,16 @@ def test_sparse_fixes_not_refused_given_10_s_between_them_on_kitti(max_gap_s, re
     assert (rms_3d < 12.0) != rejected, rms_3d  # m, real time (each estimate before the next fix)
 
 
-def test_sigma_counts_the_receivers_slow_error_given_the_white_gps_model(heli):
-    """Default (white) GPS model: the graph averages fixes whose slow errors are
-    one and the same; the published sigma adds that error back
-    (gps_unmodelled_std_m), so it is the size of the real error, not a third."""
-    truth, _, core, result = heli
+def test_sigma_counts_the_receivers_slow_error_given_the_white_gps_model():
+    """White GPS model: the graph averages fixes whose slow errors are one and
+    the same; the published sigma adds that error back (gps_unmodelled_std_m),
+    so it is the size of the real error, not a third."""
+    truth = make_truth("heli", seed=0, duration_s=120.0)
+    errors = SensorErrors()
+    samples = simulate_imu(truth, errors, seed=0)
+    core = SmootherCore(SmootherSettings(**WHITE_GPS))
+    result = run(core, merged(imu_messages(samples, truth), simulate_gps(truth, errors, seed=0)),
+                 LocalFrame(*truth.origin_deg_m))
     moving = result.t_s > 60.0  # aligned, GPS in use
     err = horizontal_error_m(result, truth)[moving]
     std_h = np.hypot(result.pos_std_m[moving, 0], result.pos_std_m[moving, 1])

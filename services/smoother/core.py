@@ -15,11 +15,12 @@ The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
   keyframe nearest each fix, the fix moved to the keyframe's time with the
   keyframe's velocity; Huber-robust, sigma from HDOP and fix quality.  The
   receiver's error is a slowly wandering part plus white noise: the slow
-  part is a state ``G(n)`` (NED m, one per fused epoch) chained by
-  first-order Gauss-Markov factors (Groves 3.4.3; Brown and Hwang 8.x),
-  so that fixes are not averaged as if their errors were independent (which
-  would make the estimate and its sigma over-confident); with
-  ``gps_bias_std_m`` 0 it is ``GPSFactorArm`` with white noise;
+  part is a state ``G(k)`` (NED m) at every keyframe, chained by
+  first-order Gauss-Markov factors (Groves 3.4.3; Brown and Hwang 8.x)
+  as the bias is by its random walk, so that fixes are not averaged as if
+  their errors were independent (which would make the estimate and its
+  sigma over-confident); with ``gps_bias_std_m`` 0 it is ``GPSFactorArm``
+  with white noise;
 * a velocity prior on ``V(k)`` from the GPS speed and course (north, east;
   loose in down): it is what holds the solution through an outage;
 * priors on the first keyframe from a static alignment.
@@ -27,8 +28,9 @@ The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
 Every fix is first gated: the innovation (predicted antenna position minus
 measured, NED m) is tested against its variance (marginal covariance of the
 keyframe, propagated through the lever arm, plus R) with a chi-square test.
-``IncrementalFixedLagSmoother`` (iSAM2, QR factorisation) keeps ``lag_s`` of
-keyframes, so every update costs the same however long the run.
+A fixed-lag smoother on iSAM2 (QR factorisation; ``fixed_lag``, which keeps
+the elimination in time order) keeps ``lag_s`` of keyframes, so every update
+costs the same however long the run.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, G, V, X
 
+from services.smoother.fixed_lag import TimeOrderedFixedLag
 from services.smoother.settings import SmootherSettings
 from shared import messages
 from shared.earth import LocalFrame
@@ -154,7 +157,6 @@ class SmootherCore:
         self._gps_bias_std_n_m = (
             settings.gps_bias_std_m * np.array([1.0, 1.0, settings.gps_vertical_factor])
             if settings.gps_bias_std_m > 0 else None)
-        self._g_count = 0  # GPS error nodes G(n) made so far
         # the slow GPS error the white model leaves out of the graph (pos_std only)
         unmodelled_m = 0.0 if self._gps_bias_std_n_m is not None else settings.gps_unmodelled_std_m
         self._unmodelled_cov_n_m2 = np.diag(
@@ -302,34 +304,35 @@ class SmootherCore:
         self._gps_rejected_since: float | None = None  # t of the first of the rejected fixes
         self._gps_fused_t: float | None = None  # t of the latest fused fix
         self._vel_rejected_since: float | None = None  # same for the GPS velocity
-        self._g_nodes: list[tuple[float, int]] = []  # (t, n) of the G(n) in the smoother
-        self._g_new: list[tuple[float, int]] = []    # those of the update being built
         self._kf_t: list[float] = []   # keyframe times; index = keyframe number - self._k0
         self._k0 = 0
 
-    def _new_smoother(self):
+    def _new_smoother(self, lag_s: float):
         params = gtsam.ISAM2Params()
         # Measured while sizing: Cholesky failed on the second update of this
         # graph (indeterminant system); QR is robust to it.
         params.setFactorization("QR")
         # Per kind of variable.  Every factor here is linear in the receiver's
-        # slow error and nearly so in position and velocity (the IMU factor's
-        # Jacobians depend on them only through differences): a fix that shifts
-        # the whole window by decimetres (with the slow error state it does)
-        # would otherwise relinearise, and re-eliminate, the whole window.
+        # slow error, nearly so in position and velocity (the IMU factor's
+        # Jacobians depend on them only through differences) and in the
+        # accelerometer bias (preintegration applies it to first order): a fix
+        # that shifts the whole window by decimetres, or its accelerometer bias
+        # by centimetres per second squared (both common while the horizontal
+        # bias is still being found), would otherwise relinearise, and
+        # re-eliminate, the whole window.
         tr = self.settings.relinearize_threshold
         tr_pv = self.settings.relinearize_pos_vel_threshold
-        thresholds = gtsam.ISAM2ThresholdMap()
-        thresholds.insert(("x", np.array([tr] * 3 + [tr_pv] * 3)))
-        thresholds.insert(("v", np.full(3, tr_pv)))
-        thresholds.insert(("b", np.full(6, tr)))
-        thresholds.insert(("g", np.full(3, np.inf)))
-        params.setRelinearizeThreshold(thresholds)
+        thresholds = {"x": np.array([tr] * 3 + [tr_pv] * 3), "v": np.full(3, tr_pv),
+                      "b": np.array([tr_pv] * 3 + [tr] * 3), "g": np.full(3, np.inf)}
+        threshold_map = gtsam.ISAM2ThresholdMap()
+        for kind, threshold in thresholds.items():
+            threshold_map.insert((kind, threshold))
+        params.setRelinearizeThreshold(threshold_map)
         params.relinearizeSkip = 1
         # marginalising removes factors every update: reuse their slots, or the
         # factor index keeps growing with the run
         params.findUnusedFactorSlots = True
-        return gtsam.IncrementalFixedLagSmoother(self.settings.lag_s, params)
+        return TimeOrderedFixedLag(lag_s, params, thresholds)
 
     # ---- initialisation (static alignment) ------------------------------
     def _initialise(self, out: Outputs):
@@ -393,9 +396,16 @@ class SmootherCore:
         bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std ** 2
 
         self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, bias)
-        self._start_smoother(0, t0, pose, pose_cov, vel_n, np.diag(vel_std ** 2), bias, bias_cov,
-                             np.zeros(3), np.diag(g_var_n))
         self._yaw_aligned = yaw_std < s.loose_yaw_std_rad
+        # A yaw not found yet (the loose prior, at rest) swings by up to a radian
+        # from one update to the next, and every update relinearises the whole
+        # window for it: keep that window short until the in-motion alignment
+        # (which needs the receiver's velocity; without it the graph alone finds
+        # the yaw, in turns, and needs the whole lag for that).
+        short = not self._yaw_aligned and self._prev_fix.vel_ne_m_s is not None
+        self._start_smoother(0, t0, pose, pose_cov, vel_n, np.diag(vel_std ** 2), bias, bias_cov,
+                             np.zeros(3), np.diag(g_var_n),
+                             s.loose_yaw_lag_s if short else s.lag_s)
         self._yaw_refs = deque()  # (t, vel_ne_m_s, preintegration since) of recent fixes
         self._init_fix = None
         self._align.clear()
@@ -406,8 +416,8 @@ class SmootherCore:
         self._gps_fused_t = fix.t
 
     def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov,
-                        gps_err_n_m, gps_err_cov):
-        """A new smoother whose first keyframe ``k`` at ``t`` has these priors.
+                        gps_err_n_m, gps_err_cov, lag_s: float):
+        """A new smoother of ``lag_s`` whose first keyframe ``k`` at ``t`` has these priors.
 
         pose_cov (6, 6) in the Pose3 body tangent space [rotation, translation];
         vel_cov (3, 3) NED; bias_cov (6, 6) [acc, gyro]; gps_err_n_m (3,) and
@@ -423,15 +433,11 @@ class SmootherCore:
         values.insert(V(k), vel_n)
         values.insert(B(k), bias)
         stamps = {X(k): t, V(k): t, B(k): t}
-        self._g_nodes, self._g_new = [], []
         if self._gps_bias_std_n_m is not None:
-            n = self._g_count
-            self._g_count += 1
-            graph.add(gtsam.PriorFactorVector(G(n), gps_err_n_m, Gaussian(gps_err_cov)))
-            values.insert(G(n), gps_err_n_m)
-            stamps[G(n)] = t
-            self._g_nodes = [(t, n)]
-        self._smoother = self._new_smoother()
+            graph.add(gtsam.PriorFactorVector(G(k), gps_err_n_m, Gaussian(gps_err_cov)))
+            values.insert(G(k), gps_err_n_m)
+            stamps[G(k)] = t
+        self._smoother = self._new_smoother(lag_s)
         self._smoother.update(graph, values, stamps)
         self._k0 = k
         self._kf_t = [t]
@@ -458,8 +464,8 @@ class SmootherCore:
                 X(self._k0 + self._nearest_keyframe(t_ref))).rotation().matrix()
             d_imu = (C_ref @ pim.deltaVij())[:2]
             turn = math.atan2(d_imu[0] * d_gps[1] - d_imu[1] * d_gps[0], d_imu @ d_gps)
-            self._restart_with_yaw_turned(turn, fix, out)
             self._yaw_aligned = True
+            self._restart_with_yaw_turned(turn, fix, out)
             self._yaw_refs = deque()
             self.counters["yaw_alignments"] += 1
             out.diag.append(self._diag(fix.t, fix.src_ns, "yaw_align", [-turn],
@@ -494,9 +500,9 @@ class SmootherCore:
         bias_cov[:3, :] = bias_cov[:, :3] = 0.0
         bias_cov[:3, :3] = C_old.T @ acc_cov_n @ C_old
         g_n, g_cov = np.zeros(3), np.zeros((3, 3))
-        if self._g_nodes:
-            g_n = self._smoother.calculateEstimateVector(G(self._g_nodes[-1][1]))
-            g_cov = self._smoother.marginalCovariance(G(self._g_nodes[-1][1]))
+        if self._gps_bias_std_n_m is not None:
+            g_n = self._smoother.calculateEstimateVector(G(k))
+            g_cov = self._smoother.marginalCovariance(G(k))
         vel_n = np.array([*fix.vel_ne_m_s, self._state.velocity()[2]])
         pos_n = (fix.pos_n_m - g_n - C_nb @ self._lever_b_m
                  - vel_n * (fix.t - self._kf_t[-1]))
@@ -513,7 +519,7 @@ class SmootherCore:
                                        "older than the yaw alignment restart"))
         self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
         self._start_smoother(k, self._kf_t[-1], pose, new_pose_cov, vel_n, new_vel_cov,
-                             self._bias, bias_cov, g_n, g_cov)
+                             self._bias, bias_cov, g_n, g_cov, s.lag_s)
 
     def _initial_yaw(self, fix: _Fix, speed: float) -> tuple[float, float]:
         s = self.settings
@@ -576,7 +582,7 @@ class SmootherCore:
 
     def _oldest_usable(self) -> int:
         """Index in ``_kf_t`` of the oldest keyframe safely inside the lag."""
-        horizon = self._kf_t[-1] - self.settings.lag_s + 1.0 / self.settings.keyframe_rate_hz
+        horizon = self._kf_t[-1] - self._smoother.lag_s + 1.0 / self.settings.keyframe_rate_hz
         return min(bisect.bisect_left(self._kf_t, horizon), len(self._kf_t) - 1)
 
     def _nearest_keyframe(self, t: float) -> int:
@@ -585,9 +591,8 @@ class SmootherCore:
             i -= 1
         return i
 
-    def _gps_factors(self, graph, values, stamps, out: Outputs):
-        """Gate the fixes whose keyframe has been optimised; add those that pass
-        (with their new slow-error nodes: ``values``, ``stamps``)."""
+    def _gps_factors(self, graph, out: Outputs):
+        """Gate the fixes whose keyframe has been optimised; add those that pass."""
         s = self.settings
         waiting = []
         oldest = self._oldest_usable()
@@ -618,22 +623,12 @@ class SmootherCore:
             if self._gps_bias_std_n_m is None:
                 S = J @ self._smoother.marginalCovariance(X(k)) @ J.T + R
             else:
-                # the receiver's slow error at t_kf: a new node one Gauss-Markov step
-                # after the latest (g = a g_last + w), or, for a late fix or a second
-                # fix in this update, the existing node nearest in time (R then
-                # carries the step)
-                t_g, n_g = min(self._g_nodes, key=lambda node: abs(node[0] - t_kf))
-                chain = not self._g_new and (t_g, n_g) == self._g_nodes[-1] and t_kf > t_g
-                a, q_var = self._gauss_markov(abs(t_kf - t_g))
-                if not chain:
-                    a, R = 1.0, R + np.diag(q_var)
-                    q_var = np.zeros(3)
-                joint = self._smoother.getISAM2().jointMarginalCovariance([X(k), G(n_g)])
-                JP_xg = J @ joint.at(X(k), G(n_g))
-                g_last_n = self._smoother.calculateEstimateVector(G(n_g))
-                pred_n = pred_n + a * g_last_n
-                S = (J @ joint.at(X(k), X(k)) @ J.T + a * (JP_xg + JP_xg.T)
-                     + a * a * joint.at(G(n_g), G(n_g)) + np.diag(q_var) + R)
+                # plus the receiver's slow error at the keyframe
+                joint = self._smoother.getISAM2().jointMarginalCovariance([X(k), G(k)])
+                JP_xg = J @ joint.at(X(k), G(k))
+                pred_n = pred_n + self._smoother.calculateEstimateVector(G(k))
+                S = (J @ joint.at(X(k), X(k)) @ J.T + JP_xg + JP_xg.T
+                     + joint.at(G(k), G(k)) + R)
             innov = pred_n - fix.pos_n_m
             ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_gate_chi2
             # Rejected for longer than the timeout: the prediction, not GPS, is
@@ -679,9 +674,7 @@ class SmootherCore:
                 if self._gps_bias_std_n_m is None:
                     graph.add(gtsam.GPSFactorArm(X(k), pos_kf_n, self._lever_b_m, noise))
                 else:
-                    if chain:
-                        n_g = self._new_gps_error_node(graph, values, stamps, t_kf)
-                    graph.add(gps_bias_factor(X(k), G(n_g), pos_kf_n, self._lever_b_m, noise))
+                    graph.add(gps_bias_factor(X(k), G(k), pos_kf_n, self._lever_b_m, noise))
                 self._gps_rejected_since = None
                 self._gps_fused_t = fix.t
                 out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
@@ -735,22 +728,8 @@ class SmootherCore:
         a = math.exp(-dt_s / self.settings.gps_bias_tau_s)
         return a, self._gps_bias_std_n_m ** 2 * (1.0 - a * a)
 
-    def _new_gps_error_node(self, graph, values, stamps, t: float) -> int:
-        """A node G(n) of the receiver's slow error at t, one Gauss-Markov step
-        after the latest node; returns n."""
-        t_last, n_last = self._g_nodes[-1]
-        a, q_var = self._gauss_markov(t - t_last)
-        n = self._g_count
-        self._g_count += 1
-        graph.add(gauss_markov_factor(G(n_last), G(n), a, np.sqrt(q_var)))
-        values.insert(G(n), a * self._smoother.calculateEstimateVector(G(n_last)))
-        stamps[G(n)] = t
-        self._g_new.append((t, n))
-        return n
-
     # ---- keyframes ---------------------------------------------------------
     def _add_keyframe(self, t: float, out: Outputs):
-        s = self.settings
         k_prev = self._k0 + len(self._kf_t) - 1
         k = k_prev + 1
         graph = gtsam.NonlinearFactorGraph()
@@ -762,24 +741,23 @@ class SmootherCore:
         values.insert(V(k), predicted.velocity())
         values.insert(B(k), self._bias)
         stamps = {X(k): t, V(k): t, B(k): t}
-        self._gps_factors(graph, values, stamps, out)
-        if (self._gps_bias_std_n_m is not None and not self._g_new
-                and self._g_nodes[-1][0] < t - 0.5 * s.lag_s):
-            # no fix for half the lag (an outage): a node without a fix keeps the
-            # chain inside the lag (its last node would be marginalised otherwise)
-            self._new_gps_error_node(graph, values, stamps, t)
+        if self._gps_bias_std_n_m is not None:
+            # the receiver's slow error: one Gauss-Markov step per keyframe, like
+            # the bias's random walk in the IMU factor (every factor then joins
+            # neighbouring keyframes only, and the window eliminates as a chain)
+            a, q_var = self._gauss_markov(t - self._kf_t[-1])
+            graph.add(gauss_markov_factor(G(k_prev), G(k), a, np.sqrt(q_var)))
+            values.insert(G(k), a * self._smoother.calculateEstimateVector(G(k_prev)))
+            stamps[G(k)] = t
+        self._gps_factors(graph, out)
         self._smoother.update(graph, values, stamps)
         self._kf_t.append(t)
         self.counters["keyframes"] += 1
         # forget keyframe times the smoother has marginalised
-        drop = bisect.bisect_left(self._kf_t, t - self.settings.lag_s - 1.0)
+        drop = bisect.bisect_left(self._kf_t, t - self._smoother.lag_s - 1.0)
         if drop:
             del self._kf_t[:drop]
             self._k0 += drop
-        if self._gps_bias_std_n_m is not None:
-            horizon = self._kf_t[self._oldest_usable()]
-            self._g_nodes = [node for node in self._g_nodes + self._g_new if node[0] >= horizon]
-            self._g_new = []
         self._state = gtsam.NavState(self._smoother.calculateEstimatePose3(X(k)),
                                      self._smoother.calculateEstimateVector(V(k)))
         self._bias = self._smoother.calculateEstimateConstantBias(B(k))

@@ -20,10 +20,18 @@ class SmootherSettings:
         keyframe_rate_hz: keyframes per second (IMU preintegrated between them).
         lag_s: span of keyframes kept in the fixed-lag smoother; older ones
             are marginalised, which bounds the cost of every update.
+        loose_yaw_lag_s: the span while the yaw is not found yet (loose
+            prior, until the in-motion alignment restarts the smoother): the
+            unknown yaw swings from update to update and every update then
+            relinearises the whole window (15 s: 17-20 ms each).
         relinearize_threshold: iSAM2 relinearisation threshold of attitude
-            (rad) and biases (m/s^2, rad/s).
-        relinearize_pos_vel_threshold: the same for position (m) and velocity
-            (m/s), in which the factors are nearly linear.
+            (rad) and gyro bias (rad/s).
+        relinearize_pos_vel_threshold: the same for position (m), velocity
+            (m/s) and accelerometer bias (m/s^2), in which the factors are
+            linear but for the attitude they are seen through (the threshold
+            is on the change of each since it was linearised; a shift of the
+            whole window, as a fix or a slow-error update makes, changes
+            nothing the factors' Jacobians depend on).
 
     IMU (continuous-time densities; GTSAM's ``PreintegrationCombinedParams``)
         acc_noise_m_s2_rt_hz: accelerometer white noise, m/s^2/sqrt(Hz).
@@ -65,19 +73,18 @@ class SmootherSettings:
     GPS (error = a slowly wandering part, estimated, + a white part)
         gps_uere_m: user equivalent range error of the white (epoch to epoch)
             part; its horizontal sigma is ``hdop * uere`` (Groves eq.
-            9.94-style DOP scaling).  With no slow-error state (the default)
-            it stands for the whole error.
+            9.94-style DOP scaling).  With no slow-error state
+            (gps_bias_std_m 0) it stands for the whole error (then about
+            2 m for this receiver).
         gps_min_std_m: floor on that sigma.
         gps_bias_std_m: sigma of the slowly wandering part of the receiver's
             horizontal error (atmosphere, orbits, multipath: Groves 9.3), per
-            axis; > 0 makes it a first-order Gauss-Markov state of the graph,
-            one node per fused epoch (then set gps_uere_m to the white part
-            alone: 0.4 m, floor 0.2 m, for the LS20031-class receiver the
-            simulator models, with 1.5 m and 100 s here).  Off by default:
-            it brings the published sigma to the size of the error and the
-            error below the raw fix's, but each fused fix then costs an
-            iSAM2 re-elimination of most of the window (README, figures).
-            0 treats the whole error as white.
+            axis: a first-order Gauss-Markov state of the graph, one node per
+            keyframe.  1.5 m and 100 s, white part 0.4 m (floor 0.2 m): the
+            LS20031-class receiver the simulator models.  0 treats the whole
+            error as white (fixes are then averaged as if independent: the
+            error is larger and the graph's sigma a third of it, see
+            gps_unmodelled_std_m).
         gps_bias_tau_s: its correlation time.
         gps_unmodelled_std_m: with no slow-error state (gps_bias_std_m 0), the
             sigma per horizontal axis of that slow error, which the graph
@@ -86,7 +93,8 @@ class SmootherSettings:
             fixes whose slow errors are one and the same, so its marginal
             alone would claim a third of the real error).  1.5 m: the
             LS20031-class receiver the simulator models; 0 for RTK fixes.
-        gps_vertical_factor: vertical sigma over horizontal (both parts).
+        gps_vertical_factor: vertical sigma over horizontal (both parts; VDOP
+            is typically 1.5-2 x HDOP, and 2 in the simulator).
         gps_dgps_factor: sigma multiplier for fix quality 2 (DGPS) and better.
         gps_default_hdop: HDOP used when a fix reports none.
         gps_gate_chi2: chi-square gate on the position innovation (3 dof;
@@ -115,8 +123,9 @@ class SmootherSettings:
 
     keyframe_rate_hz: float = 5.0
     lag_s: float = 15.0
+    loose_yaw_lag_s: float = 5.0
     relinearize_threshold: float = 0.05
-    relinearize_pos_vel_threshold: float = 1.0
+    relinearize_pos_vel_threshold: float = 5.0
 
     acc_noise_m_s2_rt_hz: float = 0.01
     gyr_arw_rad_s_rt_hz: float = 1.0e-3
@@ -147,12 +156,12 @@ class SmootherSettings:
     vel_std_m_s: float = 5.0
     track_velocity_max_gap_s: float = 2.0
 
-    gps_uere_m: float = 2.0
-    gps_min_std_m: float = 0.5
-    gps_bias_std_m: float = 0.0
+    gps_uere_m: float = 0.4
+    gps_min_std_m: float = 0.2
+    gps_bias_std_m: float = 1.5
     gps_bias_tau_s: float = 100.0
     gps_unmodelled_std_m: float = 1.5
-    gps_vertical_factor: float = 1.5
+    gps_vertical_factor: float = 2.0
     gps_dgps_factor: float = 0.5
     gps_default_hdop: float = 2.0
     gps_gate_chi2: float = 16.27
@@ -169,7 +178,7 @@ class SmootherSettings:
     origin_alt_m: float | None = None
 
     def __post_init__(self):
-        positive = ("keyframe_rate_hz", "lag_s", "relinearize_threshold",
+        positive = ("keyframe_rate_hz", "lag_s", "loose_yaw_lag_s", "relinearize_threshold",
                     "relinearize_pos_vel_threshold", "acc_noise_m_s2_rt_hz", "gyr_arw_rad_s_rt_hz",
                     "acc_bias_rw_m_s3_rt_hz", "gyr_bias_rw_rad_s2_rt_hz", "imu_max_dt_s",
                     "gravity_m_s2", "align_window_s", "align_min_s", "init_fix_max_age_s",
@@ -189,8 +198,9 @@ class SmootherSettings:
         for name in ("gps_bias_std_m", "gps_unmodelled_std_m"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
-        if self.lag_s * self.keyframe_rate_hz < 3:
-            raise ValueError("lag_s must span at least 3 keyframes")
+        for name in ("lag_s", "loose_yaw_lag_s"):
+            if getattr(self, name) * self.keyframe_rate_hz < 3:
+                raise ValueError(f"{name} must span at least 3 keyframes")
         origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
         if any(v is None for v in origin) and any(v is not None for v in origin):
             raise ValueError("origin_lat_deg, origin_lon_deg, origin_alt_m: give all or none")

@@ -22,7 +22,10 @@ white, 0.1 m/s velocity noise, a 20 s outage at 150 s, a 40 m glitch for
 * glitch: fixes accepted, largest error from its start to 2 s after its end;
 * biases: |estimate - truth| / |truth| per axis at the end;
 * cost of each keyframe update (the steps that add a keyframe: gating,
-  iSAM2 update, marginals), wall and CPU time (``time.process_time``).
+  iSAM2 update, marginals), wall and CPU time (``time.process_time``);
+* the same seeds with the GPS error taken as white (``WHITE_GPS``);
+* seed 0's update cost with GTSAM's ``IncrementalFixedLagSmoother`` in place
+  of ours (``services.smoother.fixed_lag``), same graph, same flight.
 
 Long run: ``heli`` for ``--long-s`` (default 1800 s): median update time over
 the first and last five minutes and their ratio, resident memory (VmRSS) at
@@ -56,13 +59,16 @@ import math
 import time
 from importlib.metadata import version
 from pathlib import Path
+from unittest import mock
 
+import gtsam
 import numpy as np
 
 from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from services.smoother import kitti
 from services.smoother.core import SmootherCore
+from services.smoother.fixed_lag import TimeOrderedFixedLag
 from services.smoother.replay import merged
 from services.smoother.settings import SmootherSettings
 from shared.earth import LocalFrame
@@ -108,9 +114,47 @@ def replay(core: SmootherCore, items, frame: LocalFrame, smoothed_every: int = 0
                 cpu=np.array(cpu), kf_t=np.array(kf_t), smoothed=smoothed)
 
 
-GPS_ERROR_STATE = dict(gps_bias_std_m=1.5, gps_bias_tau_s=100.0, gps_uere_m=0.4,
-                       gps_min_std_m=0.2)
-"""The receiver's slow error as a state (off by default), sized for the simulated receiver."""
+WHITE_GPS = dict(gps_bias_std_m=0.0, gps_uere_m=2.0, gps_min_std_m=0.5)
+"""The receiver's whole error taken as white: no slow-error state (the graph of
+most GPS/IMU smoothers, GTSAM's KITTI example among them)."""
+
+
+class GtsamFixedLag:
+    """GTSAM's ``IncrementalFixedLagSmoother`` behind the interface of
+    ``TimeOrderedFixedLag``: what a user of GTSAM would pick instead."""
+
+    def __init__(self, lag_s, params, thresholds):
+        self.lag_s = lag_s
+        self._smoother = gtsam.IncrementalFixedLagSmoother(lag_s, params)
+
+    def update(self, graph, values, stamps):
+        timestamps = gtsam.FixedLagSmootherKeyTimestampMap()
+        for key, t in stamps.items():
+            timestamps.insert((key, t))
+        self._smoother.update(graph, values, timestamps)
+
+    def __getattr__(self, name):
+        return getattr(self._smoother, name)
+
+
+def cost_against_gtsam_fixed_lag(seed: int) -> dict:
+    """Update cost of the default graph with our time-ordered fixed-lag smoother
+    and with GTSAM's, side by side on the same flight."""
+    truth = make_truth("heli", seed=seed)
+    errors = SensorErrors()
+    items = merged(imu_messages(simulate_imu(truth, errors, seed=seed), truth),
+                   simulate_gps(truth, errors, seed=seed))
+    frame = LocalFrame(*truth.origin_deg_m)
+    out = {}
+    for name, cls in (("ours", TimeOrderedFixedLag),
+                      ("gtsam_incremental_fixed_lag", GtsamFixedLag)):
+        with mock.patch("services.smoother.core.TimeOrderedFixedLag", cls):
+            r = replay(SmootherCore(SmootherSettings()), items, frame)
+        out[name] = {"cpu_ms_median": 1e3 * float(np.median(r["cpu"])),
+                     "cpu_ms_p99": 1e3 * float(np.percentile(r["cpu"], 99))}
+    out["ratio_median_gtsam_to_ours"] = (out["gtsam_incremental_fixed_lag"]["cpu_ms_median"]
+                                         / out["ours"]["cpu_ms_median"])
+    return out
 
 
 def heli_seed(seed: int, over: dict | None = None) -> dict:
@@ -296,12 +340,11 @@ def main():
     p.add_argument("--long-s", type=float, default=1800.0)
     args = p.parse_args()
     results = {"heli": [], "settings": dataclasses.asdict(SmootherSettings()),
-               "gps_error_state_settings": GPS_ERROR_STATE}
+               "white_gps_settings": WHITE_GPS}
     for seed in range(args.seeds):
         res = heli_seed(seed)
         results["heli"].append(res)
-        res["gps_error_state"] = {k: v for k, v in heli_seed(seed, GPS_ERROR_STATE).items()
-                                  if k != "seed"}
+        res["white_gps"] = {k: v for k, v in heli_seed(seed, WHITE_GPS).items() if k != "seed"}
         print(f"heli seed {seed}: ratio vs GPS at fixes {res['ratio_h_vs_gps_with_glitch']:.3f} "
               f"(without glitch {res['ratio_h_vs_gps_without_glitch']:.3f}), vs GPS extrapolated "
               f"{res['ratio_h_vs_gps_extrapolated_imu_rate']:.3f}; sigma_h "
@@ -317,8 +360,8 @@ def main():
               f"{res['update_wall_ms']['median']:.2f} p99 {res['update_wall_ms']['p99']:.2f} "
               f"(cpu {res['update_cpu_ms']['median']:.2f} / {res['update_cpu_ms']['p99']:.2f})",
               flush=True)
-        es = res["gps_error_state"]
-        print(f"  with the GPS error state: ratio {es['ratio_h_vs_gps_with_glitch']:.3f} (without "
+        es = res["white_gps"]
+        print(f"  GPS error taken as white: ratio {es['ratio_h_vs_gps_with_glitch']:.3f} (without "
               f"glitch {es['ratio_h_vs_gps_without_glitch']:.3f}); sigma_h "
               f"{es['pos_std_h_rms_at_fixes_m']:.2f} m, err/sigma "
               f"{es['err_over_std_h_rms_at_fixes']:.2f}; outage {es['outage_first_10_s_max_m']:.2f}"
@@ -327,6 +370,9 @@ def main():
               f"{np.round(es['acc_bias_rel_error'], 3).tolist()}; update cpu ms median "
               f"{es['update_cpu_ms']['median']:.2f} p99 {es['update_cpu_ms']['p99']:.2f}",
               flush=True)
+    results["against_gtsam_fixed_lag"] = cost_against_gtsam_fixed_lag(0)
+    print("against GTSAM's IncrementalFixedLagSmoother, seed 0:",
+          json.dumps(results["against_gtsam_fixed_lag"]), flush=True)
     results["kitti"] = kitti_bench()
     print("kitti:", json.dumps(results["kitti"], indent=1), flush=True)
     results["long"] = long_run(args.long_s)
