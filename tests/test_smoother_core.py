@@ -144,7 +144,7 @@ def test_gps_bias_factor_jacobians_given_lever_arm_when_central_differences():
     import gtsam
     from gtsam.symbol_shorthand import G, X
 
-    from services.smoother.core import gauss_markov_factor, gps_bias_factor
+    from services.smoother.core import gauss_markov_factor, gps_bias_factor, heading_factor
     pose = gtsam.Pose3(gtsam.Rot3.Ypr(0.7, -0.2, 0.3), np.array([3.0, -1.0, 2.0]))
     g = np.array([0.4, -0.3, 1.1])
     values = gtsam.Values()
@@ -155,7 +155,8 @@ def test_gps_bias_factor_jacobians_given_lever_arm_when_central_differences():
     noise = gtsam.noiseModel.Unit.Create(3)
     for factor, keys in ((gps_bias_factor(X(0), G(0), np.array([1.0, 2.0, 3.0]), lever, noise),
                           (X(0), G(0))),
-                         (gauss_markov_factor(G(0), G(1), 0.9, [1.0] * 3), (G(0), G(1)))):
+                         (gauss_markov_factor(G(0), G(1), 0.9, [1.0] * 3), (G(0), G(1))),
+                         (heading_factor(X(0), 0.5, gtsam.noiseModel.Unit.Create(1)), (X(0),))):
         lin = factor.linearize(values)
         A = lin.jacobian()[0]
         col = 0
@@ -339,6 +340,49 @@ def test_alignment_takes_attitude_and_heading_given_their_messages_when_initiali
                                 for k, m in merged(imu, gps)) if out.nav is not None]
     assert navs[-1]["yaw"] == pytest.approx(yaw, abs=0.02)
     assert navs[-1]["q"][0] == pytest.approx(math.cos(yaw / 2), abs=0.01)
+
+
+@pytest.mark.parametrize("period_s", [1.0, 0.0])
+def test_compass_corrects_a_wrong_start_yaw_given_heading_factors_when_climbing(period_s):
+    """Heli, the first 34 s (12 s at rest, spin-up, vertical climb to a hover):
+    the first heading (at the alignment) is 14 deg off, the calibrated ones
+    after it are right (0.5 deg noise).  GPS says nothing about the yaw until
+    the vehicle accelerates (35 s): only heading factors bring it back
+    (period 0: none, the contrast)."""
+    truth = make_truth("heli", seed=0, duration_s=45.0)
+    errors = SensorErrors()
+    imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
+    gps = simulate_gps(truth, errors, seed=0)
+    core = SmootherCore(SmootherSettings(heading_factor_period_s=period_s))
+    true_yaw = np.array([math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+                         for w, x, y, z in truth.q_nb])
+    rng = np.random.default_rng(5)
+    yaw_err, diag = [], []
+    for kind, msg in merged(imu, gps):
+        if msg["t"] > 34.0:
+            break
+        if kind == "gps":
+            diag += core.on_gps(msg).diag
+            continue
+        k = np.searchsorted(truth.t_s, msg["t"])
+        off = 0.25 if not core.initialised else rng.normal(0.0, math.radians(0.5))
+        core.on_heading(messages.make("heading", t=msg["t"], src_ns=msg["src_ns"],
+                                      heading=0.0, heading_true=float(true_yaw[k] + off),
+                                      calibrated=True, field=30.0))
+        out = core.on_imu(msg)
+        diag += out.diag
+        if out.nav is not None and msg["t"] > 25.0:  # climbing and hovering
+            yaw_err.append(abs(math.remainder(out.nav["yaw"] - true_yaw[k], math.tau)))
+    worst_deg = math.degrees(max(yaw_err))
+    heading_diag = [d for d in diag if d["source"] == "heading"]
+    if period_s > 0.0:
+        assert worst_deg < 2.0, worst_deg
+        # one a second from the alignment (at 0.2 s) on, all fused
+        assert 32 <= len(heading_diag) <= 34
+        assert core.counters["heading_used"] == len(heading_diag)
+    else:
+        assert worst_deg > 10.0, worst_deg
+        assert not heading_diag
 
 
 @pytest.mark.parametrize("max_gap_s, rejected", [(5.0, False), (1e9, True)])

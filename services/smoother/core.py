@@ -48,7 +48,7 @@ from services.smoother.fixed_lag import TimeOrderedFixedLag
 from services.smoother.settings import SmootherSettings
 from shared import messages
 from shared.earth import LocalFrame
-from shared.frames import skew, wrap_2pi
+from shared.frames import skew, wrap_2pi, wrap_pi
 
 SOURCE = "smoother"
 COUNTERS = (
@@ -56,7 +56,7 @@ COUNTERS = (
     "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_ungated_after_gap",
     "gps_no_fix", "gps_dropped_bad",
     "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "vel_gate_timeouts",
-    "yaw_alignments",
+    "yaw_alignments", "heading_used", "heading_rejected_gate", "heading_dropped_stale",
 )
 """``SmootherCore.counters``: every GPS epoch ends used, down-weighted, rejected by
 the gate, without fix, dropped bad or dropped stale (older than the lag);
@@ -123,6 +123,31 @@ def gps_bias_factor(key_x: int, key_g: int, pos_n_m, lever_b_m, noise) -> gtsam.
     return gtsam.CustomFactor(noise, [key_x, key_g], error)
 
 
+def yaw_of(C_nb: np.ndarray) -> float:
+    """Yaw (rad, the heading of body x) of a body-to-NED DCM."""
+    return math.atan2(C_nb[1, 0], C_nb[0, 0])
+
+
+def yaw_jacobian(C_nb: np.ndarray) -> np.ndarray:
+    """(1, 6) Jacobian of ``yaw_of`` wrt the Pose3 tangent [dtheta, dp] (body):
+    C_nb Exp(dtheta) moves the first column of C_nb by C_nb [0, dtheta_z, -dtheta_y]."""
+    c00, c10 = C_nb[0, 0], C_nb[1, 0]
+    n = c00 * c00 + c10 * c10
+    return np.array([[0.0, (c10 * C_nb[0, 2] - c00 * C_nb[1, 2]) / n,
+                      (c00 * C_nb[1, 1] - c10 * C_nb[0, 1]) / n, 0.0, 0.0, 0.0]])
+
+
+def heading_factor(key_x: int, yaw_rad: float, noise) -> gtsam.CustomFactor:
+    """The yaw of pose ``key_x`` measured (a compass heading, true north, rad);
+    residual = predicted - measured, wrapped to [-pi, pi)."""
+    def error(this, values, H):
+        C_nb = values.atPose3(key_x).rotation().matrix()
+        if H is not None:
+            H[0] = yaw_jacobian(C_nb)
+        return np.array([wrap_pi(yaw_of(C_nb) - yaw_rad)])
+    return gtsam.CustomFactor(noise, [key_x], error)
+
+
 def level_from_specific_force(f_b_m_s2) -> tuple[float, float]:
     """Roll and pitch (rad) from the mean specific force at rest (thesis eq. 3.1).
 
@@ -183,8 +208,17 @@ class SmootherCore:
         self._attitude = msg
 
     def on_heading(self, msg: dict):
-        """Latest ``heading`` message: yaw for the alignment."""
+        """Latest ``heading`` message: yaw for the alignment; once the yaw is
+        aligned, a calibrated true heading every ``heading_factor_period_s``
+        is a factor on the keyframe of its time (see ``_heading_factors``)."""
         self._heading = msg
+        period = self.settings.heading_factor_period_s
+        last = self._heading_queued_t
+        due = last is None or msg["t"] - last >= period
+        if (period > 0.0 and due and self.initialised and self._yaw_aligned
+                and msg["calibrated"] and msg["heading_true"] is not None):
+            self._heading_pending.append(msg)
+            self._heading_queued_t = msg["t"]
 
     def on_imu(self, msg: dict) -> Outputs:
         out = Outputs()
@@ -300,6 +334,8 @@ class SmootherCore:
         self._init_fix: _Fix | None = None
         self._prev_fix: _Fix | None = None
         self._pending: list[_Fix] = []
+        self._heading_pending: list[dict] = []  # heading messages waiting for their keyframe
+        self._heading_queued_t: float | None = None
         self._yaw_refs: deque = deque()
         self._gps_rejected_since: float | None = None  # t of the first of the rejected fixes
         self._gps_fused_t: float | None = None  # t of the latest fused fix
@@ -723,6 +759,54 @@ class SmootherCore:
         out.diag.append(self._diag(fix.t, fix.src_ns, "gps_vel", innov, np.diag(S), ratio, fused,
                                    reason))
 
+    def _heading_factors(self, graph, out: Outputs):
+        """Gate the queued headings whose keyframe has been optimised; add those
+        that pass.  The heading service's output is filtered, its errors
+        correlated from sample to sample: one per ``heading_factor_period_s``
+        with ``heading_factor_std_rad`` stands for them all."""
+        s = self.settings
+        waiting = []
+        oldest = self._oldest_usable()
+        for msg in self._heading_pending:
+            t = msg["t"]
+            if t > self._kf_t[-1]:
+                waiting.append(msg)
+                continue
+            i = self._nearest_keyframe(t)
+            if i < oldest:
+                self.counters["heading_dropped_stale"] += 1
+                out.diag.append(self._diag(t, msg["src_ns"], "heading", [], [], 0.0, False,
+                                           "older than the smoother lag"))
+                continue
+            k = self._k0 + i
+            C_nb = self._smoother.calculateEstimatePose3(X(k)).rotation().matrix()
+            # the heading moved to the keyframe's time with the yaw rate of the
+            # neighbouring keyframes (in a 22 deg/s turn 0.1 s is 2 deg)
+            i_a, i_b = max(i - 1, 0), min(i + 1, len(self._kf_t) - 1)
+            rate = 0.0
+            if i_b > i_a:
+                yaw_a = yaw_of(self._smoother.calculateEstimatePose3(
+                    X(self._k0 + i_a)).rotation().matrix())
+                yaw_b = yaw_of(self._smoother.calculateEstimatePose3(
+                    X(self._k0 + i_b)).rotation().matrix())
+                rate = wrap_pi(yaw_b - yaw_a) / (self._kf_t[i_b] - self._kf_t[i_a])
+            yaw_kf = msg["heading_true"] - rate * (t - self._kf_t[i])
+            J = yaw_jacobian(C_nb)
+            S = float((J @ self._smoother.marginalCovariance(X(k)) @ J.T)[0, 0]) \
+                + s.heading_factor_std_rad ** 2
+            innov = wrap_pi(yaw_of(C_nb) - yaw_kf)
+            ratio = innov * innov / S / s.heading_gate_chi2
+            fused = ratio <= 1.0
+            if fused:
+                self.counters["heading_used"] += 1
+                graph.add(heading_factor(X(k), yaw_kf, gtsam.noiseModel.Isotropic.Sigma(
+                    1, s.heading_factor_std_rad)))
+            else:
+                self.counters["heading_rejected_gate"] += 1
+            out.diag.append(self._diag(t, msg["src_ns"], "heading", [innov], [S], ratio, fused,
+                                       None if fused else "innovation gate"))
+        self._heading_pending = waiting
+
     def _gauss_markov(self, dt_s: float) -> tuple[float, np.ndarray]:
         """The receiver's slow error over dt_s: g(t + dt) = a g(t) + w, var(w) (3,)."""
         a = math.exp(-dt_s / self.settings.gps_bias_tau_s)
@@ -750,6 +834,7 @@ class SmootherCore:
             values.insert(G(k), a * self._smoother.calculateEstimateVector(G(k_prev)))
             stamps[G(k)] = t
         self._gps_factors(graph, out)
+        self._heading_factors(graph, out)
         self._smoother.update(graph, values, stamps)
         self._kf_t.append(t)
         self.counters["keyframes"] += 1

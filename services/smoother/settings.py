@@ -115,6 +115,17 @@ class SmootherSettings:
             speed and course say nothing about it).
         lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
 
+    Heading (``ins/{vid}/heading``: calibrated, true north; once the yaw is aligned)
+        heading_factor_period_s: at most one heading factor per this period
+            (0: none).  The heading service's output is filtered and its
+            error correlated from sample to sample: at its own rate it would
+            count the same error a hundred times.
+        heading_factor_std_rad: sigma of one such factor (a calibrated
+            tilt-compensated compass: 0.5-1.5 deg RMS measured, with slow
+            errors from residual soft iron and tilt).
+        heading_gate_chi2: chi-square gate on its innovation (1 dof; 10.83
+            is the 99.9 % point).
+
     Origin
         origin_lat_deg, origin_lon_deg, origin_alt_m: configured NED origin;
             when absent the first good fix sets it (or the active navigator's
@@ -142,6 +153,9 @@ class SmootherSettings:
     stationary_acc_std_m_s2: float = 0.1
     attitude_std_rad: float = 0.1
     heading_std_rad: float = 0.1
+    heading_factor_period_s: float = 1.0
+    heading_factor_std_rad: float = 0.05
+    heading_gate_chi2: float = 10.83
     magnetic_heading_std_rad: float = 0.3
     course_heading_std_rad: float = 0.5
     loose_yaw_std_rad: float = math.pi
@@ -186,7 +200,7 @@ class SmootherSettings:
                     "magnetic_heading_std_rad", "course_heading_std_rad", "loose_yaw_std_rad",
                     "yaw_align_dv_m_s", "yaw_align_window_s", "yaw_align_std_rad",
                     "acc_bias_std_m_s2", "gyr_bias_std_rad_s", "gyr_bias_rest_std_rad_s",
-                    "acc_bias_rest_std_m_s2",
+                    "acc_bias_rest_std_m_s2", "heading_factor_std_rad", "heading_gate_chi2",
                     "vel_std_m_s", "gps_uere_m", "gps_min_std_m", "gps_vertical_factor",
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
                     "gps_gate_max_gap_s",
@@ -195,7 +209,7 @@ class SmootherSettings:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
-        for name in ("gps_bias_std_m", "gps_unmodelled_std_m"):
+        for name in ("gps_bias_std_m", "gps_unmodelled_std_m", "heading_factor_period_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
         for name in ("lag_s", "loose_yaw_lag_s"):

@@ -24,7 +24,9 @@ The recording is then scored offline (``--keep`` saves it):
 * attitude: roll and pitch RMS; the time its yaw is first referenced to
   north (yaw std under 10 deg) and the yaw RMS from then on;
 * heading: ``heading_true`` against the true yaw, while calibrated and
-  overall, and the time the heading service first reports calibrated.
+  overall, and the time the heading service first reports calibrated;
+* the navigator's own yaw (its ``yaw`` extension field), overall and from
+  that time on.
 
 The latest ``status`` of each service is kept too (its counters say whether
 anything was dropped), with what it dropped after the first 10 s (at start-up
@@ -179,6 +181,16 @@ def score(rec: dict[str, list[dict]]) -> dict:
             "error_h_over_sigma_h_median": float(np.nanmedian(err_h / sigma_h)),
             "stops": stops,
         }
+        with_yaw = np.array([m.get("yaw") is not None for m in nav])
+        if with_yaw.any():  # the navigator's own yaw (extension field)
+            d_yaw_nav = np.degrees(wrap_pi(np.array([m["yaw"] for m in nav if m.get("yaw")
+                                                     is not None])
+                                           - np.interp(t_nav[with_yaw], tt, tyaw)))
+            cal_t = [m["t"] for m in rec.get("heading", []) if m.get("calibrated")]
+            late = t_nav[with_yaw] >= (min(cal_t) if cal_t else np.inf)
+            out["nav"]["yaw_rms_deg"] = float(np.sqrt(np.mean(d_yaw_nav ** 2)))
+            out["nav"]["yaw_rms_once_compass_calibrated_deg"] = (
+                float(np.sqrt(np.mean(d_yaw_nav[late] ** 2))) if late.any() else None)
         out["_series"] = {"t": (t_nav - t_nav[0]).tolist(), "err_h": err_h.tolist()}
     gps = [m for m in rec.get("gps", []) if None not in (m.get("lat"), m.get("alt"))
            and tt[0] <= m["t"] <= tt[-1]]
