@@ -385,6 +385,35 @@ def test_compass_corrects_a_wrong_start_yaw_given_heading_factors_when_climbing(
         assert not heading_diag
 
 
+@pytest.mark.parametrize("std_rad", [0.6, 0.1])
+def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerating(std_rad):
+    """Heli: the only heading is at the alignment, uncalibrated and 29 deg off.
+    With its sigma (uncalibrated_heading_std_rad 0.6) the first accelerations
+    (35-50 s) bring the yaw within 2 deg; taken as a calibrated compass's
+    (0.1, the contrast) the prior holds it degrees off for the rest of the run."""
+    truth = make_truth("heli", seed=0, duration_s=45.0)
+    errors = SensorErrors()
+    imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
+    core = SmootherCore(SmootherSettings(uncalibrated_heading_std_rad=std_rad))
+    true_yaw = np.array([math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+                         for w, x, y, z in truth.q_nb])
+    yaw_err = []
+    for kind, msg in merged(imu, simulate_gps(truth, errors, seed=0)):
+        if kind == "gps":
+            core.on_gps(msg)
+            continue
+        k = np.searchsorted(truth.t_s, msg["t"])
+        if not core.initialised:
+            core.on_heading(messages.make("heading", t=msg["t"], src_ns=msg["src_ns"],
+                                          heading=0.0, heading_true=float(true_yaw[k] + 0.5),
+                                          calibrated=False, field=30.0))
+        out = core.on_imu(msg)
+        if out.nav is not None and msg["t"] > 50.0:
+            yaw_err.append(abs(math.remainder(out.nav["yaw"] - true_yaw[k], math.tau)))
+    worst_deg = math.degrees(max(yaw_err))
+    assert (worst_deg < 2.0) == (std_rad > 0.3), worst_deg
+
+
 @pytest.mark.parametrize("max_gap_s, rejected", [(5.0, False), (1e9, True)])
 def test_sparse_fixes_not_refused_given_10_s_between_them_on_kitti(max_gap_s, rejected):
     """Real data, GTSAM's example setting: every 10th KITTI fix, the first 270 s.

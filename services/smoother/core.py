@@ -561,7 +561,9 @@ class SmootherCore:
         s = self.settings
         if self._heading is not None:
             if self._heading["heading_true"] is not None:
-                return self._heading["heading_true"], s.heading_std_rad
+                return self._heading["heading_true"], (
+                    s.heading_std_rad if self._heading["calibrated"]
+                    else s.uncalibrated_heading_std_rad)
             return self._heading["heading"], s.magnetic_heading_std_rad
         if speed >= s.min_course_speed_m_s:
             return math.atan2(fix.vel_ne_m_s[1], fix.vel_ne_m_s[0]), s.course_heading_std_rad

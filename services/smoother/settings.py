@@ -51,7 +51,10 @@ class SmootherSettings:
             when the spread of the gyro axes and of the specific-force
             magnitude over the window stay below these.
         attitude_std_rad: roll and pitch prior.
-        heading_std_rad: yaw prior from ``ins/{vid}/heading`` (true heading).
+        heading_std_rad: yaw prior from ``ins/{vid}/heading`` (true heading,
+            calibrated compass).
+        uncalibrated_heading_std_rad: the same before the compass is
+            calibrated (hard and soft iron turn it by 20-35 deg: bench_heading).
         magnetic_heading_std_rad: yaw prior from a magnetic-only heading
             (declination unknown here).
         course_heading_std_rad: yaw prior from the GPS course when moving and
@@ -153,6 +156,7 @@ class SmootherSettings:
     stationary_acc_std_m_s2: float = 0.1
     attitude_std_rad: float = 0.1
     heading_std_rad: float = 0.1
+    uncalibrated_heading_std_rad: float = 0.6
     heading_factor_period_s: float = 1.0
     heading_factor_std_rad: float = 0.05
     heading_gate_chi2: float = 10.83
@@ -196,7 +200,7 @@ class SmootherSettings:
                     "relinearize_pos_vel_threshold", "acc_noise_m_s2_rt_hz", "gyr_arw_rad_s_rt_hz",
                     "acc_bias_rw_m_s3_rt_hz", "gyr_bias_rw_rad_s2_rt_hz", "imu_max_dt_s",
                     "gravity_m_s2", "align_window_s", "align_min_s", "init_fix_max_age_s",
-                    "attitude_std_rad", "heading_std_rad",
+                    "attitude_std_rad", "heading_std_rad", "uncalibrated_heading_std_rad",
                     "magnetic_heading_std_rad", "course_heading_std_rad", "loose_yaw_std_rad",
                     "yaw_align_dv_m_s", "yaw_align_window_s", "yaw_align_std_rad",
                     "acc_bias_std_m_s2", "gyr_bias_std_rad_s", "gyr_bias_rest_std_rad_s",
