@@ -238,7 +238,9 @@ def test_panels_show_published_values_given_live_streams_when_page_loaded(world)
     wait_for(lambda: _status_row(d, "hmi"), what="the hmi's own status row")
     wait_for(lambda: _points(d, "plot-acc") > 20, what="points in the accelerometer plot")
     wait_for(lambda: _points(d, "plot-gyr") > 20, what="points in the gyro plot")
-    assert _text(d, "raw-acc").split() == ["3", "-5", "-256"]
+    # the raw counts come on their own key, whose subscription can match later
+    wait_for(lambda: _text(d, "raw-acc").split() == ["3", "-5", "-256"],
+             what="raw accelerometer counts")
     assert "mag fresh" in _text(d, "raw-flags")
     assert _badge(d, "acquisition") == "live"
     _shot(world, "acquisition")
