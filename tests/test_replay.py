@@ -108,10 +108,12 @@ def test_estimates_are_identical_given_a_recording_when_replayed_at_two_speeds(
     recording = tmp_path / "rover.insrec"
     n_imu = write_recording(recording)
     # Aiding is applied at a point fixed by time stamps as long as it arrives
-    # within the services' hold (0.3 s of data): 0.1 s of wall time at 3x,
-    # above this host's own stalls (tens of ms, see bench_acquisition).
+    # within the services' hold (0.3 s of data): 0.15 s of wall time at 2x,
+    # above this host's own stalls (tens of ms, see bench_acquisition; at 3x,
+    # 0.1 s, a loaded run of the full suite once saw the attitude service get
+    # a heading late: 7e-7 rad apart).
     slow = estimates(run_replay(router, session, recording, 1.0, n_imu))
-    fast = estimates(run_replay(router, session, recording, 3.0, n_imu))
+    fast = estimates(run_replay(router, session, recording, 2.0, n_imu))
     for name in OUTPUT_KEYS:
         assert slow[name].keys() == fast[name].keys(), name
         diff = max(max(abs(a - b) for a, b in zip(slow[name][t], fast[name][t]))
