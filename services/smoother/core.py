@@ -23,11 +23,14 @@ The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
   with white noise;
 * a velocity prior on ``V(k)`` from the GPS speed and course (north, east;
   loose in down): it is what holds the solution through an outage;
+* a yaw factor on ``X(k)`` from a calibrated compass heading (the heading
+  service's ``heading_true``), one a second once the yaw is aligned;
 * priors on the first keyframe from a static alignment.
 
 Every fix is first gated: the innovation (predicted antenna position minus
 measured, NED m) is tested against its variance (marginal covariance of the
-keyframe, propagated through the lever arm, plus R) with a chi-square test.
+keyframe, propagated through the lever arm, plus R) with a chi-square test;
+so is every heading, against the keyframe's yaw.
 A fixed-lag smoother on iSAM2 (QR factorisation; ``fixed_lag``, which keeps
 the elimination in time order) keeps ``lag_s`` of keyframes, so every update
 costs the same however long the run.
