@@ -25,7 +25,10 @@ class SmootherSettings:
             unknown yaw swings from update to update and every update then
             relinearises the whole window (15 s: 17-20 ms each).
         relinearize_threshold: iSAM2 relinearisation threshold of attitude
-            (rad) and gyro bias (rad/s).
+            (rad) and gyro bias (rad/s); GTSAM's default 0.1 (at 0.05 the
+            yaw's convergence after the alignment, a few degrees per fix
+            across the whole window, relinearised the window at every fix
+            for 30 s: 10-15 ms each, for the same accuracy).
         relinearize_pos_vel_threshold: the same for position (m), velocity
             (m/s) and accelerometer bias (m/s^2), in which the factors are
             linear but for the attitude they are seen through (the threshold
@@ -138,7 +141,7 @@ class SmootherSettings:
     keyframe_rate_hz: float = 5.0
     lag_s: float = 15.0
     loose_yaw_lag_s: float = 5.0
-    relinearize_threshold: float = 0.05
+    relinearize_threshold: float = 0.1
     relinearize_pos_vel_threshold: float = 5.0
 
     acc_noise_m_s2_rt_hz: float = 0.01
