@@ -60,12 +60,6 @@ def make_smoother(threshold: float) -> TimeOrderedFixedLag:
     params = gtsam.ISAM2Params()
     params.setFactorization("QR")
     thresholds = {"x": np.full(3, threshold), "g": np.full(3, threshold)}
-    threshold_map = gtsam.ISAM2ThresholdMap()
-    for kind, value in thresholds.items():
-        threshold_map.insert((kind, value))
-    params.setRelinearizeThreshold(threshold_map)
-    params.relinearizeSkip = 1
-    params.findUnusedFactorSlots = True
     return TimeOrderedFixedLag(LAG_S, params, thresholds)
 
 

@@ -363,14 +363,6 @@ class SmootherCore:
         tr_pv = self.settings.relinearize_pos_vel_threshold
         thresholds = {"x": np.array([tr] * 3 + [tr_pv] * 3), "v": np.full(3, tr_pv),
                       "b": np.array([tr_pv] * 3 + [tr] * 3), "g": np.full(3, np.inf)}
-        threshold_map = gtsam.ISAM2ThresholdMap()
-        for kind, threshold in thresholds.items():
-            threshold_map.insert((kind, threshold))
-        params.setRelinearizeThreshold(threshold_map)
-        params.relinearizeSkip = 1
-        # marginalising removes factors every update: reuse their slots, or the
-        # factor index keeps growing with the run
-        params.findUnusedFactorSlots = True
         return TimeOrderedFixedLag(lag_s, params, thresholds)
 
     # ---- initialisation (static alignment) ------------------------------

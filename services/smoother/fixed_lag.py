@@ -43,6 +43,21 @@ groups alone, with every key not in them in group 0) when the old keys to
 re-eliminate are 65 % of all; from a little below that, all keys are grouped."""
 
 
+def set_relinearisation(params: gtsam.ISAM2Params, thresholds: dict[str, np.ndarray]):
+    """Set on ``params`` what a fixed-lag smoother of this graph needs: the
+    relinearisation threshold per kind of key ({symbol character: (tangent
+    dim,) array}), checked at every update (the prediction in
+    ``TimeOrderedFixedLag.update`` makes iSAM2's test), and removed factors'
+    slots reused (marginalising removes factors every update, or the factor
+    index grows with the run)."""
+    threshold_map = gtsam.ISAM2ThresholdMap()
+    for kind, threshold in thresholds.items():
+        threshold_map.insert((kind, np.asarray(threshold, float)))
+    params.setRelinearizeThreshold(threshold_map)
+    params.relinearizeSkip = 1
+    params.findUnusedFactorSlots = True
+
+
 class TimeOrderedFixedLag:
     """Keeps the keys whose time is within ``lag_s`` of the newest.
 
@@ -50,14 +65,17 @@ class TimeOrderedFixedLag:
     uses: ``update(graph, values, stamps)`` with ``stamps`` {key: t s} for the
     new keys (not older than any key already in), estimates and marginals.
 
+    params: iSAM2's (factorisation and the like); ``set_relinearisation``
+        sets the rest on it.
     thresholds: {symbol character: (tangent dim,) array}, the relinearisation
-        thresholds (also set in ``params``) for every kind of key.
+        thresholds for every kind of key.
     """
 
     def __init__(self, lag_s: float, params: gtsam.ISAM2Params,
                  thresholds: dict[str, np.ndarray]):
         self.lag_s = lag_s
         self.reorders = 0  # whole-window time-ordered re-eliminations
+        set_relinearisation(params, thresholds)
         self._isam = gtsam.ISAM2(params)
         self._thresholds = {ord(c): np.asarray(v, float) for c, v in thresholds.items()}
         self._keys: list[int] = []      # in time order

@@ -68,7 +68,7 @@ from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from services.smoother import kitti
 from services.smoother.core import SmootherCore
-from services.smoother.fixed_lag import TimeOrderedFixedLag
+from services.smoother.fixed_lag import TimeOrderedFixedLag, set_relinearisation
 from services.smoother.replay import merged
 from services.smoother.settings import SmootherSettings
 from shared.earth import LocalFrame
@@ -125,6 +125,7 @@ class GtsamFixedLag:
 
     def __init__(self, lag_s, params, thresholds):
         self.lag_s = lag_s
+        set_relinearisation(params, thresholds)
         self._smoother = gtsam.IncrementalFixedLagSmoother(lag_s, params)
 
     def update(self, graph, values, stamps):
