@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 from collections import deque
 from dataclasses import dataclass, field, replace
 
@@ -716,18 +717,27 @@ class SmootherCore:
                 self._velocity_factor(graph, out, fix, i, dt, vel_n, vel_cov)
         self._pending = waiting
 
+    def _keyframe_yaw(self, k: int) -> float:
+        return yaw_of(self._smoother.calculateEstimatePose3(X(k)).rotation().matrix())
+
+    def _keyframe_rate(self, i: int, value, zero, difference=operator.sub):
+        """Rate of change of ``value(k)`` (keyframe number k) at keyframe index
+        ``i``, by the difference of its neighbours (one-sided at the ends of
+        the window); ``zero`` with a single keyframe."""
+        i_a, i_b = max(i - 1, 0), min(i + 1, len(self._kf_t) - 1)
+        if i_b == i_a:
+            return zero
+        return (difference(value(self._k0 + i_b), value(self._k0 + i_a))
+                / (self._kf_t[i_b] - self._kf_t[i_a]))
+
     def _velocity_factor(self, graph, out, fix: _Fix, i: int, dt: float, vel_n, vel_cov):
         s = self.settings
         k = self._k0 + i
         # The fix's velocity moved to the keyframe's time with the acceleration
         # of the neighbouring keyframes (in a turn the velocity turns by
         # degrees within half a keyframe interval).
-        i_a, i_b = max(i - 1, 0), min(i + 1, len(self._kf_t) - 1)
-        acc_n = np.zeros(3)
-        if i_b > i_a:
-            acc_n = ((self._smoother.calculateEstimateVector(V(self._k0 + i_b))
-                      - self._smoother.calculateEstimateVector(V(self._k0 + i_a)))
-                     / (self._kf_t[i_b] - self._kf_t[i_a]))
+        acc_n = self._keyframe_rate(i, lambda k: self._smoother.calculateEstimateVector(V(k)),
+                                    np.zeros(3))
         vel_ne = fix.vel_ne_m_s - acc_n[:2] * dt
         innov = vel_n[:2] - vel_ne
         S = vel_cov[:2, :2] + np.eye(2) * fix.vel_std_m_s ** 2
@@ -779,14 +789,7 @@ class SmootherCore:
             C_nb = self._smoother.calculateEstimatePose3(X(k)).rotation().matrix()
             # the heading moved to the keyframe's time with the yaw rate of the
             # neighbouring keyframes (in a 22 deg/s turn 0.1 s is 2 deg)
-            i_a, i_b = max(i - 1, 0), min(i + 1, len(self._kf_t) - 1)
-            rate = 0.0
-            if i_b > i_a:
-                yaw_a = yaw_of(self._smoother.calculateEstimatePose3(
-                    X(self._k0 + i_a)).rotation().matrix())
-                yaw_b = yaw_of(self._smoother.calculateEstimatePose3(
-                    X(self._k0 + i_b)).rotation().matrix())
-                rate = wrap_pi(yaw_b - yaw_a) / (self._kf_t[i_b] - self._kf_t[i_a])
+            rate = self._keyframe_rate(i, self._keyframe_yaw, 0.0, lambda b, a: wrap_pi(b - a))
             yaw_kf = msg["heading_true"] - rate * (t - self._kf_t[i])
             J = yaw_jacobian(C_nb)
             S = float((J @ self._smoother.marginalCovariance(X(k)) @ J.T)[0, 0]) \
