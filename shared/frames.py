@@ -16,7 +16,12 @@ TWO_PI = 2.0 * math.pi
 
 
 def wrap_pi(angle_rad):
-    """Wrap to (-pi, pi]."""
+    """Wrap to (-pi, pi]; a float gives a float (fast path), an array an array."""
+    if isinstance(angle_rad, (float, int)):
+        w = math.fmod(angle_rad + math.pi, TWO_PI)
+        if w <= 0.0:
+            w += TWO_PI
+        return w - math.pi
     a = np.asarray(angle_rad, dtype=float)
     w = np.mod(a + math.pi, TWO_PI) - math.pi
     w = np.where(w == -math.pi, math.pi, w)
@@ -24,7 +29,12 @@ def wrap_pi(angle_rad):
 
 
 def wrap_2pi(angle_rad):
-    """Wrap to [0, 2*pi) (headings)."""
+    """Wrap to [0, 2*pi) (headings); a float gives a float, an array an array."""
+    if isinstance(angle_rad, (float, int)):
+        w = math.fmod(angle_rad, TWO_PI)
+        if w < 0.0:
+            w += TWO_PI
+        return 0.0 if w >= TWO_PI else w
     w = np.mod(np.asarray(angle_rad, dtype=float), TWO_PI)
     w = np.where(w >= TWO_PI, 0.0, w)
     return float(w) if w.ndim == 0 else w
@@ -152,3 +162,14 @@ def angle_between(q_a, q_b) -> float:
     """Smallest rotation angle (rad) taking q_a to q_b."""
     d = abs(float(np.dot(quat_normalize(q_a), quat_normalize(q_b))))
     return 2.0 * math.acos(min(1.0, d))
+
+
+def level_from_specific_force(f_b_m_s2) -> tuple[float, float]:
+    """(roll, pitch) rad of a body at rest from its specific force f_b (3,) m/s^2.
+
+    FRD, level at rest reads ``[0, 0, -g]``; ``f_b = -C_nb^T g_n`` gives
+    ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, sqrt(f_y^2 + f_z^2))``:
+    exact for any attitude but pitch +-90 deg (where roll is undefined).
+    """
+    fx, fy, fz = (float(v) for v in f_b_m_s2)
+    return math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz))

@@ -99,3 +99,20 @@ def kind_of(key: str) -> str | None:
     if rest == ["calib", "mag"]:
         return "calib_mag"
     return None
+
+
+_BY_KIND = {"imu": imu, "imu_raw": imu_raw, "gps": gps, "attitude": attitude,
+            "heading": heading, "nav": nav, "nav_origin": nav_origin, "nav_claim": nav_claim,
+            "odom": odometry, "calib_mag": calib_mag}
+
+
+def of_kind(vid: str, kind: str, service: str | None = None) -> str:
+    """The key messages of ``kind`` travel on (``diag`` and ``status`` need the ``service``)."""
+    if kind in ("diag", "status"):
+        if service is None:
+            raise ValueError(f"the {kind} key needs a service name")
+        return diag(vid, service) if kind == "diag" else status(vid, service)
+    try:
+        return _BY_KIND[kind](vid)
+    except KeyError:
+        raise ValueError(f"no key for message kind {kind!r}") from None

@@ -155,6 +155,7 @@ class Service:
         self._stop = threading.Event()
         self._timers: list[list] = []  # [period_s, next_s, fn]
         self._declared: list = []
+        self._status_extras: list[Callable[[], dict]] = []
         self._owns_session = session is None
         self.session = session if session is not None else open_session(bus, stop=self._stop)
         self._token = self.session.liveliness().declare_token(keys.alive(self.vid, name))
@@ -224,13 +225,20 @@ class Service:
         self.dropped += n
         self.last_error = reason
 
+    def add_status(self, fn: Callable[[], dict]):
+        """Merge the fields ``fn()`` returns into every status message (extensions)."""
+        self._status_extras.append(fn)
+
     def status_message(self) -> dict:
         now_s = time.monotonic()
+        extras: dict = {}
+        for fn in self._status_extras:
+            extras |= fn()
         return messages.make(
             "status", t=now_s, src_ns=time.monotonic_ns(), service=self.name,
             host=socket.gethostname(), pid=os.getpid(),
             uptime_s=now_s - self.started_monotonic_s, rx=self.rx, tx=self.tx,
-            dropped=self.dropped, errors=self.errors, last_error=self.last_error)
+            dropped=self.dropped, errors=self.errors, last_error=self.last_error, **extras)
 
     def publish_status(self):
         self._status_pub.put(self.status_message())

@@ -15,11 +15,11 @@ import math
 import numpy as np
 import pytest
 
-from services.attitude.core import make_core
-from services.attitude.replay import replay
+from services.attitude import make_core
 from services.attitude.settings import AttitudeSettings
 from shared import frames
 from tests.conftest import data_dir
+from tests.helpers import replay_attitude as replay
 
 FLU = np.diag([1.0, -1.0, -1.0])
 R_NE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])

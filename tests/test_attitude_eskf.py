@@ -14,11 +14,12 @@ import math
 import numpy as np
 import pytest
 
-from services.attitude.core import SampleRejected
-from services.attitude.core_eskf import BG, EPS, EskfCore, euler_std, quat_to_dcm
-from services.attitude.replay import replay
+from services.attitude.core_eskf import BG, EPS, EskfCore
+from services.attitude.rotations import euler_std, quat_to_dcm
 from services.attitude.settings import AttitudeSettings
 from shared import G0_M_S2, frames, kalman
+from tests.helpers import replay_attitude as replay
+from tests.helpers import step
 
 DEG = math.pi / 180.0
 G_N = np.array([0.0, 0.0, G0_M_S2])
@@ -176,9 +177,16 @@ def test_roll_holds_bank_given_gps_speed_when_turning_coordinated():
 
 def _aligned_core(**overrides):
     core = EskfCore(dataclasses.replace(SETTINGS, rest_samples=1, **overrides))
-    core.on_imu({"v": 1, "t": 0.0, "src_ns": 0, "seq": 0, "acc": [0.0, 0.0, -G0_M_S2],
-                 "gyr": [0.0, 0.0, 0.0], "mag": None})
+    core.step("imu", {"v": 1, "t": 0.0, "src_ns": 0, "seq": 0, "acc": [0.0, 0.0, -G0_M_S2],
+                      "gyr": [0.0, 0.0, 0.0], "mag": None})
     return core
+
+
+def _on_imu(core, msg):
+    """(attitude or None, diag or None) of one IMU step; asserts nothing was dropped."""
+    out, dropped = step(core, "imu", msg)
+    assert not dropped, dropped
+    return out["attitude"][0], out.get("diag", [None])[0]
 
 
 def _imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=(0.0, 0.0, 0.0)):
@@ -188,13 +196,13 @@ def _imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=(0.0, 0.0, 0.0)):
 
 def test_sample_dropped_and_stream_goes_on_given_bad_timing_when_receiving():
     core = _aligned_core()
-    core.on_imu(_imu(0.01))
+    _on_imu(core, _imu(0.01))
     for bad in (0.01, 0.005, 0.01 + 1e-6):  # repeated, out of order, dt below dt_min_s
-        with pytest.raises(SampleRejected):
-            core.on_imu(_imu(bad))
-    with pytest.raises(SampleRejected, match="gap"):
-        core.on_imu(_imu(5.0))
-    att, _ = core.on_imu(_imu(5.01))  # the time base restarted at the gap
+        out, dropped = step(core, "imu", _imu(bad))
+        assert not out and len(dropped) == 1
+    out, dropped = step(core, "imu", _imu(5.0))
+    assert not out and "gap" in dropped[0]
+    att, _ = _on_imu(core, _imu(5.01))  # the time base restarted at the gap
     assert att["t"] == 5.01 and att["aligned"]
 
 
@@ -204,7 +212,7 @@ def test_correction_rejected_with_reason_given_large_accelerations_when_fusing()
     for acc in ((0.0, 0.0, -1.5 * G0_M_S2), (0.0, 0.35 * G0_M_S2, -G0_M_S2)):
         for _ in range(10):
             t += 0.01
-            _, diag = core.on_imu(_imu(t, acc=acc))
+            _, diag = _on_imu(core, _imu(t, acc=acc))
             if diag:
                 diags.append(diag)
     assert [(d["fused"], d["reason"]) for d in diags] == [(False, "|f| far from g"),
@@ -257,7 +265,7 @@ def test_transition_matches_central_differences_given_gyro_bias_error():
     t = 0.0
     for w in rates:
         t += dt
-        core.on_imu(_imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=w))
+        _on_imu(core, _imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=w))
     # Phi_eps,bg = -sum(C_nb dt) is d eps / d(db), db = b_true - b_est (the estimate
     # integrates w + db).  The core sums C at the end of each sample: good to O(w dt).
     np.testing.assert_allclose(J, -np.reshape(core._A, (3, 3)), atol=5e-4)
@@ -300,7 +308,7 @@ def test_float_filter_matches_numpy_kalman_given_random_covariance():
         Asum += C * 0.01
         f_b = C.T @ f_n
         fsum += C @ f_b
-        _, diag = core.on_imu(_imu(k * 0.01, acc=f_b, gyr=w))
+        _, diag = _on_imu(core, _imu(k * 0.01, acc=f_b, gyr=w))
     assert diag["fused"]
     # numpy oracle: Phi P Phi^T + Q, then the Joseph update
     Phi = np.eye(6)
@@ -326,7 +334,7 @@ def test_float_filter_matches_numpy_kalman_given_random_covariance():
     np.testing.assert_allclose(core.bias_b_rad_s, dx[BG], atol=1e-15)
     # The gate uses the model's R; the motion term (acc_innov_gain) only lowers the gain.
     dev = abs(np.linalg.norm(fsum / 10) - G0_M_S2)
-    r_model = (s.acc_noise_m_s2_rt_hz ** 2 / 0.1 + s.acc_dyn_std_m_s2 ** 2
+    r_model = (s.acc_vrw_m_s_rt_s ** 2 / 0.1 + s.acc_dyn_std_m_s2 ** 2
                + (s.acc_dev_gain * dev) ** 2) / G0_M_S2 ** 2
     S_gate = S - np.eye(2) * (r - r_model)
     assert diag["test_ratio"] == pytest.approx(kalman.test_ratio(innov, S_gate, s.gate_chi2))
@@ -346,18 +354,18 @@ def _nav(t, vel, source):
 def test_velocity_prefers_fresh_smoother_and_ignores_dr_given_all_sources():
     core = _aligned_core()
     vel = core.velocity
-    core.on_gps(_gps(1.0, 5.0))
-    core.on_gps(_gps(2.0, 6.0))
+    step(core, "gps", _gps(1.0, 5.0))
+    step(core, "gps", _gps(2.0, 6.0))
     assert (vel.source, vel.speed_m_s, vel.rate_m_s2) == ("gps", 6.0, 1.0)
-    core.on_nav(_nav(2.5, (3.0, 4.0, 0.0), "dr"))  # dead reckoning: ignored
+    step(core, "nav", _nav(2.5, (3.0, 4.0, 0.0), "dr"))  # dead reckoning: ignored
     assert vel.source == "gps"
-    core.on_nav(_nav(3.0, (3.0, 4.0, 0.0), "smoother"))
-    core.on_gps(_gps(3.5, 9.0))  # GPS while the smoother is fresh: ignored
+    step(core, "nav", _nav(3.0, (3.0, 4.0, 0.0), "smoother"))
+    step(core, "gps", _gps(3.5, 9.0))  # GPS while the smoother is fresh: ignored
     assert (vel.source, vel.speed_m_s, vel.rate_m_s2) == ("smoother", 5.0, 0.0)
-    core.on_gps(_gps(5.5, 7.0))  # the smoother is stale by now
+    step(core, "gps", _gps(5.5, 7.0))  # the smoother is stale by now
     assert (vel.source, vel.speed_m_s) == ("gps", 7.0)
-    core.on_gps(_gps(6.5, 0.3))  # below min_speed_m_s: a standstill, not noise to use
-    core.on_gps(_gps(7.5, None, fix=0))  # no fix: nothing
+    step(core, "gps", _gps(6.5, 0.3))  # below min_speed_m_s: a standstill, not noise to use
+    step(core, "gps", _gps(7.5, None, fix=0))  # no fix: nothing
     assert (vel.speed_m_s, vel.rate_m_s2, vel.t_s) == (0.0, 0.0, 6.5)
 
 
@@ -367,9 +375,9 @@ def test_stale_velocity_not_used_given_gps_older_than_limit_when_turning():
     means = []
     for age_s in (1.0, 3.0):
         core = _aligned_core(acc_update_period_s=10.0)
-        core.on_gps(_gps(0.05 - age_s, 10.0))
+        step(core, "gps", _gps(0.05 - age_s, 10.0))
         for k in range(1, 11):
-            core.on_imu(_imu(0.01 * k, gyr=(0.0, 0.0, 0.2)))
+            _on_imu(core, _imu(0.01 * k, gyr=(0.0, 0.0, 0.2)))
         means.append(np.array(core._fn) / core._n)
     lateral = np.linalg.norm(means[0][:2] - means[1][:2])
     assert lateral == pytest.approx(10.0 * 0.2, rel=0.02)  # |w x v| = 2 m/s^2
@@ -382,7 +390,7 @@ def test_tilt_resets_to_accelerometer_given_estimate_wrong_beyond_gate_when_gate
     roll = pitch = None
     while t < SETTINGS.gate_reset_s + 3.0:
         t += 0.01
-        att, diag = core.on_imu(_imu(t))
+        att, diag = _on_imu(core, _imu(t))
         if diag:
             reasons.append(diag["reason"])
         roll, pitch = att["roll"], att["pitch"]

@@ -11,6 +11,7 @@ from services.attitude import core_seed
 from services.attitude.core_seed import SeedCore
 from services.attitude.settings import AttitudeSettings
 from shared import G0_M_S2, frames
+from tests.helpers import step
 
 RNG = np.random.default_rng(7)
 POINTS = [(RNG.uniform(-1.2, 1.2), RNG.uniform(-1.2, 1.2), RNG.uniform(-3, 3)) for _ in range(5)]
@@ -72,15 +73,16 @@ def test_static_calibration_sets_biases_q_and_r_given_rest_samples():
     for k in range(100):
         acc = np.array([0.0, 0.0, -G0_M_S2]) + acc_bias + rng.normal(0, 0.01, 3)
         gyr = gyr_bias + rng.normal(0, 1e-4, 3)
-        att, diag = core.on_imu({"v": 1, "t": k * 0.01, "src_ns": 0, "seq": k,
-                                 "acc": acc.tolist(), "gyr": gyr.tolist(), "mag": None})
-        assert diag is None and att["aligned"] == (k == 99)
+        out, _ = step(core, "imu", {"v": 1, "t": k * 0.01, "src_ns": 0, "seq": k,
+                                    "acc": acc.tolist(), "gyr": gyr.tolist(), "mag": None})
+        assert "diag" not in out and out["attitude"][0]["aligned"] == (k == 99)
     np.testing.assert_allclose(core.acc_bias_b_m_s2, acc_bias, atol=0.005)  # z keeps -1 g
     np.testing.assert_allclose(core.gyr_bias_b_rad_s, gyr_bias, atol=5e-5)
     np.testing.assert_allclose(np.diag(core.Q), core.gyr_bias_b_rad_s ** 2)  # eq. 3.12
     np.testing.assert_allclose(np.diag(core.R), (core.acc_bias_b_m_s2 / G0_M_S2) ** 2)  # 3.13
-    att, diag = core.on_imu({"v": 1, "t": 1.0, "src_ns": 0, "seq": 100,
-                             "acc": (np.array([0, 0, -G0_M_S2]) + acc_bias).tolist(),
-                             "gyr": gyr_bias.tolist(), "mag": None})
+    out, _ = step(core, "imu", {"v": 1, "t": 1.0, "src_ns": 0, "seq": 100,
+                                "acc": (np.array([0, 0, -G0_M_S2]) + acc_bias).tolist(),
+                                "gyr": gyr_bias.tolist(), "mag": None})
+    att, diag = out["attitude"][0], out["diag"][0]
     assert abs(att["roll"]) < 1e-3 and abs(att["pitch"]) < 1e-3  # level by definition
     assert diag["fused"] and len(diag["innov"]) == 3

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-from services.attitude.core import make_core
-from services.attitude.replay import replay
+from services.attitude import make_core
 from services.attitude.settings import AttitudeSettings
 from services.sim.scenarios import make_truth
 from services.sim.sensors import imu_messages, simulate_gps, simulate_imu
 from shared import frames
+from tests.helpers import replay_attitude as replay
 
 # Roll and pitch RMS error limits, deg, for the default mode (the targets).
 ESKF_LIMIT_DEG = {"bench": 0.1, "rover": 0.5, "heli": 0.5}

@@ -24,6 +24,23 @@ Modes (``[attitude] mode``):
     the Euler kinematics, the thesis's EKF), singular at pitch +-90 deg, one
     correction (and one diagnostic) per IMU sample.
 
-``core_eskf.py`` and ``core_seed.py`` are pure cores; ``__main__.py`` is the
-shell; ``replay.py`` runs a core over recorded messages.
+``core_eskf.py`` and ``core_seed.py`` are pure cores behind the one core
+protocol (``shared.core``); ``__main__.py`` wires them to the generic shell
+(``shared.shell``).  Offline, ``shared.offline`` runs them through the same
+pipeline.
 """
+
+from __future__ import annotations
+
+from .settings import AttitudeSettings
+
+NAME = "attitude"
+
+
+def make_core(settings: AttitudeSettings, args=None):
+    """The core of ``settings.mode``."""
+    if settings.mode == "seed":
+        from .core_seed import SeedCore
+        return SeedCore(settings)
+    from .core_eskf import EskfCore
+    return EskfCore(settings)

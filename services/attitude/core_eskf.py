@@ -42,72 +42,23 @@ Joseph form, symmetrised; tests check it against ``shared.kalman``.
 from __future__ import annotations
 
 import math
-from collections import deque
 
 from shared import G0_M_S2
+from shared.aiding import RejectionTimer, diag_record
+from shared.core import Core, Result
+from shared.frames import level_from_specific_force
+from shared.schedule import Inputs
 
-from .core import (
-    RestAverage,
-    TimeGuard,
-    attitude_message,
-    diag_message,
-    euler_to_quat,
-    level_from_acc,
-)
+from .common import RestAverage, SampleRejected, TimeGuard, attitude_message
+from .heading_aid import HeadingAid, YawObservation
+from .rotations import euler_quat, euler_std, quat_euler, quat_to_dcm, rotvec_quat, unit_product
 from .settings import AttitudeSettings
 
 N_STATES = 6
 EPS = slice(0, 3)  # attitude error in NED, rad
 BG = slice(3, 6)   # gyro bias error, rad/s
-HEADING_LAG_MAX_S = 1.0  # yaw history kept to compare a late heading with its own time
 _EPS0 = EPS.start
 _BG0 = BG.start
-
-_PI = math.pi
-
-
-def quat_to_dcm(qw: float, qx: float, qy: float, qz: float) -> tuple:
-    """C_nb as a row-major 9-tuple from a unit q_nb."""
-    xx, yy, zz = qx * qx, qy * qy, qz * qz
-    xy, xz, yz = qx * qy, qx * qz, qy * qz
-    wx, wy, wz = qw * qx, qw * qy, qw * qz
-    return (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
-            2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
-            2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
-
-
-def rotvec_quat(rx: float, ry: float, rz: float) -> tuple:
-    """Quaternion of the rotation vector (rad), exact (series below 1e-4 rad)."""
-    angle = math.sqrt(rx * rx + ry * ry + rz * rz)
-    if angle < 1e-4:
-        k = 0.5 - angle * angle / 48.0
-        return (1.0 - angle * angle / 8.0, k * rx, k * ry, k * rz)
-    k = math.sin(0.5 * angle) / angle
-    return (math.cos(0.5 * angle), k * rx, k * ry, k * rz)
-
-
-def euler_std(P: list, pitch: float, yaw: float) -> tuple[float, float, float]:
-    """1 sigma of (roll, pitch, yaw) from the NED attitude-error block of P.
-
-    With ``e' = Rz(yaw)^T eps``: ``d roll = e'_x / cos(pitch)``,
-    ``d pitch = e'_y``, ``d yaw = e'_z + tan(pitch) e'_x`` (perturbing
-    ``C_nb = Rz Ry Rx``).  Roll and yaw lose their meaning at pitch +-90 deg:
-    their sigma is capped at pi there.
-    """
-    c, s = math.cos(yaw), math.sin(yaw)
-    P0, P1, P2 = P[_EPS0], P[_EPS0 + 1], P[_EPS0 + 2]
-    pxx, pxy, pxz = P0[_EPS0], P0[_EPS0 + 1], P0[_EPS0 + 2]
-    pyy, pyz, pzz = P1[_EPS0 + 1], P1[_EPS0 + 2], P2[_EPS0 + 2]
-    exx = c * c * pxx + 2.0 * c * s * pxy + s * s * pyy
-    eyy = s * s * pxx - 2.0 * c * s * pxy + c * c * pyy
-    exz = c * pxz + s * pyz
-    cp = math.cos(pitch)
-    cp2 = max(cp * cp, 1e-12)
-    tp = math.sin(pitch) / math.sqrt(cp2)
-    roll_var = exx / cp2
-    yaw_var = pzz + 2.0 * tp * exz + tp * tp * exx
-    return (min(math.sqrt(max(roll_var, 0.0)), _PI), math.sqrt(max(eyy, 0.0)),
-            min(math.sqrt(max(yaw_var, 0.0)), _PI))
 
 
 class VelocityInput:
@@ -129,6 +80,12 @@ class VelocityInput:
         self.speed_m_s = 0.0
         self.rate_m_s2 = 0.0
         self._smoother_t_s = -math.inf
+
+    def restart(self):
+        """Forget the velocity (its time is on a timeline that is gone)."""
+        self.source = None
+        self.t_s = self._smoother_t_s = -math.inf
+        self.speed_m_s = self.rate_m_s2 = 0.0
 
     def on_gps(self, gps: dict):
         if gps["fix"] <= 0 or gps["speed"] is None:
@@ -161,31 +118,25 @@ class VelocityInput:
         self.speed_m_s = speed_m_s
 
 
-def _unit_product(p: tuple, q: tuple) -> tuple:
-    """Hamilton product p * q of [w, x, y, z] tuples, renormalised (plain floats: hot path)."""
-    pw, px, py, pz = p
-    qw, qx, qy, qz = q
-    nw = pw * qw - px * qx - py * qy - pz * qz
-    nx = pw * qx + px * qw + py * qz - pz * qy
-    ny = pw * qy - px * qz + py * qw + pz * qx
-    nz = pw * qz + px * qy - py * qx + pz * qw
-    k = 1.0 / math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    return (nw * k, nx * k, ny * k, nz * k)
-
-
-class EskfCore:
+class EskfCore(Core):
     """Quaternion ESKF attitude core (see the module docstring).
 
-    ``on_imu(imu) -> (attitude, diag or None)``; raises ``SampleRejected``.
-    ``on_gps(gps)``, ``on_nav(nav)`` feed the velocity used for compensation;
-    ``on_heading(heading) -> diag or None`` the optional yaw observation.
+    Inputs: ``imu`` drives; ``gps`` and ``nav`` feed the velocity used for
+    compensation; ``heading`` (with ``heading_aiding``) the yaw observation.
+    Outputs: one ``attitude`` per accepted IMU sample, a ``diag`` per
+    correction attempt.
     """
+
+    inputs = Inputs(drive="imu", aiding=("gps", "nav", "heading"))
+    outputs = ("attitude", "diag")
 
     def __init__(self, settings: AttitudeSettings):
         self.settings = settings
         self._time = TimeGuard(settings)
         self._rest = RestAverage(settings)
         self.velocity = VelocityInput(settings)
+        self.heading_aid = HeadingAid(settings)
+        self._heading_timer = RejectionTimer(settings.heading_reset_s)
         self.aligned = False
         self.q = (1.0, 0.0, 0.0, 0.0)
         self.bias_b_rad_s = (0.0, 0.0, 0.0)
@@ -194,80 +145,63 @@ class EskfCore:
         self.std = (settings.tilt_init_std_rad, settings.tilt_init_std_rad, 0.0)
         self._qa = settings.gyr_arw_rad_rt_s ** 2
         self._qb = settings.gyr_bias_rw_rad_s_rt_s ** 2
-        self._acc_noise2 = settings.acc_noise_m_s2_rt_hz ** 2
+        self._acc_noise2 = settings.acc_vrw_m_s_rt_s ** 2
         self._acc_dyn2 = settings.acc_dyn_std_m_s2 ** 2
         self._dev_gain2 = settings.acc_dev_gain ** 2
         self._period_s = settings.acc_update_period_s
         self._gate_failed_s = 0.0  # time since the last fused correction, all gated
         self._innov_excess_var = 0.0  # running mean of the innovation power beyond S, rad^2
         self._innov_mean = [0.0, 0.0]  # slow running mean of the innovation, rad
-        self._heading_tried_t = -math.inf  # time of the last heading considered
-        self._yaw_hist: deque = deque()  # (t, yaw rad) of the last HEADING_LAG_MAX_S
-        self._heading_rejected_since_t: float | None = None
         self._reset_window()
 
     # ---- inputs -------------------------------------------------------
-    def on_gps(self, gps: dict):
+    def on_gps(self, gps: dict, res: Result):
         self.velocity.on_gps(gps)
 
-    def on_nav(self, nav: dict):
+    def on_nav(self, nav: dict, res: Result):
         self.velocity.on_nav(nav)
 
-    def on_heading(self, heading: dict) -> dict | None:
-        """Yaw observation from the heading service (``heading_aiding``).
+    def on_time_reset(self, msg: dict, res: Result):
+        """The IMU clock jumped: a new time base; the attitude itself carries on."""
+        self._time.restart()
+        self.heading_aid.restart()
+        self._heading_timer.clear()
+        self.velocity.restart()
+        self._reset_window()
 
-        Returns its diag record, or None when aiding is off, the core is not
-        aligned yet, or the heading rests on an uncalibrated compass (a
-        heading from GPS course is used before the compass is calibrated).
-        R is the larger of ``heading_std_rad`` and the heading's own
-        ``heading_std`` when it reports one.  With
-        ``e' = Rz(yaw)^T eps``: ``d yaw = e'_z + tan(pitch) e'_x``, so
-        ``H = [tan(pitch) cos(yaw), tan(pitch) sin(yaw), 1, 0, 0, 0]``.  The
-        covariance is that of the last accelerometer window (at most
-        ``acc_update_period_s`` old).
+    def on_heading(self, heading: dict, res: Result):
+        """Yaw observation from the heading service (``services.attitude.heading_aid``).
+
+        The covariance is that of the last accelerometer window (at most
+        ``acc_update_period_s`` old).  After ``heading_reset_s`` of
+        rejections the yaw is reset onto the heading.
         """
         s = self.settings
-        trusted = heading["calibrated"] or heading.get("heading_source") == "gps_course"
-        if not (s.heading_aiding and self.aligned and trusted):
-            return None
-        t = heading["t"]
-        if t - self._heading_tried_t < s.heading_period_s:
-            return None
-        self._heading_tried_t = t
-        measured = heading["heading_true"]
-        if measured is None:
-            measured = heading["heading"]
-        qw, qx, qy, qz = self.q
-        sp = 2.0 * (qw * qy - qz * qx)
-        pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
-        # The heading is of its own t; the vehicle may have turned since (the
-        # heli's turns are 22 deg/s, the heading arrives tens of ms later).
-        yaw_then = next((y for ty, y in reversed(self._yaw_hist) if ty <= t), yaw)
-        innov = math.remainder(yaw_then - measured, 2.0 * _PI)
-        cp = math.cos(pitch)
-        if abs(cp) < 0.1:  # within ~6 deg of pitch +-90 yaw means nothing
-            return diag_message(heading, (innov,), (0.0,), 0.0, False,
-                                "yaw undefined near pitch +-90 deg", source="heading")
-        tp = math.sin(pitch) / cp
-        h = (tp * math.cos(yaw), tp * math.sin(yaw), 1.0)
+        if not (s.heading_aiding and self.aligned and self.heading_aid.due(heading)):
+            return
+        _, pitch, yaw = quat_euler(*self.q)
+        obs = self.heading_aid.observe(heading, pitch, yaw)
+        if isinstance(obs, str):
+            res.emit("diag", diag_record(heading["t"], heading["src_ns"], "heading",
+                                         fused=False, reason=obs, attempt=False))
+            return
+        res.emit("diag", self._fuse_yaw(heading, obs))
+
+    def _fuse_yaw(self, heading: dict, obs: YawObservation) -> dict:
+        s = self.settings
+        t, innov, h, r = heading["t"], obs.innov, obs.h, obs.r
         P = self.P
         PH = [row[0] * h[0] + row[1] * h[1] + row[2] for row in P]
-        reported_std = heading.get("heading_std")
-        r = max(s.heading_std_rad, reported_std if isinstance(reported_std, float) else 0.0) ** 2
         S = PH[0] * h[0] + PH[1] * h[1] + PH[2] + r
         ratio = innov * innov / S / s.heading_gate_chi2
-        if ratio > 1.0:
-            since = self._heading_rejected_since_t
-            if since is None:
-                self._heading_rejected_since_t = t
-            elif t - since >= s.heading_reset_s:
+        if not 0.0 <= ratio <= 1.0:
+            if self._heading_timer.rejected(t):
                 self._reset_yaw(innov, r)
-                return diag_message(heading, (innov,), (S,), ratio, True,
-                                    f"reset: rejected for {s.heading_reset_s:g} s",
-                                    source="heading")
-            return diag_message(heading, (innov,), (S,), ratio, False, "gate", source="heading")
-        self._heading_rejected_since_t = None
+                return diag_record(t, heading["src_ns"], "heading", (innov,), (S,), ratio, True,
+                                   f"reset: rejected for {s.heading_reset_s:g} s")
+            return diag_record(t, heading["src_ns"], "heading", (innov,), (S,), ratio, False,
+                               "gate")
+        self._heading_timer.fused(t)
         K = [v / S for v in PH]
         # Joseph form with L = I - K h^T: M = P - K PH^T, N = M - (M h) K^T + r K K^T.
         M = [[p - k * ph for p, ph in zip(row, PH)] for row, k in zip(P, K)]
@@ -277,20 +211,25 @@ class EskfCore:
         self.P = [[0.5 * (a + b) for a, b in zip(row, col)] for row, col in zip(N, zip(*N))]
         self._inject([-k * innov for k in K])
         self._refresh_std()
-        return diag_message(heading, (innov,), (S,), ratio, True, None, source="heading")
+        return diag_record(t, heading["src_ns"], "heading", (innov,), (S,), ratio, True, None)
 
-    def on_imu(self, imu: dict):
-        dt = self._time.step(imu["t"])
+    def on_imu(self, imu: dict, res: Result):
+        try:
+            dt = self._time.step(imu["t"])
+        except SampleRejected as exc:
+            res.drop(str(exc))
+            return
         acc = imu["acc"]
         gyr = imu["gyr"]
         if not self.aligned:
-            return self._align(imu, acc, gyr), None
+            res.emit("attitude", self._align(imu, acc, gyr))
+            return
         bx, by, bz = self.bias_b_rad_s
         wx = gyr[0] - bx
         wy = gyr[1] - by
         wz = gyr[2] - bz
         # q <- q * exp(w dt): body rates, exact over the sample (rate held constant).
-        self.q = qw, qx, qy, qz = _unit_product(self.q, rotvec_quat(wx * dt, wy * dt, wz * dt))
+        self.q = qw, qx, qy, qz = unit_product(self.q, rotvec_quat(wx * dt, wy * dt, wz * dt))
         C = quat_to_dcm(qw, qx, qy, qz)
         A = self._A
         for i in range(9):
@@ -318,25 +257,21 @@ class EskfCore:
         if self._T + 0.5 * dt >= self._period_s:
             diag = self._correct(imu)
             qw, qx, qy, qz = self.q
-        roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
-        sp = 2.0 * (qw * qy - qz * qx)
-        pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        roll, pitch, yaw = quat_euler(qw, qx, qy, qz)
         if self.settings.heading_aiding:
-            hist = self._yaw_hist
-            hist.append((imu["t"], yaw))
-            while imu["t"] - hist[0][0] > HEADING_LAG_MAX_S:
-                hist.popleft()
+            self.heading_aid.record_yaw(imu["t"], yaw)
         q_out = (qw, qx, qy, qz) if qw >= 0.0 else (-qw, -qx, -qy, -qz)
-        return attitude_message(imu, roll, pitch, yaw, q_out, self.std, self.bias_b_rad_s,
-                                True), diag
+        res.emit("attitude", attitude_message(imu, roll, pitch, yaw, q_out, self.std,
+                                              self.bias_b_rad_s, True))
+        res.emit("diag", diag)
 
     # ---- start-up -----------------------------------------------------
     def _align(self, imu: dict, acc, gyr) -> dict:
         done = self._rest.add(acc, gyr)
-        roll, pitch = level_from_acc(self._rest.acc_mean_b_m_s2() if self._rest.n else acc)
+        roll, pitch = level_from_specific_force(
+            self._rest.acc_mean_b_m_s2() if self._rest.n else acc)
         self.bias_b_rad_s = tuple(self._rest.gyr_mean_b_rad_s())
-        self.q = euler_to_quat(roll, pitch, 0.0)
+        self.q = euler_quat(roll, pitch, 0.0)
         if done:
             self.aligned = True
             s = self.settings
@@ -448,15 +383,17 @@ class EskfCore:
             i00, i01, i11 = s11 / det, -s01 / det, s00 / det
         if dev_m_s2 > s.acc_reject_m_s2:
             self._refresh_std()
-            return diag_message(imu, (v0, v1), (s00, s11), ratio, False, "|f| far from g")
-        if ratio > 1.0 or mz >= 0.0:  # mz >= 0: gravity seen upwards, a gross error
+            return diag_record(imu["t"], imu["src_ns"], "acc", (v0, v1), (s00, s11), ratio, False,
+                               "|f| far from g")
+        if not 0.0 <= ratio <= 1.0 or mz >= 0.0:  # mz >= 0: gravity seen upwards, a gross error
             self._gate_failed_s += T
             reason = "gate"
             if self._gate_failed_s >= s.gate_reset_s:
                 self._reset_tilt(-mx * inv_f, -my * inv_f, -mz * inv_f)  # measured down
                 reason = "gate: tilt reset to the accelerometer"
             self._refresh_std()
-            return diag_message(imu, (v0, v1), (s00, s11), ratio, False, reason)
+            return diag_record(imu["t"], imu["src_ns"], "acc", (v0, v1), (s00, s11), ratio, False,
+                               reason)
         self._gate_failed_s = 0.0
         # K = P H^T S^-1 with P H^T = [P[:, 1], -P[:, 0]].
         K0 = [a * i00 - b * i01 for a, b in zip(P1, P0)]
@@ -473,7 +410,8 @@ class EskfCore:
         # Correction dx = -K innov, injected into the nominal state.
         self._inject([-(k0 * v0 + k1 * v1) for k0, k1 in zip(K0, K1)])
         self._refresh_std()
-        return diag_message(imu, (v0, v1), (s00, s11), ratio, True, None)
+        return diag_record(imu["t"], imu["src_ns"], "acc", (v0, v1), (s00, s11), ratio, True,
+                           None)
 
     def _inject(self, dx: list):
         """Error-state correction into the nominal state: q <- dq(eps) q, b <- b + db."""
@@ -489,12 +427,12 @@ class EskfCore:
             row[k] = 0.0
         self.P[k] = [0.0] * N_STATES
         self.P[k][k] = var_rad2
-        self._heading_rejected_since_t = None
+        self._heading_timer.clear()
         self._refresh_std()
 
     def _rotate_in_nav(self, e: tuple):
         """q <- e * q, renormalised: a rotation e expressed in the NED frame."""
-        self.q = _unit_product(e, self.q)
+        self.q = unit_product(e, self.q)
 
     def _reset_tilt(self, dx: float, dy: float, dz: float):
         """Rotate q about a horizontal NED axis (yaw kept) so that gravity points
@@ -522,8 +460,5 @@ class EskfCore:
         self._innov_mean = [0.0, 0.0]
 
     def _refresh_std(self):
-        qw, qx, qy, qz = self.q
-        sp = 2.0 * (qw * qy - qz * qx)
-        pitch = math.asin(1.0 if sp > 1.0 else -1.0 if sp < -1.0 else sp)
-        yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
+        _, pitch, yaw = quat_euler(*self.q)
         self.std = euler_std(self.P, pitch, yaw)

@@ -43,8 +43,13 @@ from collections import deque
 import numpy as np
 
 from shared import G0_M_S2, kalman
+from shared.aiding import diag_record
+from shared.core import Core, Result
+from shared.frames import wrap_pi
+from shared.schedule import Inputs
 
-from .core import RestAverage, TimeGuard, attitude_message, diag_message, euler_to_quat
+from .common import RestAverage, SampleRejected, TimeGuard, attitude_message
+from .rotations import euler_quat
 from .settings import AttitudeSettings
 
 
@@ -107,18 +112,12 @@ def lwma(buf) -> float:
     return sum(z * (n - i) for i, z in enumerate(buf)) / (n * (n + 1) / 2)
 
 
-def wrap_pi(a: float) -> float:
-    """Angle wrapped to (-pi, pi]."""
-    w = math.fmod(a + math.pi, 2.0 * math.pi)
-    w = w + 2.0 * math.pi if w <= 0.0 else w
-    return w - math.pi
+class SeedCore(Core):
+    """The thesis's attitude method (see the module docstring): ``imu`` in,
+    ``attitude`` and a ``diag`` per correction out."""
 
-
-class SeedCore:
-    """The thesis's attitude method (see the module docstring).
-
-    ``on_imu(imu) -> (attitude, diag or None)``; raises ``SampleRejected``.
-    """
+    inputs = Inputs(drive="imu")
+    outputs = ("attitude", "diag")
 
     def __init__(self, settings: AttitudeSettings):
         self.settings = settings
@@ -133,12 +132,20 @@ class SeedCore:
         self.Q = np.zeros((3, 3))
         self.R = np.zeros((3, 3))
 
-    def on_imu(self, imu: dict):
-        dt = self._time.step(imu["t"])
+    def on_time_reset(self, msg: dict, res: Result):
+        self._time.restart()
+
+    def on_imu(self, imu: dict, res: Result):
+        try:
+            dt = self._time.step(imu["t"])
+        except SampleRejected as exc:
+            res.drop(str(exc))
+            return
         acc = imu["acc"]
         gyr = imu["gyr"]
         if not self.aligned:
-            return self._calibrate(imu, acc, gyr), None
+            res.emit("attitude", self._calibrate(imu, acc, gyr))
+            return
         # Thesis fig. 3.3: subtract the bias, accelerometer in g; map FRD
         # specific force onto the thesis's observation signs.
         a_g = (np.asarray(acc) - self.acc_bias_b_m_s2) / G0_M_S2
@@ -163,9 +170,10 @@ class SeedCore:
         self.x[2] = wrap_pi(self.x[2])
         roll, pitch, yaw = (float(v) for v in self.x)
         std = np.sqrt(np.maximum(np.diag(self.P), 0.0))
-        att = attitude_message(imu, roll, pitch, yaw, euler_to_quat(roll, pitch, yaw),
-                               std.tolist(), self.gyr_bias_b_rad_s.tolist(), True)
-        return att, diag_message(imu, innov.tolist(), np.diag(S).tolist(), ratio, True, None)
+        res.emit("attitude", attitude_message(imu, roll, pitch, yaw, euler_quat(roll, pitch, yaw),
+                                              std.tolist(), self.gyr_bias_b_rad_s.tolist(), True))
+        res.emit("diag", diag_record(imu["t"], imu["src_ns"], "acc", innov.tolist(),
+                                     np.diag(S).tolist(), ratio, True, None))
 
     def _calibrate(self, imu: dict, acc, gyr) -> dict:
         """Fig. 3.2: average the samples at rest; publish level until done."""

@@ -52,7 +52,7 @@ class AttitudeSettings:
             detector below (BROAD's fast trial: 2.4 deg without it).
         tilt_init_std_rad: roll/pitch 1 sigma after levelling (covers an
             accelerometer bias of ~20 mg, which no 6-state filter observes).
-        acc_noise_m_s2_rt_hz: accelerometer white noise density.
+        acc_vrw_m_s_rt_s: accelerometer white noise density (velocity random walk).
         acc_dyn_std_m_s2: unmodelled non-gravitational acceleration left
             after compensation (vibration, lever arm, speed error), 1 sigma.
         acc_dev_gain: extra 1 sigma (m/s^2) per m/s^2 of ``| |f| - g |``: the
@@ -128,7 +128,7 @@ class AttitudeSettings:
     gyr_bias_init_std_rad_s: float = 3.0e-4
     gyr_scale_std: float = 0.005
     tilt_init_std_rad: float = 0.02
-    acc_noise_m_s2_rt_hz: float = 0.0055
+    acc_vrw_m_s_rt_s: float = 0.0055
     acc_dyn_std_m_s2: float = 0.1
     acc_dev_gain: float = 1.0
     acc_reject_m_s2: float = 2.0
@@ -160,7 +160,7 @@ class AttitudeSettings:
         if not 0.0 < self.dt_min_s < self.dt_max_s:
             raise ValueError("need 0 < dt_min_s < dt_max_s")
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
-                    "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_noise_m_s2_rt_hz",
+                    "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_vrw_m_s_rt_s",
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
                     "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2",

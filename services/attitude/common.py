@@ -1,9 +1,9 @@
 """Pieces shared by both attitude cores: time guard, start-up at rest, output.
 
-A core is pure: it takes validated message dicts (``imu``, and for eskf
-``gps`` and ``nav``), never reads a clock, and returns message dicts.  A
-sample it cannot use raises ``SampleRejected`` with the reason; the shell
-counts it and goes on.
+A core is pure (``shared.core``): it takes validated message dicts
+(``imu``, and for eskf ``gps``, ``nav`` and ``heading``), never reads a
+clock, and fills a ``shared.core.Result``.  A sample it cannot use raises
+``SampleRejected`` inside the core, which drops it with the reason.
 """
 
 from __future__ import annotations
@@ -31,6 +31,10 @@ class TimeGuard:
         self.dt_min_s = settings.dt_min_s
         self.dt_max_s = settings.dt_max_s
         self.t_s: float | None = None
+
+    def restart(self):
+        """Forget the last sample's time (the clock jumped): the next one starts again."""
+        self.t_s = None
 
     def step(self, t_s: float) -> float | None:
         """dt (s) since the last accepted sample; None for the first one."""
@@ -88,26 +92,6 @@ class RestAverage:
         return [s / max(self.n, 1) for s in self.gyr_sum]
 
 
-def level_from_acc(acc_b_m_s2) -> tuple[float, float]:
-    """(roll, pitch) rad from specific force at rest (FRD: level reads [0, 0, -g]).
-
-    Exact for any attitude but pitch +-90 deg: ``f_b = -C_nb^T g_n`` gives
-    ``roll = atan2(-f_y, -f_z)``, ``pitch = atan2(f_x, sqrt(f_y^2 + f_z^2))``.
-    """
-    fx, fy, fz = acc_b_m_s2
-    return math.atan2(-fy, -fz), math.atan2(fx, math.sqrt(fy * fy + fz * fz))
-
-
-def euler_to_quat(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """q_nb [w, x, y, z] (w >= 0) from Z-Y-X Euler angles (rad)."""
-    cr, sr = math.cos(0.5 * roll), math.sin(0.5 * roll)
-    cp, sp = math.cos(0.5 * pitch), math.sin(0.5 * pitch)
-    cy, sy = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
-    q = (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-         cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-    return q if q[0] >= 0.0 else (-q[0], -q[1], -q[2], -q[3])
-
-
 def attitude_message(imu: dict, roll: float, pitch: float, yaw: float, q, std, gyro_bias,
                      aligned: bool) -> dict:
     """An ``attitude`` message for the IMU sample ``imu`` (t, src_ns, seq copied).
@@ -117,20 +101,3 @@ def attitude_message(imu: dict, roll: float, pitch: float, yaw: float, q, std, g
     return {"v": 1, "t": imu["t"], "src_ns": imu["src_ns"], "seq": imu["seq"],
             "roll": roll, "pitch": pitch, "yaw": yaw, "q": list(q), "std": list(std),
             "gyro_bias": list(gyro_bias), "aligned": aligned}
-
-
-def diag_message(imu: dict, innov, innov_var, test_ratio: float, fused: bool,
-                 reason: str | None, source: str = "acc") -> dict:
-    """A ``diag`` record of one correction step (t and src_ns of the input ``imu``)."""
-    return {"v": 1, "t": imu["t"], "src_ns": imu["src_ns"], "source": source,
-            "innov": list(innov), "innov_var": list(innov_var), "test_ratio": test_ratio,
-            "fused": fused, "reason": reason}
-
-
-def make_core(settings: AttitudeSettings):
-    """The core of ``settings.mode``."""
-    if settings.mode == "seed":
-        from .core_seed import SeedCore
-        return SeedCore(settings)
-    from .core_eskf import EskfCore
-    return EskfCore(settings)

@@ -1,0 +1,117 @@
+"""Builders and runners the tests share (one of each): IMU samples, taps, core runs.
+
+Cores run through ``shared.offline`` (the services' own input path); these
+helpers only turn what a run published into arrays a test can check.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from shared import G0_M_S2, keys, messages
+from shared.offline import Run, merge_by_time, run_core
+
+
+def imu_msg(t: float, seq: int | None = None, acc=(0.0, 0.0, -G0_M_S2), gyr=(0.0, 0.0, 0.0),
+            mag=None, src_ns: int = 0) -> dict:
+    """A validated ``imu`` message (level and at rest by default); seq from t at 100 Hz."""
+    return messages.make("imu", t=float(t), src_ns=src_ns,
+                         seq=round(t * 100) if seq is None else seq,
+                         acc=[float(a) for a in acc], gyr=[float(w) for w in gyr],
+                         mag=None if mag is None else [float(m) for m in mag])
+
+
+def step(core, kind: str, msg: dict):
+    """One core step: (outputs by kind, each a list; dropped reasons)."""
+    res = core.step(kind, msg)
+    out: dict = {}
+    for k, m in res.out:
+        out.setdefault(k, []).append(m)
+    return out, res.dropped
+
+
+@dataclass(frozen=True)
+class AttitudeRun:
+    """What an attitude core published for each IMU sample it accepted.
+
+    t_s (N,), euler_rad (N, 3) [roll, pitch, yaw], q_nb (N, 4), std_rad
+    (N, 3), gyro_bias_rad_s (N, 3), aligned (N,) bool, seq (N,) int, diags
+    (list of diag dicts), dropped (list of reasons), counters (dict).
+    """
+
+    t_s: np.ndarray
+    euler_rad: np.ndarray
+    q_nb: np.ndarray
+    std_rad: np.ndarray
+    gyro_bias_rad_s: np.ndarray
+    aligned: np.ndarray
+    seq: np.ndarray
+    diags: list
+    dropped: list
+    counters: dict
+
+
+def attitude_arrays(run: Run) -> AttitudeRun:
+    out = run.of("attitude")
+    return AttitudeRun(
+        t_s=np.array([a["t"] for a in out]),
+        euler_rad=np.array([[a["roll"], a["pitch"], a["yaw"]] for a in out]).reshape(-1, 3),
+        q_nb=np.array([a["q"] for a in out]).reshape(-1, 4),
+        std_rad=np.array([a["std"] for a in out]).reshape(-1, 3),
+        gyro_bias_rad_s=np.array([a["gyro_bias"] for a in out]).reshape(-1, 3),
+        aligned=np.array([a["aligned"] for a in out], dtype=bool),
+        seq=np.array([a["seq"] for a in out], dtype=np.int64),
+        diags=run.of("diag"), dropped=run.dropped, counters=run.counters)
+
+
+def replay_attitude(core, imu, gps=(), nav=(), heading=()) -> AttitudeRun:
+    """An attitude core over IMU samples and aiding published at their own time,
+    through the services' input path (``shared.offline.run_core``)."""
+    return attitude_arrays(run_core(core, merge_by_time(imu=imu, gps=gps, nav=nav,
+                                                        heading=heading)))
+
+
+class Tap:
+    """Subscribes a key expression on a session and keeps (key, decoded message) pairs.
+
+    ``wait(n, timeout_s)`` waits for at least n; ``messages(kind)`` the decoded
+    messages whose key is of that kind.
+    """
+
+    def __init__(self, session, keyexpr: str):
+        self._lock = threading.Lock()
+        self.got: list[tuple[str, bytes]] = []
+        self._sub = session.declare_subscriber(keyexpr, self._on)
+
+    def _on(self, sample):
+        with self._lock:
+            self.got.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def __len__(self):
+        with self._lock:
+            return len(self.got)
+
+    def wait(self, n: int = 1, timeout_s: float = 10.0) -> "Tap":
+        deadline = time.monotonic() + timeout_s
+        while len(self) < n:
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s} s: {len(self)} of {n} samples")
+            time.sleep(0.02)
+        return self
+
+    def messages(self, kind: str | None = None) -> list[dict]:
+        with self._lock:
+            got = list(self.got)
+        out = []
+        for key, payload in got:
+            k = keys.kind_of(key)
+            if kind is None or k == kind:
+                out.append(messages.decode(k, payload))
+        return out
+
+    def close(self):
+        self._sub.undeclare()
