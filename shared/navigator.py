@@ -1,112 +1,329 @@
-"""Navigator handover: exactly one navigator publishes ``ins/{vid}/nav``.
+"""Navigator handover: exactly one navigator publishes ``ins/{vid}/nav``, one source at a time.
 
 Both navigators (dead reckoning, source "dr", and the GPS-aided smoother,
-source "smoother") wrap their core in a ``NavigatorOutput``.  A navigator
-started with ``standby=True`` runs, listens and warms up without publishing;
-when its core is ready it calls ``ready()``, which puts a claim on
-``ins/{vid}/nav/claim`` and starts publishing.  The navigator that was
-active sees the claim and falls silent the moment the new one speaks, so
-subscribers of ``nav`` see no gap and no double publisher; ``deploy/swap``
-then stops the silent process.
+source "smoother") are cores (``NavigatorCore``) whose ``nav`` and
+``nav_origin`` outputs pass through a ``Handover``: one state machine, pure
+(no bus, no clock: time is the IMU's ``t``), used by the live shell and by
+the offline runner alike.
 
-The origin of the NED frame is shared across a swap: a standby navigator
-adopts the origin the active one publishes (``adopted_origin``), so
-``pos_ned`` stays continuous for every subscriber.  The active navigator
-re-publishes its origin once a second so late subscribers get it.
+Roles
+    standby   listening; nothing published.  A navigator started with
+              ``--standby`` (``deploy/up`` and ``deploy/swap`` start them so)
+              begins here.
+    adopted   it heard an active navigator (its ``nav`` and ``nav/origin``)
+              and its core has continued from them: same NED origin, the
+              other's latest position and velocity.  When its core has a
+              ``nav`` to publish it claims, at a data time ``t_cut``.
+    active    publishing ``nav`` (and ``nav/origin``, republished by the
+              shell once a second).
+    silenced  another navigator claimed: it published only ``t < t_cut``
+              and said so (a release carrying its last ``t``).
 
-A standby navigator that hears no other navigator within ``alone_after_s``
-of first asking (when its core first has something to publish) is the
-only one: it then starts on its own (origin from its own first fix) and
-claims when ready.  A navigator silenced by another's
-claim stays silent: only a new process may claim again.
+The cut
+    The claimer sends ``nav/claim`` {phase "claim", ``t_cut``} and holds its
+    own output from ``t_cut`` on.  The active navigator publishes only
+    ``t < t_cut``; at its first output at or past the cut (at once, if it
+    has already published past it) it sends {phase "release", ``t_last``}
+    and falls silent.  The claimer then publishes what it held after
+    ``t_last`` and goes on.  Whatever order the messages arrive in, a
+    subscriber sees ``t`` strictly increasing and one source change.  No
+    release within ``release_timeout_s`` of data time (the other navigator
+    died): the claimer starts after the last ``t`` it heard from it.
+
+Authority
+    A claim counts only from a navigator source ("dr", "smoother") whose
+    liveliness token is alive: a made-up claim changes nothing (counted).  A
+    silenced navigator whose claimer then publishes nothing for
+    ``claim_timeout_s`` of data time takes ``nav`` back.
+
+Alone
+    A standby navigator that hears no other for ``alone_after_s`` of data
+    time (its IMU ``t``) from its first sample, while no other navigator
+    holds a liveliness token, is the only one: it becomes active on its own
+    and its core may take its origin from its own first good fix.  Another
+    navigator that is alive but has published nothing yet (dead reckoning
+    waits for the attitude to level) is waited for, up to
+    ``silent_other_s`` of data time.  Becoming active alone it claims too,
+    so that a navigator it could not hear yields.  The wall clock decides
+    nothing here.
 """
 
 from __future__ import annotations
 
-import time
+import math
+from collections import Counter
+from dataclasses import dataclass
 
-from shared import keys, messages
-from shared.runtime import Service
+from shared import messages
+from shared.core import Core, Result
+from shared.earth import LocalFrame
+
+SOURCES = ("dr", "smoother")
+STANDBY, ADOPTED, ACTIVE, SILENCED = "standby", "adopted", "active", "silenced"
 
 
-class NavigatorOutput:
-    """Publishes nav and nav/origin for one navigator while it is active.
+@dataclass(frozen=True)
+class NavigatorSettings:
+    """The handover's settings (TOML table ``[navigator]``, shared by both navigators).
 
-    Parameters
-    ----------
-    service : Service
-        The navigator's service runtime.
-    source : str
-        "dr" or "smoother": the ``source`` field of every nav message.
-    standby : bool
-        Start silent and take over on ``ready()``.
-    alone_after_s : float
-        How long a standby navigator waits to hear another one before it
-        starts on its own.
+    alone_after_s: data time a standby navigator listens before it starts alone (s).
+    silent_other_s: data time it waits for a live navigator that publishes nothing (s).
+    release_timeout_s: data time a claimer waits for the active navigator's release (s).
+    claim_timeout_s: data time a silenced navigator waits for its claimer's nav (s).
+    adopt_max_age_s: the other navigator's nav must be this fresh to continue from (s).
     """
 
-    def __init__(self, service: Service, source: str, standby: bool, alone_after_s: float = 3.0):
-        self.service = service
-        self.source = source
-        self.active = not standby
-        self.silenced = False
-        self.alone_after_s = alone_after_s
-        self._waiting_since_s: float | None = None
-        self.origin: tuple[float, float, float] | None = None
-        self.adopted_origin: tuple[float, float, float] | None = None
-        self.last_active_nav: dict | None = None  # latest nav of the other navigator
-        vid = service.vid
-        self._nav = service.publisher(keys.nav(vid), "nav")
-        self._origin = service.publisher(keys.nav_origin(vid), "nav_origin", sensor_stream=False)
-        self._claim = service.publisher(keys.nav_claim(vid), "nav_claim", sensor_stream=False)
-        service.subscribe(keys.nav_claim(vid), "nav_claim", self._on_claim)
-        service.subscribe(keys.nav_origin(vid), "nav_origin", self._on_origin, latest=True)
-        service.subscribe(keys.nav(vid), "nav", self._on_nav, latest=True)
-        service.every(1.0, self._republish_origin)
+    alone_after_s: float = 1.0
+    silent_other_s: float = 20.0
+    release_timeout_s: float = 1.0
+    claim_timeout_s: float = 2.0
+    adopt_max_age_s: float = 0.5
 
-    def _on_claim(self, msg: dict):
-        if msg["source"] != self.source and self.active:
-            self.active = False
-            self.silenced = True
+    def __post_init__(self):
+        for name, value in self.__dict__.items():
+            if not value > 0.0:
+                raise ValueError(f"{name} must be > 0")
 
-    def waiting_for_other(self) -> bool:
-        """True while in standby, no other navigator heard, and within ``alone_after_s``
-        of the first time this was asked."""
-        if self.active or self.last_active_nav is not None:
-            return False
-        now_s = time.monotonic()
-        if self._waiting_since_s is None:
-            self._waiting_since_s = now_s
-        return now_s - self._waiting_since_s < self.alone_after_s
 
-    def _on_origin(self, msg: dict):
-        if not self.active:
-            self.adopted_origin = (msg["lat0"], msg["lon0"], msg["alt0"])
+class NavigatorCore(Core):
+    """A core that publishes ``nav`` (and ``nav_origin``).
 
-    def _on_nav(self, msg: dict):
-        if msg["source"] != self.source:
-            self.last_active_nav = msg
+    ``source``: its nav ``source``.  ``origin``: (lat0 deg, lon0 deg, alt0 m)
+    in force, or None.  ``permit_own_origin`` lets it take one from its own
+    fix (it is alone); ``adopt`` makes it continue from another navigator's
+    origin and latest ``nav``.
+    """
 
-    def ready(self, t: float, src_ns: int):
-        """The core is initialised: claim the nav key if in standby (never once silenced)."""
-        if not self.active and not self.silenced:
-            self._claim.put(messages.make("nav_claim", t=t, src_ns=src_ns, source=self.source))
-            self.active = True
+    source: str = ""
+    origin: tuple[float, float, float] | None = None
 
-    def set_origin(self, t: float, src_ns: int, lat0_deg: float, lon0_deg: float, alt0_m: float):
-        self.origin = (lat0_deg, lon0_deg, alt0_m)
-        self._origin_t = (t, src_ns)
-        self._republish_origin()
+    def permit_own_origin(self, res: Result):
+        raise NotImplementedError
 
-    def _republish_origin(self):
-        if self.active and self.origin is not None:
-            t, src_ns = self._origin_t
-            lat0, lon0, alt0 = self.origin
-            self._origin.put(messages.make("nav_origin", t=t, src_ns=src_ns, lat0=lat0,
-                                           lon0=lon0, alt0=alt0))
+    def adopt(self, origin: tuple[float, float, float], nav: dict, res: Result):
+        raise NotImplementedError
 
-    def publish(self, nav_msg: dict) -> bool:
-        """Publish a nav message if this navigator is the active one."""
-        if not self.active:
-            return False
-        return self._nav.put(nav_msg)
+
+def nav_message(t: float, src_ns: int, source: str, frame: LocalFrame | None, pos_n_m,
+                vel_n_m_s, pos_std_m, vel_std_m_s, q_nb) -> dict:
+    """The ``nav`` message, the same fields from every navigator.
+
+    pos_n_m, vel_n_m_s (3,) NED; pos_std_m, vel_std_m_s (3,) 1 sigma or None;
+    q_nb (4,) [w, x, y, z] or None.  ``lat``/``lon``/``alt`` from ``frame``
+    (None without an origin).  Extensions: ``vel_std``, ``q`` and ``yaw``
+    (rad, (-pi, pi] like ``attitude.yaw``; None without q).
+    """
+    pos = [float(v) for v in pos_n_m]
+    lat = lon = alt = None
+    if frame is not None:
+        lat, lon, alt = frame.to_geodetic(pos)
+    q = yaw = None
+    if q_nb is not None:
+        w, x, y, z = (float(v) for v in q_nb)
+        if w < 0.0:
+            w, x, y, z = -w, -x, -y, -z
+        q = [w, x, y, z]
+        yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+    return {"v": messages.VERSION, "t": t, "src_ns": src_ns, "source": source,
+            "pos_ned": pos, "vel_ned": [float(v) for v in vel_n_m_s], "lat": lat, "lon": lon,
+            "alt": alt, "pos_std": None if pos_std_m is None else [float(v) for v in pos_std_m],
+            "vel_std": None if vel_std_m_s is None else [float(v) for v in vel_std_m_s],
+            "q": q, "yaw": yaw}
+
+
+def claim_message(t: float, src_ns: int, source: str, phase: str, t_mark: float) -> dict:
+    """A ``nav_claim``: phase "claim" carries ``t_cut``, phase "release" ``t_last``."""
+    field = "t_cut" if phase == "claim" else "t_last"
+    return {"v": messages.VERSION, "t": t, "src_ns": src_ns, "source": source, "phase": phase,
+            field: t_mark}
+
+
+class Handover:
+    """The handover state machine of one navigator (module docstring).
+
+    The pipeline calls ``tick(t)`` before each IMU step, passes the core's
+    results through ``filter``; the bus's ``nav``, ``nav_origin`` and
+    ``nav_claim`` of other sources go to ``on_bus``.  Each returns the
+    ``Result`` to publish (``nav``, ``nav_origin``, ``nav_claim``).
+    """
+
+    def __init__(self, core: NavigatorCore, standby: bool,
+                 settings: NavigatorSettings | None = None):
+        self.core = core
+        self.source = core.source
+        self.settings = settings or NavigatorSettings()
+        self.role = STANDBY if standby else ACTIVE
+        self.counters: Counter = Counter()
+        self._t_first: float | None = None
+        self._t_now: float | None = None
+        self._t_published: float = -math.inf  # t of the last nav this navigator published
+        self._other_nav: dict | None = None  # latest nav of another source
+        self._other_nav_heard_t: float | None = None  # our data time then
+        self._other_origin: tuple | None = None
+        self._t_cut: float | None = None  # our claim's cut (adopted) or the other's (active)
+        self._held: list = []  # our nav from t_cut on, until the release
+        self._claimer: str | None = None  # who silenced us
+        self._silenced_at_t: float | None = None
+        self._alive: set[str] = set()  # other navigators holding a liveliness token
+        if not standby:
+            core.permit_own_origin(Result())
+
+    @property
+    def active(self) -> bool:
+        return self.role == ACTIVE
+
+    @property
+    def _others_alive(self) -> bool:
+        return bool(self._alive)
+
+    def on_alive(self, source: str, alive: bool):
+        """Another navigator's liveliness token appeared or vanished."""
+        if source in SOURCES and source != self.source:
+            (self._alive.add if alive else self._alive.discard)(source)
+
+    @property
+    def t_now(self) -> float | None:
+        """The latest data time (IMU ``t``) seen, or None."""
+        return self._t_now
+
+    # ---- data time ----------------------------------------------------
+    def tick(self, t: float) -> Result:
+        """Data time advanced to ``t`` (an IMU sample about to be stepped)."""
+        res = Result()
+        self._t_now = t
+        if self._t_first is None:
+            self._t_first = t
+        s = self.settings
+        if self.role == STANDBY:
+            other = self._other_nav
+            other_age_s = math.inf if other is None else t - other["t"]
+            waited_s = t - self._t_first
+            if other_age_s <= s.adopt_max_age_s and self._other_origin is not None:
+                self.core.adopt(self._other_origin, other, res)
+                self.role = ADOPTED
+                self.counters["adopted"] += 1
+            elif other_age_s >= s.alone_after_s and (
+                    (waited_s >= s.alone_after_s and not self._others_alive)
+                    or waited_s >= s.silent_other_s):
+                self.role = ACTIVE
+                self.counters["started_alone"] += 1
+                self.core.permit_own_origin(res)
+                res.emit("nav_claim", claim_message(t, 0, self.source, "claim", t))
+        elif self.role == ADOPTED and self._t_cut is not None:
+            if t - self._t_cut >= s.release_timeout_s:  # the other died: no release will come
+                self.counters["release_timeouts"] += 1
+                last = self._other_nav["t"] if self._other_nav else -math.inf
+                self._take_over(last, res)
+        elif self.role == SILENCED:
+            heard = self._other_nav_heard_t
+            since = self._silenced_at_t if heard is None or heard < self._silenced_at_t else heard
+            if t - since >= s.claim_timeout_s:  # the claimer publishes nothing: take nav back
+                self.counters["claims_timed_out"] += 1
+                self.role = ACTIVE
+                self._t_published = max(self._t_published,
+                                        self._other_nav["t"] if self._other_nav else -math.inf)
+                res.emit("nav_claim", claim_message(t, 0, self.source, "claim", t))
+        return self.filter(res)
+
+    # ---- the core's outputs --------------------------------------------
+    def filter(self, res: Result) -> Result:
+        """What of the core's result to publish now."""
+        out = Result(dropped=res.dropped)
+        for kind, msg in res.out:
+            if kind == "nav":
+                self._on_own_nav(msg, out)
+            elif kind == "nav_origin":
+                if self.role == ACTIVE:
+                    out.emit(kind, msg)
+            else:
+                out.emit(kind, msg)
+        return out
+
+    def _on_own_nav(self, msg: dict, out: Result):
+        t = msg["t"]
+        role = self.role
+        if role == ACTIVE:
+            cut = self._t_cut
+            if cut is not None and t >= cut:
+                self._release(msg["src_ns"], out)
+                return
+            if t > self._t_published:
+                self._t_published = t
+                out.emit("nav", msg)
+        elif role == ADOPTED:
+            if self._t_cut is None:
+                self._t_cut = t
+                out.emit("nav_claim", claim_message(t, msg["src_ns"], self.source, "claim", t))
+                self.counters["claims"] += 1
+            self._held.append(msg)
+
+    def _release(self, src_ns: int, out: Result):
+        self.role = SILENCED
+        self._t_cut = None
+        self._silenced_at_t = self._t_now
+        self._other_nav_heard_t = None
+        out.emit("nav_claim", claim_message(self._t_now or 0.0, src_ns, self.source, "release",
+                                            self._t_published))
+        self.counters["released"] += 1
+
+    def _take_over(self, t_last: float, out: Result):
+        self.role = ACTIVE
+        self._t_cut = None
+        self._t_published = t_last
+        held, self._held = self._held, []
+        for msg in held:
+            if msg["t"] > self._t_published:
+                self._t_published = msg["t"]
+                out.emit("nav", msg)
+        if self.core.origin is not None:
+            out.emit("nav_origin", self.origin_message(self._t_published, 0))
+
+    # ---- the bus ------------------------------------------------------
+    def on_bus(self, kind: str, msg: dict, alive: bool = True) -> Result:
+        """A ``nav``, ``nav_origin`` or ``nav_claim`` heard on the bus (ours are ignored).
+
+        alive: whether the sender's liveliness token is held (claims only).
+        """
+        res = Result()
+        if kind == "nav_origin":
+            if self.role != ACTIVE:
+                self._other_origin = (msg["lat0"], msg["lon0"], msg["alt0"])
+            return res
+        if msg["source"] == self.source:
+            return res
+        if kind == "nav":
+            self._other_nav = msg
+            self._other_nav_heard_t = self._t_now
+            return res
+        if kind != "nav_claim":
+            return res
+        if msg["source"] not in SOURCES or not alive:
+            self.counters["claims_ignored"] += 1
+            res.drop(f"nav/claim from {msg['source']!r}: not a live navigator")
+            return res
+        phase = msg.get("phase", "claim")
+        if phase == "release":
+            if self.role == ADOPTED and self._t_cut is not None:
+                t_last = msg.get("t_last")
+                self._take_over(t_last if isinstance(t_last, float) else -math.inf, res)
+            return res
+        t_cut = msg.get("t_cut")
+        if not isinstance(t_cut, float):
+            t_cut = msg["t"]
+        if self.role == ACTIVE:
+            self._claimer = msg["source"]
+            self._t_cut = t_cut
+            if self._t_published >= t_cut:
+                self._release(msg["src_ns"], res)
+        return res
+
+    def origin_message(self, t: float, src_ns: int) -> dict | None:
+        """The ``nav_origin`` to (re)publish while active, or None."""
+        if self.role != ACTIVE or self.core.origin is None:
+            return None
+        lat0, lon0, alt0 = self.core.origin
+        return messages.make("nav_origin", t=t, src_ns=src_ns, lat0=lat0, lon0=lon0, alt0=alt0)
+
+    def status(self) -> dict:
+        """Counters for ``status`` (the role rides separately, as ``navigator_role``)."""
+        return {f"handover_{k}": v for k, v in sorted(self.counters.items())}

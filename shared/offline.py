@@ -17,12 +17,14 @@ services that take it as input, as the bus does.
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Iterable
 
 from shared.core import Core, Result
 from shared.limits import Limits
+from shared.navigator import Handover, NavigatorCore
 from shared.pipeline import Pipeline
 from shared.schedule import ScheduleSettings
 
@@ -52,26 +54,41 @@ class Run:
         self.dropped += res.dropped
 
 
-def merge_by_time(**streams: Iterable[dict]) -> list[tuple[str, dict]]:
-    """``(kind, msg)`` of several streams in ``t`` order (ties: the order the
-    kinds are given in): the arrival order of inputs published at their own
-    time, for tests and benchmarks that build their inputs themselves."""
-    tagged = [(m["t"], rank, i, kind, m) for rank, (kind, msgs) in enumerate(streams.items())
-              for i, m in enumerate(msgs)]
+def merge_by_time(delays_s: dict[str, float] | None = None,
+                  **streams: Iterable[dict]) -> list[tuple[str, dict]]:
+    """``(kind, msg)`` of several streams in the order they would arrive: by ``t``
+    plus the kind's delay (``delays_s``, default 0: published at their own time),
+    ties in the order the kinds are given.  For tests and benchmarks that build
+    their inputs themselves."""
+    delays_s = delays_s or {}
+    tagged = [(m["t"] + delays_s.get(kind, 0.0), rank, i, kind, m)
+              for rank, (kind, msgs) in enumerate(streams.items()) for i, m in enumerate(msgs)]
     tagged.sort(key=lambda x: x[:3])
     return [(kind, m) for _, _, _, kind, m in tagged]
 
 
 def run_core(core: Core, messages: Iterable[tuple[str, dict]],
-             schedule: ScheduleSettings | None = None, limits: Limits | None = None) -> Run:
+             schedule: ScheduleSettings | None = None, limits: Limits | None = None,
+             cpu_s: list | None = None) -> Run:
     """Feed ``(kind, msg)`` in arrival order through a pipeline around ``core``, then flush.
 
-    ``schedule`` and ``limits`` default to the deployed profile's (``shared.profile``).
+    A navigator runs as the only one, started active (no standby).
+    ``cpu_s``, when given, receives the process CPU time (s) of each push of a
+    driving (IMU) sample: the cost of a step as the service pays it.
     """
-    pipeline = Pipeline(core, schedule, limits)
+    handover = Handover(core, standby=False) if isinstance(core, NavigatorCore) else None
+    pipeline = Pipeline(core, schedule, limits, handover)
     run = Run()
+    drive = core.inputs.drive
     for kind, msg in messages:
-        if kind in core.inputs.kinds:
+        if kind not in core.inputs.kinds:
+            continue
+        if cpu_s is not None and kind == drive:
+            start = time.process_time()
+            res = pipeline.push(kind, msg)
+            cpu_s.append(time.process_time() - start)
+            run.add(res)
+        else:
             run.add(pipeline.push(kind, msg))
     run.add(pipeline.flush())
     run.counters = pipeline.counters()

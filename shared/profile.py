@@ -16,6 +16,7 @@ from pathlib import Path
 
 from shared.config import section
 from shared.limits import Limits
+from shared.navigator import NavigatorSettings
 from shared.runtime import BusSettings
 from shared.schedule import ScheduleSettings
 
@@ -45,12 +46,14 @@ def config_doc(profile: dict) -> dict:
 @dataclass(frozen=True)
 class ServiceConfig:
     """Everything a service reads from its config: ``[bus]``, its own table,
-    and the tables every estimator shares (``[schedule]``, ``[limits]``)."""
+    and the tables every estimator shares (``[schedule]``, ``[limits]``,
+    ``[navigator]``)."""
 
     bus: BusSettings
     settings: object
     schedule: ScheduleSettings
     limits: Limits
+    navigator: NavigatorSettings
 
 
 def service_config(doc: dict, name: str, settings_cls, bus_overrides: dict | None = None
@@ -61,7 +64,8 @@ def service_config(doc: dict, name: str, settings_cls, bus_overrides: dict | Non
         bus=section({"bus": bus_table}, "bus", BusSettings),
         settings=section(doc, name, settings_cls) if settings_cls is not None else None,
         schedule=section(doc, "schedule", ScheduleSettings),
-        limits=section(doc, "limits", Limits))
+        limits=section(doc, "limits", Limits),
+        navigator=section(doc, "navigator", NavigatorSettings))
 
 
 def deployed(name: str, settings_cls, profile: str = DEFAULT_PROFILE,

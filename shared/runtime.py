@@ -158,7 +158,7 @@ class Service:
         self._status_extras: list[Callable[[], dict]] = []
         self._owns_session = session is None
         self.session = session if session is not None else open_session(bus, stop=self._stop)
-        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, name))
+        self._token = None  # declared when the loop starts: alive means subscribed and running
         self._status_pub = Publisher(self, keys.status(self.vid, name), "status",
                                      sensor_stream=False)
         self.every(bus.status_period_s, self.publish_status)
@@ -195,6 +195,16 @@ class Service:
                                                                               query)))
         self._declared.append(q)
         return q
+
+    def liveliness(self, keyexpr: str, handler: Callable[[str, bool], None]):
+        """Call ``handler(name, alive)`` from the loop as liveliness tokens under ``keyexpr``
+        appear and vanish (``name``: the token key's last part), those already held included."""
+        def on_sample(sample):
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            self._enqueue(("call", handler, (name, sample.kind == zenoh.SampleKind.PUT)))
+        sub = self.session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
+        self._declared.append(sub)
+        return sub
 
     def post(self, handler: Callable, *args):
         """Run ``handler(*args)`` on the loop (for I/O threads such as a serial reader)."""
@@ -301,6 +311,7 @@ class Service:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, lambda *_: self._stop.set())
+        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, self.name))
         try:
             while not self._stop.is_set():
                 self.run_once(0.1)
@@ -314,10 +325,12 @@ class Service:
             except zenoh.ZError:
                 pass
         self._declared.clear()
-        try:
-            self._token.undeclare()
-        except zenoh.ZError:
-            pass
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except zenoh.ZError:
+                pass
+            self._token = None
         if self._owns_session:
             self.session.close()
 

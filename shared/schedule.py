@@ -30,15 +30,22 @@ paired (a stream derived per sample, e.g. ``attitude`` for heading and dr)
     comes, until a later partner shows it never will (each key arrives in
     order), or until ``pair_max_wait`` later driving samples are waiting
     (the deriving service is absent or stalled): then it goes alone,
-    counted in ``unpaired``.
+    counted in ``unpaired``.  From then on, until a partner comes again,
+    samples go without waiting (a service that is down costs no latency).
 aiding (GPS, odometry, heading, nav, attitude for the smoother)
     Released in ``t`` order right before the first driving sample whose
-    ``t`` is at least ``t_aiding + hold_s``: ``hold_s`` of data time is how
-    late an aiding message may arrive and still be applied at the same
-    point (NMEA at 4800 baud, another service's processing).  One that comes
-    later is applied before the next driving sample and counted in
-    ``late``.  Messages more than ``max_lead_s`` ahead of the driving stream
-    or ``max_age_s`` behind it are dropped, counted by reason.
+    ``t`` is at least ``t_aiding + hold``, or the next one after it arrived
+    if it came later than that.
+    A message derived by another service (heading, nav, attitude) is held
+    ``hold_s`` of data time: how late it may arrive and still be applied at
+    the same point whatever that service's latency.  One that comes later
+    still is counted in ``late`` (a run that may differ from its replay).
+    A source message (GPS, odometry: ``SOURCE_AIDING``) arrives in the order
+    it was published beside the IMU, which a recording keeps and a replay
+    reproduces, so it is held only ``source_hold_s`` (default 0: applied as
+    soon as it is there, the fix's information not delayed).
+    Messages more than ``max_lead_s`` ahead of the driving stream or
+    ``max_age_s`` behind it are dropped, counted by reason.
 
 For every driving sample the core sees, in this order: the aiding messages
 now due (by ``t``, then by the order of their kinds in ``Inputs.aiding``),
@@ -50,6 +57,9 @@ from __future__ import annotations
 import heapq
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
+
+SOURCE_AIDING = ("gps", "odom")
+"""Aiding published alongside the IMU by a source (not derived by an estimator)."""
 
 TIME_RESET = "time_reset"
 """Kind of the event the schedule emits before the first sample of a new time base;
@@ -73,7 +83,9 @@ class Inputs:
 class ScheduleSettings:
     """Settings of the input schedule (TOML table ``[schedule]``, shared by every service).
 
-    hold_s: data time an aiding message is held before it is applied (s).
+    hold_s: data time an aiding message derived by another service is held
+        before it is applied (s).
+    source_hold_s: the same for GPS and odometry (s).
     pair_max_wait: driving samples held waiting for a paired partner before the
         oldest goes alone.
     jump_s: a driving step larger than this (s), or not positive, breaks the
@@ -84,6 +96,7 @@ class ScheduleSettings:
     """
 
     hold_s: float = 0.3
+    source_hold_s: float = 0.0
     pair_max_wait: int = 200
     jump_s: float = 1.0
     max_lead_s: float = 10.0
@@ -91,8 +104,8 @@ class ScheduleSettings:
     max_pending: int = 5000
 
     def __post_init__(self):
-        if not self.hold_s >= 0.0:
-            raise ValueError("hold_s must be >= 0")
+        if not (self.hold_s >= 0.0 and self.source_hold_s >= 0.0):
+            raise ValueError("hold_s and source_hold_s must be >= 0")
         if self.pair_max_wait < 1 or self.max_pending < 1:
             raise ValueError("pair_max_wait and max_pending must be >= 1")
         for name in ("jump_s", "max_lead_s", "max_age_s"):
@@ -129,7 +142,8 @@ class InputSchedule:
         self._waiting: OrderedDict = OrderedDict()  # driving samples waiting for partners
         self._partners: dict = {}
         self._partner_t_max = -float("inf")
-        self._aiding: list = []  # heap of (t, rank, n, kind, msg)
+        self._partner_absent = False  # the deriving service is silent: do not wait for it
+        self._aiding: list = []  # heap of (due t, t, rank, n, kind, msg)
         self._n = 0
 
     # ---- input --------------------------------------------------------
@@ -150,10 +164,9 @@ class InputSchedule:
             self._drop("t_jump_unconfirmed", _UNCONFIRMED)
             self._suspect = None
         self._release_waiting(out, everything=True)
-        while self._aiding:
-            _, _, _, kind, msg = heapq.heappop(self._aiding)
-            out.append((kind, msg))
-        return out
+        rest = sorted(self._aiding, key=lambda e: e[1:4])
+        self._aiding.clear()
+        return out + [(e[4], e[5]) for e in rest]
 
     # ---- driving stream -----------------------------------------------
     def _push_drive(self, msg: dict) -> list:
@@ -209,6 +222,7 @@ class InputSchedule:
             return []
         self._partners[key] = msg
         self._partner_t_max = max(self._partner_t_max, msg["t"])
+        self._partner_absent = False
         if len(self._partners) > 4 * self.settings.pair_max_wait:  # partners of nothing
             oldest = min(self._partners, key=lambda k: k[1])
             del self._partners[oldest]
@@ -222,10 +236,12 @@ class InputSchedule:
         while waiting:
             key, msg = next(iter(waiting.items()))
             partner = partners.pop(key, None)
-            if partner is None and not everything:
+            if partner is None and not everything and not self._partner_absent:
                 gone = self._partner_t_max > msg["t"]  # a later partner came first
-                if not gone and len(waiting) <= self.settings.pair_max_wait:
-                    return
+                if not gone:
+                    if len(waiting) <= self.settings.pair_max_wait:
+                        return
+                    self._partner_absent = True  # nothing came for pair_max_wait samples
             del waiting[key]
             if partner is None:
                 self.counters["unpaired"] += 1
@@ -242,6 +258,7 @@ class InputSchedule:
         s = self.settings
         t = msg["t"]
         t_drive = self._t_drive
+        hold = s.source_hold_s if kind in SOURCE_AIDING else s.hold_s
         if t_drive is not None:
             if t > t_drive + s.max_lead_s:
                 self._drop(f"{kind}_ahead", f"{kind} t more than max_lead_s ahead of imu")
@@ -249,18 +266,19 @@ class InputSchedule:
             if t < t_drive - s.max_age_s:
                 self._drop(f"{kind}_stale", f"{kind} t more than max_age_s behind imu")
                 return
-            if self._t_released is not None and t + s.hold_s <= self._t_released:
+            released = self._t_released
+            if released is not None and t + hold <= released and kind not in SOURCE_AIDING:
                 self.counters["late"] += 1
-        heapq.heappush(self._aiding, (t, self._aiding_rank[kind], self._n, kind, msg))
+        heapq.heappush(self._aiding, (t + hold, t, self._aiding_rank[kind], self._n, kind, msg))
         self._n += 1
         if len(self._aiding) > s.max_pending:
-            # the oldest is the smallest: it goes
-            _, _, _, old_kind, _ = heapq.heappop(self._aiding)
+            # the one due first goes
+            old_kind = heapq.heappop(self._aiding)[4]
             self._drop(f"{old_kind}_overflow", f"{old_kind}: too many aiding messages held")
 
     def _drop_all_aiding(self):
-        for _, _, _, kind, _ in self._aiding:
-            self._drop(f"{kind}_time_reset", f"{kind} from before the imu clock jumped")
+        for entry in self._aiding:
+            self._drop(f"{entry[4]}_time_reset", f"{entry[4]} from before the imu clock jumped")
         self._aiding.clear()
 
     def _drop(self, counter: str, reason: str):
@@ -275,10 +293,12 @@ class InputSchedule:
     # ---- release ------------------------------------------------------
     def _release(self, msg: dict, partner: dict | None, out: list):
         t = msg["t"]
-        aiding, hold = self._aiding, self.settings.hold_s
-        while aiding and aiding[0][0] + hold <= t:
-            _, _, _, kind, a = heapq.heappop(aiding)
-            out.append((kind, a))
+        aiding = self._aiding
+        due = []
+        while aiding and aiding[0][0] <= t:
+            due.append(heapq.heappop(aiding))
+        due.sort(key=lambda e: e[1:4])  # by t, then kind, then arrival within the kind
+        out += [(e[4], e[5]) for e in due]
         if partner is not None:
             out.append((self.inputs.paired, partner))
         out.append((self.inputs.drive, msg))

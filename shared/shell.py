@@ -15,17 +15,19 @@ queryable and file).
 from __future__ import annotations
 
 import argparse
+import time
 from typing import Callable
 
 from shared import keys
 from shared.config import load_toml
 from shared.core import Core, Result
+from shared.navigator import Handover
 from shared.pipeline import Pipeline
 from shared.profile import ServiceConfig, service_config
 from shared.runtime import Service, service_args
 
-NAV_KINDS = ("nav", "nav_origin")
-LATEST_VALUE_KINDS = ("calib_mag",)  # published on change, may drop under congestion
+# Published on change, not per sample: they may drop under congestion.
+LATEST_VALUE_KINDS = ("calib_mag", "nav_origin", "nav_claim")
 
 
 class CoreShell:
@@ -38,28 +40,38 @@ class CoreShell:
         Declares ``inputs`` (a ``shared.schedule.Inputs``) and ``outputs``
         (message kinds it emits).
     config : ServiceConfig
-    nav_sink : callable or None
-        Takes ``(kind, msg)`` of the ``nav`` and ``nav_origin`` outputs
-        (a navigator's handover, ``shared.navigator``); None publishes them
-        directly.
+    handover : Handover or None
+        A navigator's handover (``shared.navigator``): the shell then also
+        listens to the other navigators (``nav``, ``nav/origin``,
+        ``nav/claim``, their liveliness), publishes ``nav/claim``, and
+        republishes the origin once a second while active.
     """
 
     def __init__(self, service: Service, core: Core, config: ServiceConfig,
-                 nav_sink: Callable[[str, dict], None] | None = None):
+                 handover: Handover | None = None):
         self.service = service
         self.core = core
-        self.pipeline = Pipeline(core, config.schedule, config.limits)
-        self._nav_sink = nav_sink
+        self.handover = handover
+        self.pipeline = Pipeline(core, config.schedule, config.limits, handover)
         self._after: dict[str, list[Callable[[dict], None]]] = {}
         vid, name = service.vid, service.name
+        outputs = set(core.outputs) | ({"nav_claim", "nav_origin"} if handover else set())
         self._pubs = {
             kind: service.publisher(keys.of_kind(vid, kind, name), kind,
                                     sensor_stream=kind not in LATEST_VALUE_KINDS)
-            for kind in core.outputs if nav_sink is None or kind not in NAV_KINDS}
+            for kind in sorted(outputs)}
         for kind in core.inputs.kinds:
             service.subscribe(keys.of_kind(vid, kind), kind,
                               lambda msg, kind=kind: self.handle(self.pipeline.push(kind, msg)))
         service.add_status(lambda: {"counters": self.pipeline.counters()})
+        if handover is not None:
+            self._alive: set[str] = set()
+            for kind in ("nav", "nav_origin", "nav_claim"):
+                service.subscribe(keys.of_kind(vid, kind), kind,
+                                  lambda msg, kind=kind: self._on_navigator(kind, msg))
+            service.liveliness(keys.alive(vid, "*"), self._on_alive)
+            service.every(1.0, self._republish_origin)
+            service.add_status(lambda: {"navigator_role": handover.role})
 
     def after_publish(self, kind: str, fn: Callable[[dict], None]):
         """Call ``fn(msg)`` after each ``kind`` output is published (e.g. persist it)."""
@@ -73,12 +85,24 @@ class CoreShell:
             self.publish(kind, msg)
 
     def publish(self, kind: str, msg: dict):
-        if self._nav_sink is not None and kind in NAV_KINDS:
-            self._nav_sink(kind, msg)
-        else:
-            self._pubs[kind].put(msg)
+        self._pubs[kind].put(msg)
         for fn in self._after.get(kind, ()):
             fn(msg)
+
+    # ---- navigators ---------------------------------------------------
+    def _on_navigator(self, kind: str, msg: dict):
+        alive = msg.get("source") in self._alive if kind == "nav_claim" else True
+        self.handle(self.pipeline.bus_input(kind, msg, alive))
+
+    def _on_alive(self, name: str, alive: bool):
+        (self._alive.add if alive else self._alive.discard)(name)
+        self.handover.on_alive(name, alive)
+
+    def _republish_origin(self):
+        t = self.handover.t_now  # the origin's time: the navigator's own data time
+        msg = self.handover.origin_message(t if t is not None else 0.0, time.monotonic_ns())
+        if msg is not None:
+            self.publish("nav_origin", msg)
 
 
 def serve(name: str, description: str, settings_cls, make_core: Callable,
@@ -86,9 +110,9 @@ def serve(name: str, description: str, settings_cls, make_core: Callable,
           wire: Callable | None = None, argv=None):
     """Parse the service's arguments, load its config, run its core on the bus.
 
-    ``make_core(settings, args) -> Core``; ``wire(shell, config, args)``
-    adds what the service does beyond publishing (optional) and may return
-    the sink for nav outputs.
+    ``make_core(settings, args) -> Core``; ``wire(service, core, config,
+    args)``, when given, builds the shell itself and adds what the service
+    does beyond publishing.
     """
     parser = service_args(description)
     if add_args is not None:

@@ -115,3 +115,32 @@ class Tap:
 
     def close(self):
         self._sub.undeclare()
+
+
+@dataclass(frozen=True)
+class NavRun:
+    """What a navigator published: t_s (K,), pos_n_m (K, 3) its geodetic position
+    converted into ``frame`` (the caller's truth frame, so the navigator's own
+    origin is part of what is scored), pos_std_m (K, 3), diags, dropped, counters."""
+
+    t_s: np.ndarray
+    pos_n_m: np.ndarray
+    pos_std_m: np.ndarray
+    diags: list
+    dropped: list
+    counters: dict
+
+
+def nav_arrays(run: Run, frame) -> NavRun:
+    nav = run.of("nav")
+    pos = [frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in nav]
+    return NavRun(np.array([m["t"] for m in nav]), np.array(pos).reshape(-1, 3),
+                  np.array([m["pos_std"] for m in nav]).reshape(-1, 3),
+                  run.of("diag"), run.dropped, run.counters)
+
+
+def replay_navigator(core, frame, imu, gps=(), heading=(), attitude=(), gps_delay_s=0.0) -> NavRun:
+    """A navigator core over IMU samples and aiding (GPS published ``gps_delay_s``
+    after its fix), through the services' input path."""
+    return nav_arrays(run_core(core, merge_by_time({"gps": gps_delay_s}, imu=imu, gps=gps,
+                                                   heading=heading, attitude=attitude)), frame)

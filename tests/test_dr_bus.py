@@ -141,7 +141,8 @@ def test_standby_takes_over_continuing_the_active_navigator_given_it_is_publishi
     session = open_session(bus)
     tap = Tap(session, vid)
     try:
-        start_dr(vid, "--standby")
+        # constant velocity looks like rest to an IMU: no zero-velocity updates here
+        start_dr(vid, "--standby", config="[dr]\nuse_zupt = false\n")
         wait_for(lambda: alive(session, vid), timeout_s=20, what="dr liveliness")
         p_imu = session.declare_publisher(keys.imu(vid))
         p_att = session.declare_publisher(keys.attitude(vid))
@@ -171,9 +172,15 @@ def test_standby_takes_over_continuing_the_active_navigator_given_it_is_publishi
             "nav_origin", t=0.3, src_ns=0, lat0=ORIGIN[0], lon0=ORIGIN[1], alt0=ORIGIN[2])))
         claims = wait_for(lambda: (send(5, active=True), tap.of(keys.nav_claim(vid)))[1],
                           timeout_s=10, what="claim")
-        assert claims[0]["source"] == "dr"
-        dr_nav = wait_for(lambda: [m for m in tap.of(keys.nav(vid)) if m["source"] == "dr"],
+        assert claims[0]["source"] == "dr" and claims[0]["phase"] == "claim"
+        # this "active navigator" never releases (it is the test): after
+        # release_timeout_s of data time dead reckoning takes over after the
+        # last nav it heard, so t goes on increasing
+        dr_nav = wait_for(lambda: (send(5, active=True),
+                                   [m for m in tap.of(keys.nav(vid)) if m["source"] == "dr"])[1],
                           what="dr nav")
+        assert dr_nav[0]["t"] >= claims[0]["t_cut"] + 1.0 - 0.05  # release_timeout_s later
+        assert all(b["t"] > a["t"] for a, b in zip(dr_nav, dr_nav[1:]))
         first = dr_nav[0]
         # continuous with the smoother: same track (50 + t, 3, -1) within a step
         assert first["pos_ned"][0] == pytest.approx(50.0 + first["t"], abs=0.05)

@@ -9,21 +9,26 @@ import pytest
 from scipy import signal
 from scipy.spatial.transform import Rotation
 
-from services.dr.core import (
-    DrCore,
-    _body_vel_yaw_jacobian,
-    _yaw_jacobian,
+from services.dr import make_core
+from services.dr.core import DrCore
+from services.dr.core_seed import HysteresisBand, SignRule, butterworth2
+from services.dr.detector import StationaryDetector
+from services.dr.kalman import BIAS_TILT, TILT
+from services.dr.mechanisation import (
+    body_vel_yaw_jacobian,
     gravity_free_acc_n,
     mid_quat,
+    offset_jacobian,
+    propagate,
+    yaw_jacobian,
 )
-from services.dr.detector import StationaryDetector
-from services.dr.kalman import BIAS, BIAS_TILT, TILT
-from services.dr.seed import HysteresisBand, SignRule, butterworth2
 from services.dr.settings import DrSettings
 from shared import G0_M_S2, messages
 from shared.config import ConfigError, section
+from shared.core import Result
 from shared.earth import LocalFrame
 from shared.frames import euler_to_dcm, euler_to_quat, quat_to_dcm
+from shared.offline import run_core
 
 RATE_HZ = 100.0
 DT_S = 1.0 / RATE_HZ
@@ -46,11 +51,24 @@ def navs(res) -> list[dict]:
     return [m for kind, m in res.out if kind == "nav"]
 
 
+def dr(settings: DrSettings):
+    """A dead-reckoning core that may take its origin from its own fix (it is alone)."""
+    core = make_core(settings)
+    core.permit_own_origin(Result())
+    return core
+
+
+def step_pair(core, k: int, acc_b, q, gyr=(0.0, 0.0, 0.0), std=(1e-3, 1e-3, 1e-3)) -> Result:
+    """One IMU sample as the schedule hands it over: its attitude, then the sample."""
+    res = core.step("attitude", att_msg(k, q, std=std))
+    res.extend(core.step("imu", imu_msg(k, acc_b, gyr)))
+    return res
+
+
 def feed(core: DrCore, acc_b, q, n: int, k0: int = 0, gyr=(0.0, 0.0, 0.0)) -> list[dict]:
     out = []
     for k in range(k0, k0 + n):
-        core.on_imu(imu_msg(k, acc_b, gyr))
-        out += navs(core.on_attitude(att_msg(k, q)))
+        out += navs(step_pair(core, k, acc_b, q, gyr))
     return out
 
 
@@ -93,7 +111,7 @@ def test_position_is_exact_given_constant_acceleration_when_integrating_noise_fr
     C_nb = quat_to_dcm(q)
     a_n = np.array([0.4, -0.3, 0.05])
     f_b = C_nb.T @ (a_n - np.array([0.0, 0.0, G0_M_S2]))
-    core = DrCore(DrSettings(use_zupt=False))
+    core = dr(DrSettings(use_zupt=False))
     out = feed(core, f_b, q, 1001)
     t = out[-1]["t"] - out[0]["t"]
     assert t == pytest.approx(10.0)
@@ -102,10 +120,9 @@ def test_position_is_exact_given_constant_acceleration_when_integrating_noise_fr
 
 
 def test_position_is_exact_given_noise_free_rover_truth_when_driving_and_stopping():
-    from services.dr.offline import run
     from services.sim.scenarios import make_truth
     from services.sim.sensors import SensorErrors
-    from tests.test_dr_sim import nav_arrays, sim_stream
+    from tests.test_dr_sim import nav_arrays, run, sim_stream
     truth = make_truth("rover", seed=2, duration_s=70.0)  # drive, turn, stop at 56 s
     stream, _ = sim_stream(truth, seed=2, gps=False, errors=SensorErrors.ideal())
     # The mechanisation alone reproduces the truth (the simulator's samples
@@ -193,62 +210,63 @@ def test_seed_mode_holds_position_at_rest_given_static_calibration_and_no_pos_st
     q = euler_to_quat(0.05, -0.03, 1.0)
     bias_b = np.array([0.3, -0.5, 0.8])
     f_b = quat_to_dcm(q).T @ np.array([0.0, 0.0, -G0_M_S2]) + bias_b
-    core = DrCore(DrSettings(mode="seed"))
+    core = dr(DrSettings(mode="seed"))
     out = feed(core, f_b, q, 1500)
-    assert np.allclose(core.seed_acc_bias_b_m_s2, bias_b, atol=1e-9)
+    assert np.allclose(core.acc_bias_b_m_s2, bias_b, atol=1e-9)
     assert out[-1]["pos_std"] is None
     assert np.allclose(out[-1]["pos_ned"], 0.0, atol=1e-6)
 
 
 # ---- guards: order, pairing, gaps -------------------------------------------------
 
-def test_out_of_order_and_mismatched_samples_are_counted_and_dropped_given_bad_stream():
+def test_bad_timing_counted_and_dropped_given_a_stream_through_the_input_path():
     q = euler_to_quat(0.0, 0.0, 0.0)
     f_b = [0.0, 0.0, -G0_M_S2]
-    core = DrCore(DrSettings())
-    feed(core, f_b, q, 10)
-    res = core.on_imu(imu_msg(5, f_b))  # t goes back
-    assert res.dropped == ["imu: t not increasing"]
-    res = core.on_attitude(att_msg(3, q))
-    assert res.dropped == ["attitude: t not increasing"]
-    core.on_imu(imu_msg(10, f_b))
-    res = core.on_attitude(att_msg(10, q, t=10 * DT_S + 0.05))  # same seq, other t
-    assert "different t" in res.dropped[0] and not navs(res)
-    # a gap longer than max_dt_s: not integrated across, counted, stream resumes
-    core.on_imu(imu_msg(40, f_b))
-    res = core.on_attitude(att_msg(40, q))
-    assert any("max_dt_s" in r for r in res.dropped) and not navs(res)
-    core.on_imu(imu_msg(41, f_b))
-    assert navs(core.on_attitude(att_msg(41, q)))
+    stream = []
+    for k in list(range(10)) + [5] + list(range(10, 20)) + list(range(40, 45)):
+        stream += [("attitude", att_msg(k, q)), ("imu", imu_msg(k, f_b))]
+    run = run_core(dr(DrSettings()), stream)
+    # the repeated sample 5 (t back) and its attitude are dropped by the
+    # schedule, the 0.2 s gap (19 -> 40) by the core (not integrated across);
+    # the stream goes on
+    assert run.dropped == ["attitude came after its imu sample was used",
+                           "imu t broke the stream and the next sample did not confirm it",
+                           "dt 0.210 s above max_dt_s"]
+    assert [m["t"] for m in run.of("nav")][-5:] == pytest.approx(
+        [k * DT_S for k in (19, 41, 42, 43, 44)])
 
 
-def test_pairs_form_given_attitude_arriving_before_or_after_its_imu():
-    q = euler_to_quat(0.0, 0.0, 0.0)
+def test_attitude_carried_on_by_the_gyro_given_it_goes_missing_for_a_while():
+    # Turning at 0.2 rad/s; the attitude messages stop for 1 s (the attitude
+    # service restarts) and DR carries the attitude on with the gyro: the
+    # output goes on, counted, and the turn is in it.  Beyond attitude_coast_s
+    # the samples are dropped until the attitude comes back.
+    settings = DrSettings(use_zupt=False, attitude_coast_s=2.0)
+    core = dr(settings)
+    rate = 0.2
     f_b = [0.0, 0.0, -G0_M_S2]
-    core = DrCore(DrSettings())
-    n_nav = 0
-    for k in range(20):
-        if k % 2:  # attitude first on odd samples
-            n_nav += len(navs(core.on_attitude(att_msg(k, q))))
-            n_nav += len(navs(core.on_imu(imu_msg(k, f_b))))
-        else:
-            n_nav += len(navs(core.on_imu(imu_msg(k, f_b))))
-            n_nav += len(navs(core.on_attitude(att_msg(k, q))))
-    assert n_nav == 20
-    # an imu whose attitude never comes is dropped once a later pair completes
-    core.on_imu(imu_msg(20, f_b))
-    core.on_imu(imu_msg(21, f_b))
-    res = core.on_attitude(att_msg(21, q))
-    assert res.dropped == ["imu: partner never came"] and len(navs(res)) == 1
+    out = []
+    for k in range(600):
+        t = k * DT_S
+        q = euler_to_quat(0.0, 0.0, rate * t)
+        missing = 100 <= k < 200 or 300 <= k < 550
+        res = Result() if missing else core.step("attitude", att_msg(k, q))
+        res.extend(core.step("imu", imu_msg(k, f_b, gyr=(0.0, 0.0, rate))))
+        out.append((k, navs(res), res.dropped))
+    coasted = [nav[0] for k, nav, _ in out if 100 <= k < 200]
+    assert len(coasted) == 100 and core.counters()["attitude_coasted"] >= 100
+    yaw_end = coasted[-1]["yaw"]
+    assert yaw_end == pytest.approx(rate * 199 * DT_S, abs=1e-6)  # the gyro's turn
+    dropped = [k for k, nav, d in out if d == ["imu without its attitude"]]
+    assert dropped[0] == 500 and max(dropped) == 549  # 2 s after the last attitude (k 299)
+    assert out[-1][1]  # back with the attitude
 
 
 def test_integration_waits_given_attitude_not_levelled_yet():
     q = euler_to_quat(0.0, 0.0, 0.0)
-    core = DrCore(DrSettings(start_max_tilt_std_rad=0.05))
-    core.on_imu(imu_msg(0, [0.0, 0.0, -G0_M_S2]))
-    assert not navs(core.on_attitude(att_msg(0, q, std=(0.2, 0.2, 1.0))))
-    core.on_imu(imu_msg(1, [0.0, 0.0, -G0_M_S2]))
-    assert navs(core.on_attitude(att_msg(1, q, std=(0.01, 0.01, 1.0))))
+    core = dr(DrSettings(start_max_tilt_std_rad=0.05))
+    assert not navs(step_pair(core, 0, [0.0, 0.0, -G0_M_S2], q, std=(0.2, 0.2, 1.0)))
+    assert navs(step_pair(core, 1, [0.0, 0.0, -G0_M_S2], q, std=(0.01, 0.01, 1.0)))
 
 
 # ---- origin, geodetic output, handover ------------------------------------------------
@@ -260,12 +278,12 @@ def gps_msg(t: float, lat, lon, alt, hdop=0.9, fix=1, speed=0.0, course=None) ->
 
 def test_origin_is_first_good_fix_given_poor_fixes_first_when_gps_arrives():
     q = euler_to_quat(0.0, 0.0, 0.0)
-    core = DrCore(DrSettings())
+    core = dr(DrSettings())
     f_b = [0.0, 0.0, -G0_M_S2]
     feed(core, f_b, q, 10)
-    assert core.on_gps(gps_msg(0.05, *ORIGIN, hdop=8.0)).out == []  # poor fix: ignored
-    assert core.on_gps(gps_msg(0.06, None, None, None, fix=0)).out == []
-    res = core.on_gps(gps_msg(0.07, *ORIGIN))
+    assert core.step("gps", gps_msg(0.05, *ORIGIN, hdop=8.0)).out == []  # poor fix: ignored
+    assert core.step("gps", gps_msg(0.06, None, None, None, fix=0)).out == []
+    res = core.step("gps", gps_msg(0.07, *ORIGIN))
     (kind, origin), = res.out
     assert kind == "nav_origin" and (origin["lat0"], origin["lon0"], origin["alt0"]) == ORIGIN
     nav = feed(core, f_b, q, 1, k0=10)[-1]
@@ -277,10 +295,9 @@ def test_geodetic_output_matches_local_frame_given_configured_origin_when_moving
     q = euler_to_quat(0.0, 0.0, 0.0)
     a_n = np.array([1.0, 0.5, 0.0])
     f_b = a_n - np.array([0.0, 0.0, G0_M_S2])
-    core = DrCore(DrSettings(origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
-                             origin_alt_m=ORIGIN[2], use_zupt=False))
-    core.on_imu(imu_msg(0, f_b))
-    first = core.on_attitude(att_msg(0, q))
+    core = dr(DrSettings(origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
+                         origin_alt_m=ORIGIN[2], use_zupt=False))
+    first = step_pair(core, 0, f_b, q)
     assert [kind for kind, _ in first.out] == ["nav_origin", "nav"]
     nav = feed(core, f_b, q, 500, k0=1)[-1]
     lat, lon, alt = LocalFrame(*ORIGIN).to_geodetic(nav["pos_ned"])
@@ -291,12 +308,12 @@ def test_geodetic_output_matches_local_frame_given_configured_origin_when_moving
 def test_output_continues_other_navigator_given_adopt_when_handing_over():
     q = euler_to_quat(0.0, 0.0, 0.0)
     f_b = [0.0, 0.0, -G0_M_S2]
-    core = DrCore(DrSettings(use_zupt=False))
+    core = dr(DrSettings(use_zupt=False))
     feed(core, f_b, q, 50)
     other = messages.make("nav", t=0.45, src_ns=0, source="smoother", pos_ned=[100.0, -20.0, -5.0],
                           vel_ned=[2.0, 1.0, 0.0], lat=None, lon=None, alt=None,
                           pos_std=[0.5, 0.5, 1.0])
-    core.adopt(ORIGIN, other)  # the core is at t = 0.49 s: 0.04 s after that nav
+    core.adopt(ORIGIN, other, Result())  # the core is at t = 0.49 s: 0.04 s after that nav
     assert core.origin == ORIGIN
     assert np.allclose(core.pos_n_m, [100.08, -19.96, -5.0])
     nav = feed(core, f_b, q, 1, k0=50)[-1]
@@ -320,19 +337,20 @@ def test_bias_and_tilt_jacobian_matches_finite_differences_given_random_state():
     rng = np.random.default_rng(11)
     C_nb = Rotation.from_rotvec(rng.normal(size=3)).as_matrix()
     f_b = rng.normal(size=3) * 3.0 + C_nb.T @ np.array([0.0, 0.0, -G0_M_S2])
-    core = DrCore(DrSettings())
     x0 = np.r_[rng.normal(size=3) * 0.1, rng.normal(size=2) * 0.01]  # bias m/s^2, tilt rad
+    settings = DrSettings()
 
-    def acc_n(x):  # the mechanisation's a_n as a function of [bias, tilt]
-        core.x[BIAS_TILT] = x
-        f_n = C_nb @ (f_b - core.x[BIAS])
-        return f_n + core._tilt_acc_n(f_n) + np.array([0.0, 0.0, G0_M_S2])
+    def acc_n(xb):  # the mechanisation's a_n as a function of [bias, tilt]
+        x, P = np.zeros(13), np.zeros((13, 13))
+        x[BIAS_TILT] = xb
+        x_before = x.copy()
+        return propagate(x, P, 1e-3, C_nb, f_b, (0.0, 0.0, 0.0), settings), x_before
 
     h = 1e-6
-    numeric = np.column_stack([(acc_n(x0 + h * e) - acc_n(x0 - h * e)) / (2 * h)
+    numeric = np.column_stack([(acc_n(x0 + h * e)[0] - acc_n(x0 - h * e)[0]) / (2 * h)
                                for e in np.eye(5)])
-    core.x[BIAS_TILT] = x0
-    analytic = core._offset_jacobian(C_nb, C_nb @ (f_b - x0[:3]))
+    _, x = acc_n(x0)
+    analytic = offset_jacobian(x, C_nb, C_nb @ (f_b - x0[:3]))
     np.testing.assert_allclose(analytic, numeric, atol=1e-6)  # m/s^2 per (m/s^2 | rad)
 
 
@@ -343,10 +361,9 @@ def test_tilt_error_removed_given_wrong_attitude_when_estimated():
     C_true = euler_to_dcm(0.1, -0.05, 1.0)
     C_in = Rotation.from_rotvec(psi).as_matrix() @ C_true
     f_b = C_true.T @ np.array([1.0, 0.5, -G0_M_S2])
-    core = DrCore(DrSettings())
-    core.x[TILT] = psi[:2]
-    f_n = C_in @ f_b
-    a_n = f_n + core._tilt_acc_n(f_n) + np.array([0.0, 0.0, G0_M_S2])
+    x = np.zeros(13)
+    x[TILT] = psi[:2]
+    a_n = propagate(x, np.zeros((13, 13)), 1e-3, C_in, f_b, (0.0, 0.0, 0.0), DrSettings())
     np.testing.assert_allclose(a_n, C_true @ f_b + [0.0, 0.0, G0_M_S2], atol=5e-3)  # m/s^2
 
 
@@ -356,17 +373,17 @@ def test_velocity_is_reset_to_gps_given_gps_speed_rejected_for_seconds():
     f_b = [0.0, 0.0, -G0_M_S2]
     settings = DrSettings(use_zupt=False, origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
                           origin_alt_m=ORIGIN[2])
-    core = DrCore(settings)
+    core = dr(settings)
     feed(core, f_b, q, 10)
     core.adopt(ORIGIN, messages.make(
         "nav", t=0.09, src_ns=0, source="smoother", pos_ned=[0.0, 0.0, 0.0],
-        vel_ned=[5.0, 0.0, 0.0], lat=None, lon=None, alt=None, pos_std=[0.1, 0.1, 0.1]))
+        vel_ned=[5.0, 0.0, 0.0], lat=None, lon=None, alt=None, pos_std=[0.1, 0.1, 0.1]),
+        Result())
     diags, k = [], 10
     for _ in range(16):
-        results = [core.on_gps(gps_msg(k * DT_S, *ORIGIN, speed=5.0, course=math.pi / 2))]
+        results = [core.step("gps", gps_msg(k * DT_S, *ORIGIN, speed=5.0, course=math.pi / 2))]
         for _ in range(100):
-            core.on_imu(imu_msg(k, f_b))
-            results.append(core.on_attitude(att_msg(k, q)))
+            results.append(step_pair(core, k, f_b, q))
             k += 1
         diags += [m for r in results for kind, m in r.out if kind == "diag"]
     speed = [d for d in diags if d["source"] == "gps_speed"]
@@ -388,8 +405,8 @@ def test_gps_velocity_rules_given_an_attitude_whose_yaw_is_not_referenced_yet(ya
     # the filter must take the GPS velocity and stay within 2 % of distance;
     # told the yaw is good to 1 mrad it trusts the wrong frame (the contrast).
     q_wrong = euler_to_quat(0.0, 0.0, math.radians(120.0))
-    core = DrCore(DrSettings(origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
-                             origin_alt_m=ORIGIN[2], use_zupt=False))  # cruise reads as rest
+    core = dr(DrSettings(origin_lat_deg=ORIGIN[0], origin_lon_deg=ORIGIN[1],
+                         origin_alt_m=ORIGIN[2], use_zupt=False))  # cruise reads as rest
     std = (1e-3, 1e-3, yaw_std_rad)
     pos_n = vel_n = 0.0
     last = None
@@ -399,9 +416,9 @@ def test_gps_velocity_rules_given_an_attitude_whose_yaw_is_not_referenced_yet(ya
         pos_n += vel_n * DT_S + 0.5 * acc_n * DT_S ** 2
         vel_n += acc_n * DT_S
         if k % 100 == 50:
-            core.on_gps(gps_msg(t, *ORIGIN, speed=abs(vel_n), course=0.0 if vel_n > 1.0 else None))
-        core.on_imu(imu_msg(k, (acc_n, 0.0, -G0_M_S2)))
-        out = navs(core.on_attitude(att_msg(k, q_wrong, std=std)))
+            core.step("gps", gps_msg(t, *ORIGIN, speed=abs(vel_n),
+                                     course=0.0 if vel_n > 1.0 else None))
+        out = navs(step_pair(core, k, (acc_n, 0.0, -G0_M_S2), q_wrong, std=std))
         last = out[-1] if out else last
     distance_m = pos_n
     error_m = math.hypot(last["pos_ned"][0] - pos_n, last["pos_ned"][1])
@@ -421,7 +438,7 @@ def test_yaw_error_jacobians_match_finite_differences_given_random_vectors():
 
     for dpsi in (0.0, 0.3, 2.5):
         c, s = math.cos(dpsi) - 1.0, math.sin(dpsi)
-        np.testing.assert_allclose(a_n + _yaw_jacobian(a_n) @ [c, s], Rz(dpsi) @ a_n, atol=1e-12)
+        np.testing.assert_allclose(a_n + yaw_jacobian(a_n) @ [c, s], Rz(dpsi) @ a_n, atol=1e-12)
         C_true = Rz(dpsi) @ C_in
-        np.testing.assert_allclose(C_in.T @ v_n + _body_vel_yaw_jacobian(C_in.T, v_n) @ [c, s],
+        np.testing.assert_allclose(C_in.T @ v_n + body_vel_yaw_jacobian(C_in.T, v_n) @ [c, s],
                                    C_true.T @ v_n, atol=1e-12)

@@ -12,12 +12,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from services.dr.offline import run
+from services.attitude import make_core as make_attitude_core
+from services.attitude.settings import AttitudeSettings
+from services.dr import make_core
 from services.dr.settings import DrSettings
 from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from services.sim.truth import Truth, quat_to_dcm, quat_to_euler, rotate
 from shared import messages
+from shared.offline import merge_by_time, run_core
 
 GPS_LATENCY_S = 0.15
 """NMEA arrives after its fix: the stream delivers gps this late."""
@@ -36,16 +39,15 @@ def truth_attitude_messages(truth: Truth, imus: list[dict], gyro_bias_b_rad_s) -
 
 def core_attitude_messages(imus: list[dict], gps: list[dict]) -> list[dict]:
     """Attitude messages from the attitude service's core (default settings)."""
-    from services.attitude.core import make_core
-    from services.attitude.settings import AttitudeSettings
-    core = make_core(AttitudeSettings())
-    out, j = [], 0
-    for m in imus:
-        while j < len(gps) and gps[j]["t"] + GPS_LATENCY_S <= m["t"]:
-            core.on_gps(gps[j])
-            j += 1
-        out.append(messages.validate("attitude", core.on_imu(m)[0]))
-    return out
+    run = run_core(make_attitude_core(AttitudeSettings()),
+                   merge_by_time({"gps": GPS_LATENCY_S}, imu=imus, gps=gps))
+    return [messages.validate("attitude", m) for m in run.of("attitude")]
+
+
+def run(settings: DrSettings, stream) -> tuple[list[dict], list[dict], list[str]]:
+    """(nav, diag, dropped) of a dead-reckoning core over a stream, through its input path."""
+    r = run_core(make_core(settings), stream)
+    return r.of("nav"), r.of("diag"), r.dropped
 
 
 def odometry_messages(truth: Truth, seed: int, rate_hz: float = 10.0,

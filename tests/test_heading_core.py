@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from services.heading.calib import Calibration
-from services.heading.core import HeadingCore, SampleDropped
+from services.heading.core import HeadingCore
 from services.heading.settings import HeadingSettings
 from shared import G0_M_S2, frames, messages
+from shared.offline import merge_by_time, run_core
 
 FIELD_UT = 48.0
 INCLINATION_RAD = math.radians(55.0)
@@ -58,17 +59,12 @@ def exact_calibration(**kw):
                        inclination_rad=INCLINATION_RAD, **kw)
 
 
-def run(core, msgs, gps=None):
-    """Feed imu (and gps, interleaved by t); returns outputs by kind."""
-    gps = list(gps or [])
-    out = {"heading": [], "diag": [], "calib_mag": []}
-    for m in msgs:
-        while gps and gps[0]["t"] <= m["t"]:
-            for kind, o in core.on_gps(gps.pop(0)):
-                out[kind].append(o)
-        for kind, o in core.on_imu(m):
-            out[kind].append(o)
-    return out
+def run(core, msgs, gps=(), gps_delay_s=0.0):
+    """Feed imu and gps (each fix published gps_delay_s after its t) through the
+    service's input path; returns outputs by kind."""
+    r = run_core(core, merge_by_time({"gps": gps_delay_s}, imu=msgs, gps=gps))
+    return {kind: r.of(kind) for kind in ("heading", "diag", "calib_mag")} | {
+        "dropped": r.dropped}
 
 
 def heading_rms_deg(headings, truth, t_from_s):
@@ -120,7 +116,7 @@ def test_disturbed_samples_rejected_and_heading_held_given_a_magnet_near_the_sen
 def test_gps_course_takes_over_given_no_magnetometer_when_the_vehicle_moves():
     turning = lambda t: (0.0, 0.0, frames.wrap_pi(0.2 * t))  # noqa: E731
     msgs, truth = stream(turning, 30.0, mag=False)
-    core = HeadingCore(HeadingSettings(declination_deg=-2.5))
+    core = HeadingCore(HeadingSettings(declination_rad=math.radians(-2.5)))
     out = run(core, msgs, gps_messages(truth, speed_m_s=3.0))
     assert out["diag"] and {d["source"] for d in out["diag"]} == {"gps_course"}
     assert out["diag"][0]["reason"] == "init"
@@ -170,10 +166,9 @@ def test_gyro_carries_the_heading_given_the_compass_lost_when_turning():
 def test_sample_dropped_not_fatal_given_time_going_backwards():
     msgs, _ = stream(lambda t: (0.0, 0.0, 0.5), 1.0)
     core = HeadingCore(HeadingSettings(auto_calibrate=False), exact_calibration())
-    run(core, msgs[:50])
-    with pytest.raises(SampleDropped, match="not increasing"):
-        core.on_imu(msgs[10])
-    assert core.on_imu(msgs[50])  # the stream goes on
+    r = run_core(core, [("imu", m) for m in msgs[:50] + [msgs[10]] + msgs[50:]])
+    assert r.dropped == ["imu t broke the stream and the next sample did not confirm it"]
+    assert r.of("heading")[-1]["t"] == msgs[-1]["t"]  # the stream goes on
 
 
 def test_heading_snaps_to_the_compass_given_a_new_calibration_when_set():
@@ -209,13 +204,7 @@ def test_gps_course_compared_at_its_fix_time_given_fixes_delivered_late_in_a_fas
     msgs, truth = stream(turning, 20.0)
     gps = gps_messages(truth, speed_m_s=12.0, period_s=1.0)
     core = HeadingCore(HeadingSettings(auto_calibrate=False))
-    out = {"heading": [], "diag": []}
-    for m in msgs:
-        while gps and gps[0]["t"] <= m["t"] - 0.4:
-            for kind, o in core.on_gps(gps.pop(0)):
-                out[kind].append(o)
-        for kind, o in core.on_imu(m):
-            out.setdefault(kind, []).append(o)
+    out = run(core, msgs, gps, gps_delay_s=0.4)
     assert out["heading"][-1]["heading_source"] == "gps_course"
     assert heading_rms_deg(out["heading"], truth, 5.0) < 1.0
 

@@ -79,7 +79,7 @@ def calib_get(session, payload=None):
 def config(tmp_path):
     path = tmp_path / "ins.toml"
     path.write_text(f'[heading]\ncalib_path = "{tmp_path / "calib_mag.json"}"\n'
-                    'auto_calibrate = false\ndeclination_deg = 10.0\n')
+                    'auto_calibrate = false\ndeclination_rad = 0.17453292519943295\n')
     return path
 
 

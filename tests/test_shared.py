@@ -174,37 +174,3 @@ def test_config_rejects_typos_and_wrong_types_with_the_path(tmp_path):
     bad.write_text("[x\n")
     with pytest.raises(config.ConfigError, match="bad.toml"):
         config.load_toml(bad)
-
-
-def test_aiding_is_applied_at_the_same_driving_sample_given_any_arrival_order():
-    from shared.ordering import AidingQueue
-
-    def applied_before_sample(arrival_index):
-        q, applied, at = AidingQueue(hold_s=0.3), [], []
-        for k in range(100):
-            if k == arrival_index:
-                q.push({"t": 0.2}, applied.append)
-            n = len(applied)
-            q.release(k * 0.01)  # just before driving sample k
-            at += [k] * (len(applied) - n)
-        return at, q.late
-
-    # the fix stamped 0.2 s arrives anywhere before 0.5 s: always applied before sample 0.5 s
-    for arrival in (21, 30, 49):
-        assert applied_before_sample(arrival) == ([50], 0)
-    assert applied_before_sample(60) == ([60], 1)  # later than the hold: at once, counted
-
-
-def test_pairs_come_out_in_imu_order_given_derived_messages_before_or_after_their_imu():
-    from shared.ordering import SeqPairer
-
-    p = SeqPairer(max_wait=3)
-    imu = [{"seq": k, "t": k * 0.01} for k in range(6)]
-    att = [{"seq": k, "t": k * 0.01, "roll": k} for k in range(6)]
-    out = p.add_derived(att[0]) + p.add_imu(imu[0]) + p.add_imu(imu[1]) + p.add_imu(imu[2])
-    out += p.add_derived(att[2]) + p.add_derived(att[1])
-    assert [(i["seq"], a["roll"]) for i, a in out] == [(0, 0), (1, 1), (2, 2)]
-    # the attitude service is gone: samples come out alone after max_wait
-    out = [x for k in range(3, 6) for x in p.add_imu(imu[k])]
-    out += p.add_imu({"seq": 6, "t": 0.06})
-    assert [(i["seq"], a) for i, a in out] == [(3, None)] and p.unpaired == 1

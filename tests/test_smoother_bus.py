@@ -15,9 +15,6 @@ import zenoh
 from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from shared import keys, messages
-from shared.earth import LocalFrame
-from shared.navigator import NavigatorOutput
-from shared.runtime import BusSettings, Service
 from tests.conftest import REPO, wait_for
 
 
@@ -129,91 +126,54 @@ def test_nav_published_with_source_smoother_given_service_process_when_imu_and_g
                  what="status counting the bad fix and the undecodable one")
         status = tap["status"][-1]
         assert status["dropped"] == 2
-        assert status["counters"]["gps_dropped_bad"] == 1
+        assert status["counters"]["limits_rejected_gps"] == 1  # lat 95 deg: no receiver's
         assert status["counters"]["keyframes"] > 25
     finally:
         tap.close()
         stop(proc)
 
 
-class DrLike:
-    """A dead-reckoning-like active navigator in this process: a real Service and
-    NavigatorOutput (source "dr") publishing a nav per IMU sample (position held at
-    the last fix) and the origin from its first fix.  The real ``services.dr``
-    re-claims nav when it is silenced but not stopped (its standby takeover fires
-    again), which makes a test racing deploy/swap's stop flaky; the claim protocol
-    is the same."""
-
-    def __init__(self, bus):
-        self.service = Service("dr", bus)
-        self.nav = NavigatorOutput(self.service, "dr", standby=False)
-        self.frame = None
-        self.pos_n_m = [0.0, 0.0, 0.0]
-        self.service.subscribe(keys.imu(bus.vid), "imu", self._on_imu)
-        self.service.subscribe(keys.gps(bus.vid), "gps", self._on_gps)
-        self.thread = threading.Thread(target=self.service.run)
-        self.thread.start()
-
-    def _on_gps(self, msg):
-        if msg["lat"] is None:
-            return
-        if self.frame is None:
-            self.frame = LocalFrame(msg["lat"], msg["lon"], msg["alt"])
-            self.nav.set_origin(msg["t"], msg["src_ns"], msg["lat"], msg["lon"], msg["alt"])
-        self.pos_n_m = self.frame.to_ned(msg["lat"], msg["lon"], msg["alt"]).tolist()
-
-    def _on_imu(self, msg):
-        if self.frame is None:
-            return
-        lat, lon, alt = self.frame.to_geodetic(self.pos_n_m)
-        self.nav.publish(messages.make("nav", t=msg["t"], src_ns=msg["src_ns"], source="dr",
-                                       pos_ned=self.pos_n_m, vel_ned=[0.0, 0.0, 0.0], lat=lat,
-                                       lon=lon, alt=alt, pos_std=None))
-
-    def stop(self):
-        self.service.stop()
-        self.thread.join(timeout=10)
-
-
-def test_smoother_takes_over_without_gap_given_dr_active_when_started_standby(
-        router, session, heli_start):
-    """A dead-reckoning-like navigator is active; the smoother service starts in
-    standby, adopts its origin, initialises and claims nav."""
+def test_smoother_takes_over_without_overlap_given_real_dr_active_when_started_standby(
+        router, session, heli_start, tmp_path):
+    """The attitude service and dead reckoning run (dr active); the smoother
+    service starts in standby, adopts dr's origin and state, initialises and
+    claims nav at a data time: dr publishes only before it, the smoother from
+    after dr's last (shared.navigator)."""
     vid = "sm-swap"
     imu, gps = heli_start
-    dr = DrLike(BusSettings(router=router, vid=vid))
-    smoother = start(router, vid, "services.smoother", "--standby")
+    cfg = tmp_path / "ins.toml"
+    cfg.write_text("[attitude]\nrest_samples = 200\n")
+    procs = [start(router, vid, "services.attitude", "--config", str(cfg)),
+             start(router, vid, "services.dr", "--config", str(cfg)),
+             start(router, vid, "services.smoother", "--standby", "--config", str(cfg))]
     tap = Tap(session, vid)
     try:
-        wait_for(lambda: any(r.ok for r in session.liveliness().get(keys.alive(vid, "smoother"))),
-                 timeout_s=20, what="smoother alive")
+        for name in ("attitude", "dr", "smoother"):
+            wait_for(lambda n=name: any(r.ok for r in session.liveliness().get(keys.alive(vid, n))),
+                     timeout_s=20, what=f"{name} alive")
         play(session, vid, {"imu": imu, "gps": gps}, speed_x=2.0)
-        wait_for(lambda: tap["nav"] and tap["nav"][-1]["t"] >= imu[-1]["t"] - 1e-9,
-                 timeout_s=20, what="nav up to the last imu sample")
+        wait_for(lambda: tap["nav"] and tap["nav"][-1]["source"] == "smoother"
+                 and tap["nav"][-1]["t"] >= imu[-1]["t"] - 1e-9,
+                 timeout_s=20, what="smoother nav up to the last imu sample")
         nav = tap["nav"]
         sources = [n["source"] for n in nav]
         assert sources[0] == "dr" and sources[-1] == "smoother"
         switch = sources.index("smoother")
-        assert sources[:switch] == ["dr"] * switch
-        # dr falls silent once it has handled the claim: samples it had queued
-        # before may still land, none later than a few IMU periods after the switch
-        late_dr = [n["t"] for n in nav[switch:] if n["source"] == "dr"]
-        assert len(late_dr) <= 10 and all(t <= nav[switch]["t"] + 0.1 for t in late_dr)
-        # no gap: the smoother's stream starts where dr's leaves off
-        smoother_t = [n["t"] for n in nav if n["source"] == "smoother"]
-        assert smoother_t[0] - nav[switch - 1]["t"] <= 0.011
-        assert max(b - a for a, b in zip(smoother_t, smoother_t[1:])) < 0.011
-        assert [c["source"] for c in tap["nav_claim"]] == ["smoother"]
+        assert sources[:switch] == ["dr"] * switch and set(sources[switch:]) == {"smoother"}
+        assert all(b["t"] > a["t"] for a, b in zip(nav, nav[1:]))  # no overlap, in order
+        assert nav[switch]["t"] - nav[switch - 1]["t"] <= 0.011  # no gap
+        assert {frozenset(n) for n in nav} == {frozenset(nav[0])}  # the same fields
+        claims = tap["nav_claim"]
+        assert [(c["source"], c["phase"]) for c in claims] == [("smoother", "claim"),
+                                                               ("dr", "release")]
+        assert claims[1]["t_last"] == nav[switch - 1]["t"]
         # the origin was adopted: every origin on the bus is the same one
         origins = {(o["lat0"], o["lon0"], o["alt0"]) for o in tap["nav_origin"]}
         assert len(origins) == 1
-        # the smoother initialised within a second of the fix it started from
-        start_fix = [d for d in tap["diag"] if d["reason"] == "initial position prior"][0]
-        assert nav[switch]["t"] - start_fix["t"] < 1.0
         # continuity of the frame: the first smoother position is near dr's last
         last_dr = nav[switch - 1]["pos_ned"]
         assert max(abs(a - b) for a, b in zip(last_dr, nav[switch]["pos_ned"])) < 5.0
     finally:
         tap.close()
-        stop(smoother)
-        dr.stop()
+        for p in procs:
+            stop(p)

@@ -11,13 +11,35 @@ from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from services.smoother import kitti
 from services.smoother.core import SmootherCore
-from services.smoother.replay import merged, run
 from services.smoother.settings import SmootherSettings
 from shared import messages
 from shared.config import ConfigError, from_table
+from shared.core import Result
 from shared.earth import LocalFrame
 from shared.frames import quat_to_dcm
+from shared.offline import merge_by_time, run_core
 from tests.conftest import data_dir
+from tests.helpers import nav_arrays, replay_navigator
+
+
+def smoother(settings: SmootherSettings) -> SmootherCore:
+    """A smoother core that may take its origin from its own fix (it is alone)."""
+    core = SmootherCore(settings)
+    core.permit_own_origin(Result())
+    return core
+
+
+def steps(core, items):
+    """Each ``(kind, msg)`` stepped in order straight into the core; the Results."""
+    return [core.step(kind, msg) for kind, msg in items]
+
+
+def navs_of(results) -> list[dict]:
+    return [m for r in results for kind, m in r.out if kind == "nav"]
+
+
+def diags_of(results) -> list[dict]:
+    return [m for r in results for kind, m in r.out if kind == "diag"]
 
 
 def horizontal_error_m(result, truth) -> np.ndarray:
@@ -34,7 +56,8 @@ def heli():
     samples = simulate_imu(truth, errors, seed=0)
     gps = simulate_gps(truth, errors, seed=0)
     core = SmootherCore(SmootherSettings())
-    result = run(core, merged(imu_messages(samples, truth), gps), LocalFrame(*truth.origin_deg_m))
+    result = replay_navigator(core, LocalFrame(*truth.origin_deg_m), imu_messages(samples, truth),
+                              gps)
     return truth, samples, core, result
 
 
@@ -51,14 +74,14 @@ def test_position_coasts_within_metres_given_heli_when_gps_out_for_20_s(heli):
     assert std_h[whole][-1] > 4 * std_h[whole][0]
     assert err[whole][-1] < 3 * std_h[whole][-1]
     # the first fix after the outage passes the gate: the prediction's sigma opened it
-    after = [d for d in result.diag if d["source"] == "gps" and d["t"] >= t1][0]
+    after = [d for d in result.diags if d["source"] == "gps" and d["t"] >= t1][0]
     assert after["fused"] and after["t"] == pytest.approx(t1)
 
 
 def test_glitch_fixes_rejected_and_error_small_given_40_m_glitch_when_flying(heli):
     truth, _, core, result = heli
     (t0, t1, offset), = truth.gps_glitches
-    glitch = [d for d in result.diag if d["source"] == "gps" and t0 <= d["t"] < t1]
+    glitch = [d for d in result.diags if d["source"] == "gps" and t0 <= d["t"] < t1]
     assert len(glitch) == 3
     assert not any(d["fused"] for d in glitch)
     assert all(d["reason"] == "innovation gate" and d["test_ratio"] > 1.0 for d in glitch)
@@ -67,12 +90,12 @@ def test_glitch_fixes_rejected_and_error_small_given_40_m_glitch_when_flying(hel
     err = horizontal_error_m(result, truth)
     through = (result.t_s >= t0) & (result.t_s < t1 + 2.0)
     assert err[through].max() < 3.0  # m
-    assert core.counters["gps_rejected_gate"] >= 3
+    assert core.counters()["gps_rejected_gate"] >= 3
 
 
 def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     truth, _, core, result = heli
-    gps_diag = [d for d in result.diag if d["source"] == "gps"]
+    gps_diag = [d for d in result.diags if d["source"] == "gps"]
     n_epochs = int(truth.t_s[-1]) + 1  # 1 Hz receiver
     # the last fix waits for a keyframe after it: the run ends first; the first
     # waited for the alignment before it initialised (two records)
@@ -83,7 +106,7 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
             assert len(d["innov"]) == len(d["innov_var"]) == 3
             assert min(d["innov_var"]) > 0.0
     assert sum(d["reason"] == "no fix" for d in gps_diag) == 20
-    c = core.counters
+    c = core.counters()
     assert c["gps_received"] == n_epochs
     assert c["gps_used"] + c["gps_down_weighted"] + c["gps_rejected_gate"] + c["gps_no_fix"] \
         == n_epochs - 1
@@ -144,7 +167,7 @@ def test_gps_bias_factor_jacobians_given_lever_arm_when_central_differences():
     import gtsam
     from gtsam.symbol_shorthand import G, X
 
-    from services.smoother.core import gauss_markov_factor, gps_bias_factor, heading_factor
+    from services.smoother.factors import gauss_markov_factor, gps_bias_factor, heading_factor
     pose = gtsam.Pose3(gtsam.Rot3.Ypr(0.7, -0.2, 0.3), np.array([3.0, -1.0, 2.0]))
     g = np.array([0.4, -0.3, 1.1])
     values = gtsam.Values()
@@ -195,8 +218,8 @@ def gps_msg(t, lat, lon, alt, **over):
 def test_bad_gps_counted_and_dropped_given_corrupt_fields_when_fed():
     imu, gps = rest_stream(8.0)
     core = SmootherCore(SmootherSettings())
-    items = merged(imu, gps)
-    bad = [gps_msg(103.5, 95.0, -78.49, 2800.0), gps_msg(103.6, -0.21, 200.0, 2800.0),
+    items = merge_by_time(imu=imu, gps=gps)
+    bad = [gps_msg(103.5, 95.0, -78.49, 2800.0), gps_msg(103.6, -0.21, 400.0, 2800.0),
            gps_msg(103.7, -0.21, -78.49, 2800.0, hdop=0.0),
            gps_msg(103.8, -0.21, -78.49, 2800.0, speed=-1.0),
            gps_msg(103.9, None, None, None, fix=1), gps_msg(103.95, -0.21, -78.49, 2800.0, fix=-1)]
@@ -205,12 +228,15 @@ def test_bad_gps_counted_and_dropped_given_corrupt_fields_when_fed():
     stale_imu = messages.make("imu", t=102.0, src_ns=0, seq=0, acc=[0.0, 0.0, -9.8],
                               gyr=[0.0, 0.0, 0.0], mag=None)
     items.insert(at, ("imu", stale_imu))
-    result = run(core, items, LocalFrame(-0.21, -78.49, 2800.0))
-    assert core.counters["gps_dropped_bad"] == len(bad)
-    assert core.counters["imu_dropped"] == 1
-    assert any("latitude 95.0 out of range" in r for r in result.dropped)
-    assert any("hdop 0.0" in r for r in result.dropped)
-    assert any("imu t not increasing" in r for r in result.dropped)
+    result = nav_arrays(run_core(core, items), LocalFrame(-0.21, -78.49, 2800.0))
+    # what no receiver reports stops at the input path's limits; a fix without
+    # a position at the core
+    assert result.counters["limits_rejected_gps"] == 5
+    assert core.counters()["gps_dropped_bad"] == 1
+    assert any("latitude 95 deg outside" in r for r in result.dropped)
+    assert any("hdop 0 outside" in r for r in result.dropped)
+    assert "gps fix without lat, lon or alt" in result.dropped
+    assert any("imu t broke the stream" in r for r in result.dropped)
     # and it kept navigating: at rest, within a metre of the antenna
     assert np.abs(result.pos_n_m[-1]).max() < 1.0
     assert result.t_s[-1] == pytest.approx(108.0)
@@ -220,18 +246,18 @@ def test_late_fix_attached_and_too_old_fix_dropped_given_delayed_sentences_when_
     imu, gps = rest_stream(30.0)
     settings = SmootherSettings(lag_s=5.0)
     core = SmootherCore(settings)
-    items = merged(imu, gps[:10])
+    items = merge_by_time(imu=imu, gps=gps[:10])
     late = gps_msg(112.5, -0.21, -78.49, 2800.0)      # 2 s late: within the lag
     too_old = gps_msg(104.0 + 0.01, -0.21, -78.49, 2800.0)  # 10.5 s late: beyond it
     at = next(i for i, (_, m) in enumerate(items) if m["t"] > 114.5)
     items[at:at] = [("gps", late), ("gps", too_old)]
-    result = run(core, items, LocalFrame(-0.21, -78.49, 2800.0))
-    late_diag = [d for d in result.diag if d["t"] == 112.5]
+    result = nav_arrays(run_core(core, items), LocalFrame(-0.21, -78.49, 2800.0))
+    late_diag = [d for d in result.diags if d["t"] == 112.5]
     assert late_diag and late_diag[0]["fused"]
-    old_diag = [d for d in result.diag if d["t"] == pytest.approx(104.01)]
+    old_diag = [d for d in result.diags if d["t"] == pytest.approx(104.01)]
     assert old_diag and not old_diag[0]["fused"]
     assert old_diag[0]["reason"] == "older than the smoother lag"
-    assert core.counters["gps_dropped_stale"] == 1
+    assert core.counters()["gps_dropped_stale"] == 1
 
 
 def test_lever_arm_removed_given_antenna_offset_when_fixes_at_antenna():
@@ -246,11 +272,11 @@ def test_lever_arm_removed_given_antenna_offset_when_fixes_at_antenna():
         p = frame.to_ned(m["lat"], m["lon"], m["alt"]) + quat_to_dcm(truth.q_nb[k]) @ lever_b_m
         lat, lon, alt = frame.to_geodetic(p)
         gps.append(m | {"lat": lat, "lon": lon, "alt": alt})
-    items = merged(imu_messages(samples, truth), gps)
+    imu = imu_messages(samples, truth)
     errs = {}
     for arm in ((0.0, 0.0, 0.0), tuple(lever_b_m)):
         settings = SmootherSettings(lever_arm_b_m=arm, gps_uere_m=0.1, gps_min_std_m=0.1)
-        result = run(SmootherCore(settings), items, frame)
+        result = replay_navigator(SmootherCore(settings), frame, imu, gps)
         k = np.searchsorted(truth.t_s, result.t_s)
         errs[arm] = np.abs(result.pos_n_m[:, 2] - truth.pos_n_m[k, 2])[result.t_s > 5].mean()
     assert errs[tuple(lever_b_m)] < 0.3       # m, the arm configured
@@ -278,15 +304,15 @@ def test_kitti_held_out_fixes_within_metres_given_every_other_fix_when_first_min
     held = [i for i in range(n) if i not in used]
     imu = [m for m in kitti.imu_messages(data) if m["t"] < t_end]
     core = SmootherCore(SmootherSettings(**kitti.SETTINGS))
-    result = run(core, merged(imu, kitti.gps_messages(data, used)),
-                 LocalFrame(*kitti.ORIGIN_DEG_M))
+    result = replay_navigator(core, LocalFrame(*kitti.ORIGIN_DEG_M), imu,
+                              kitti.gps_messages(data, used))
     held = [i for i in held if data.t_gps_s[i] > result.t_s[0]]
     est = np.column_stack([np.interp(data.t_gps_s[held], result.t_s, result.pos_n_m[:, a])
                            for a in range(3)])
     err_3d = np.linalg.norm(est - data.pos_n_m[held], axis=1)
     assert len(held) > 40
     assert math.sqrt(np.mean(err_3d ** 2)) < 1.5   # m
-    assert core.counters["gps_rejected_gate"] <= 2
+    assert core.counters()["gps_rejected_gate"] <= 2
 
 
 def test_settings_reject_nonsense_given_bad_values_when_built():
@@ -300,44 +326,41 @@ def test_restarts_from_next_fix_given_imu_gap_when_stream_resumes():
     imu, gps = rest_stream(10.0)
     gap = [m for m in imu if not 104.0 < m["t"] < 105.0]   # 1 s without IMU
     core = SmootherCore(SmootherSettings())
-    result = run(core, merged(gap, gps), LocalFrame(-0.21, -78.49, 2800.0))
-    assert core.counters["resets"] == 1
+    result = replay_navigator(core, LocalFrame(-0.21, -78.49, 2800.0), gap, gps)
+    assert core.counters()["resets"] == 1
     assert any("imu gap 1.000 s: smoother reset" in r for r in result.dropped)
     assert not np.any((result.t_s > 104.0) & (result.t_s < 105.0))
     assert result.t_s[-1] == pytest.approx(110.0) and np.abs(result.pos_n_m[-1]).max() < 1.0
-    assert sum(d["reason"] == "initial position prior" for d in result.diag) == 2
+    assert sum(d["reason"] == "initial position prior" for d in result.diags) == 2
 
 
 def test_waits_for_adopted_origin_given_standby_when_fixes_arrive_first():
     imu, gps = rest_stream(4.0)
-    core = SmootherCore(SmootherSettings(), wait_for_origin=True)
-    items = merged(imu, gps)
-    first = [core.on_gps(m) if k == "gps" else core.on_imu(m) for k, m in items[:150]]
+    core = SmootherCore(SmootherSettings())  # standby: no origin of its own
+    items = merge_by_time(imu=imu, gps=gps)
+    first = steps(core, items[:150])
     assert not core.initialised
     assert any(d["reason"] == "waiting for the active navigator's origin"
-               for out in first for d in out.diag)
-    core.set_origin(-0.2101, -78.49, 2800.0)   # the active navigator's, 11 m south
-    outs = [core.on_gps(m) if k == "gps" else core.on_imu(m) for k, m in items[150:]]
-    assert sum(out.initialised for out in outs) == 1
+               for d in diags_of(first))
+    core.adopt((-0.2101, -78.49, 2800.0), {}, Result())  # the active navigator's, 11 m south
+    outs = steps(core, items[150:])
+    assert sum(kind == "nav_origin" for r in outs for kind, _ in r.out) == 1
     # pos_ned in the adopted frame: the vehicle sits 11 m north of that origin
-    last_nav = [out.nav for out in outs if out.nav is not None][-1]
-    assert last_nav["pos_ned"][0] == pytest.approx(11.1, abs=0.5)
+    assert navs_of(outs)[-1]["pos_ned"][0] == pytest.approx(11.1, abs=0.5)
     with pytest.raises(RuntimeError, match="cannot move"):
         core.set_origin(0.0, 0.0, 0.0)
 
 
-
 def test_alignment_takes_attitude_and_heading_given_their_messages_when_initialising():
     imu, gps = rest_stream(3.0)
-    core = SmootherCore(SmootherSettings())
+    core = smoother(SmootherSettings())
     roll, pitch, yaw = 0.0, 0.0, 1.2
-    core.on_attitude(messages.make("attitude", t=100.0, src_ns=0, seq=0, roll=roll, pitch=pitch,
-                                   yaw=0.0, q=[1.0, 0.0, 0.0, 0.0], std=[0.01] * 3,
-                                   gyro_bias=[0.0] * 3))
-    core.on_heading(messages.make("heading", t=100.0, src_ns=0, heading=1.25, heading_true=yaw,
-                                  calibrated=True, field=30.0))
-    navs = [out.nav for out in (core.on_gps(m) if k == "gps" else core.on_imu(m)
-                                for k, m in merged(imu, gps)) if out.nav is not None]
+    core.step("attitude", messages.make(
+        "attitude", t=100.0, src_ns=0, seq=0, roll=roll, pitch=pitch, yaw=0.0,
+        q=[1.0, 0.0, 0.0, 0.0], std=[0.01] * 3, gyro_bias=[0.0] * 3))
+    core.step("heading", messages.make("heading", t=100.0, src_ns=0, heading=1.25,
+                                       heading_true=yaw, calibrated=True, field=30.0))
+    navs = navs_of(steps(core, merge_by_time(imu=imu, gps=gps)))
     assert navs[-1]["yaw"] == pytest.approx(yaw, abs=0.02)
     assert navs[-1]["q"][0] == pytest.approx(math.cos(yaw / 2), abs=0.01)
 
@@ -353,33 +376,34 @@ def test_compass_corrects_a_wrong_start_yaw_given_heading_factors_when_climbing(
     errors = SensorErrors()
     imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
     gps = simulate_gps(truth, errors, seed=0)
-    core = SmootherCore(SmootherSettings(heading_factor_period_s=period_s))
+    core = smoother(SmootherSettings(heading_factor_period_s=period_s))
     true_yaw = np.array([math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
                          for w, x, y, z in truth.q_nb])
     rng = np.random.default_rng(5)
     yaw_err, diag = [], []
-    for kind, msg in merged(imu, gps):
+    for kind, msg in merge_by_time(imu=imu, gps=gps):
         if msg["t"] > 34.0:
             break
         if kind == "gps":
-            diag += core.on_gps(msg).diag
+            diag += diags_of([core.step("gps", msg)])
             continue
         k = np.searchsorted(truth.t_s, msg["t"])
         off = 0.25 if not core.initialised else rng.normal(0.0, math.radians(0.5))
-        core.on_heading(messages.make("heading", t=msg["t"], src_ns=msg["src_ns"],
-                                      heading=0.0, heading_true=float(true_yaw[k] + off),
-                                      calibrated=True, field=30.0))
-        out = core.on_imu(msg)
-        diag += out.diag
-        if out.nav is not None and msg["t"] > 25.0:  # climbing and hovering
-            yaw_err.append(abs(math.remainder(out.nav["yaw"] - true_yaw[k], math.tau)))
+        core.step("heading", messages.make("heading", t=msg["t"], src_ns=msg["src_ns"],
+                                           heading=0.0, heading_true=float(true_yaw[k] + off),
+                                           calibrated=True, field=30.0))
+        out = core.step("imu", msg)
+        diag += diags_of([out])
+        for nav in navs_of([out]):
+            if msg["t"] > 25.0:  # climbing and hovering
+                yaw_err.append(abs(math.remainder(nav["yaw"] - true_yaw[k], math.tau)))
     worst_deg = math.degrees(max(yaw_err))
     heading_diag = [d for d in diag if d["source"] == "heading"]
     if period_s > 0.0:
         assert worst_deg < 2.0, worst_deg
         # one a second from the alignment (at 0.2 s) on, all fused
         assert 32 <= len(heading_diag) <= 34
-        assert core.counters["heading_used"] == len(heading_diag)
+        assert core.counters()["heading_used"] == len(heading_diag)
     else:
         assert worst_deg > 10.0, worst_deg
         assert not heading_diag
@@ -394,22 +418,22 @@ def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerati
     truth = make_truth("heli", seed=0, duration_s=45.0)
     errors = SensorErrors()
     imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
-    core = SmootherCore(SmootherSettings(uncalibrated_heading_std_rad=std_rad))
+    core = smoother(SmootherSettings(uncalibrated_heading_std_rad=std_rad))
     true_yaw = np.array([math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
                          for w, x, y, z in truth.q_nb])
     yaw_err = []
-    for kind, msg in merged(imu, simulate_gps(truth, errors, seed=0)):
+    for kind, msg in merge_by_time(imu=imu, gps=simulate_gps(truth, errors, seed=0)):
         if kind == "gps":
-            core.on_gps(msg)
+            core.step("gps", msg)
             continue
         k = np.searchsorted(truth.t_s, msg["t"])
         if not core.initialised:
-            core.on_heading(messages.make("heading", t=msg["t"], src_ns=msg["src_ns"],
-                                          heading=0.0, heading_true=float(true_yaw[k] + 0.5),
-                                          calibrated=False, field=30.0))
-        out = core.on_imu(msg)
-        if out.nav is not None and msg["t"] > 50.0:
-            yaw_err.append(abs(math.remainder(out.nav["yaw"] - true_yaw[k], math.tau)))
+            core.step("heading", messages.make("heading", t=msg["t"], src_ns=msg["src_ns"],
+                                               heading=0.0, heading_true=float(true_yaw[k] + 0.5),
+                                               calibrated=False, field=30.0))
+        for nav in navs_of([core.step("imu", msg)]):
+            if msg["t"] > 50.0:
+                yaw_err.append(abs(math.remainder(nav["yaw"] - true_yaw[k], math.tau)))
     worst_deg = math.degrees(max(yaw_err))
     assert (worst_deg < 2.0) == (std_rad > 0.3), worst_deg
 
@@ -427,12 +451,12 @@ def test_sparse_fixes_not_refused_given_10_s_between_them_on_kitti(max_gap_s, re
     held = [i for i in range(n) if i not in used and i > 2]
     imu = [m for m in kitti.imu_messages(data) if m["t"] < t_end]
     core = SmootherCore(SmootherSettings(**(kitti.SETTINGS | {"gps_gate_max_gap_s": max_gap_s})))
-    result = run(core, merged(imu, kitti.gps_messages(data, used)),
-                 LocalFrame(*kitti.ORIGIN_DEG_M))
+    result = replay_navigator(core, LocalFrame(*kitti.ORIGIN_DEG_M), imu,
+                              kitti.gps_messages(data, used))
     est = np.column_stack([np.interp(data.t_gps_s[held], result.t_s, result.pos_n_m[:, a])
                            for a in range(3)])
     rms_3d = math.sqrt(np.mean(np.linalg.norm(est - data.pos_n_m[held], axis=1) ** 2))
-    assert (core.counters["gps_rejected_gate"] > 0) == rejected, core.counters
+    assert (core.counters()["gps_rejected_gate"] > 0) == rejected, core.counters
     assert (rms_3d < 12.0) != rejected, rms_3d  # m, real time (each estimate before the next fix)
 
 
@@ -444,8 +468,8 @@ def test_sigma_counts_the_receivers_slow_error_given_the_white_gps_model():
     errors = SensorErrors()
     samples = simulate_imu(truth, errors, seed=0)
     core = SmootherCore(SmootherSettings(**WHITE_GPS))
-    result = run(core, merged(imu_messages(samples, truth), simulate_gps(truth, errors, seed=0)),
-                 LocalFrame(*truth.origin_deg_m))
+    result = replay_navigator(core, LocalFrame(*truth.origin_deg_m),
+                              imu_messages(samples, truth), simulate_gps(truth, errors, seed=0))
     moving = result.t_s > 60.0  # aligned, GPS in use
     err = horizontal_error_m(result, truth)[moving]
     std_h = np.hypot(result.pos_std_m[moving, 0], result.pos_std_m[moving, 1])

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from gtsam.symbol_shorthand import G, X
 
-from services.smoother.core import gauss_markov_factor
+from services.smoother.factors import gauss_markov_factor
 from services.smoother.fixed_lag import TimeOrderedFixedLag
 
 DT_S = 0.2

@@ -15,5 +15,22 @@ service's ``q``, to velocity and position (thesis section 2.6, eqs.
   hysteresis band that snaps velocity to zero, the 3-sample sign rule and
   rectangle-rule integration.
 
-``core`` is the pure estimator; ``__main__`` is the thin bus shell.
+``core`` (default) and ``core_seed`` are pure cores behind the one core
+protocol (``shared.core``), sharing ``base``; ``__main__`` wires them and
+the navigator handover (``shared.navigator``) to the generic shell.
 """
+
+from __future__ import annotations
+
+from .settings import DrSettings
+
+NAME = "dr"
+
+
+def make_core(settings: DrSettings):
+    """The core of ``settings.mode``."""
+    if settings.mode == "seed":
+        from .core_seed import SeedDrCore
+        return SeedDrCore(settings)
+    from .core import DrCore
+    return DrCore(settings)

@@ -60,7 +60,7 @@ def gated_update(x: np.ndarray, P: np.ndarray, innov: np.ndarray, H: np.ndarray,
     """
     S = innovation_covariance(P, H, R)
     ratio = test_ratio(innov, S, gate_chi2)
-    if ratio >= 1.0:
+    if not 0.0 <= ratio < 1.0:  # NaN, overflow and a non-positive S fail the gate too
         return x, P, np.diag(S).copy(), ratio, False
     K = gain(P, H, S)
     if consider is not None:

@@ -17,10 +17,10 @@ class DrSettings:
     Guards
         max_dt_s: a step longer than this is not integrated (counted; the
             time base restarts at the new sample).
-        pair_tolerance_s: an attitude and an IMU sample with the same ``seq``
-            pair up only if their ``t`` agree to this.
-        max_pending: IMU or attitude samples held while waiting for their
-            partner; the oldest beyond it is dropped and counted.
+        attitude_coast_s: how long a missing attitude is carried on with the
+            gyro (``services.dr.base``); beyond it samples are dropped.
+        attitude_coast_std_rate_rad_s: growth of the attitude's std while
+            carried on so (the gyro bias's residual, rad/s).
         max_obs_lag_s: a speed observation older than this (behind the
             integration time) is stale and dropped.
         start_max_tilt_std_rad: integration starts once the attitude is
@@ -106,8 +106,8 @@ class DrSettings:
     mode: str = "default"
     imu_rate_hz: float = 100.0
     max_dt_s: float = 0.1
-    pair_tolerance_s: float = 0.002
-    max_pending: int = 64
+    attitude_coast_s: float = 10.0
+    attitude_coast_std_rate_rad_s: float = 1.0e-3
     max_obs_lag_s: float = 1.0
     start_max_tilt_std_rad: float = 0.1
     stationary_window_s: float = 0.3
@@ -158,7 +158,7 @@ class DrSettings:
         origin = (self.origin_lat_deg, self.origin_lon_deg, self.origin_alt_m)
         if any(v is None for v in origin) and any(v is not None for v in origin):
             raise ValueError("origin_lat_deg, origin_lon_deg, origin_alt_m: give all or none")
-        positive = ("max_dt_s", "pair_tolerance_s", "max_obs_lag_s", "stationary_window_s",
+        positive = ("max_dt_s", "attitude_coast_s", "max_obs_lag_s", "stationary_window_s",
                     "stationary_acc_std_m_s2", "stationary_acc_change_m_s2",
                     "stationary_acc_mean_m_s2", "stationary_acc_mean_window_s",
                     "stationary_gyr_rad_s", "acc_noise_std_m_s2",
@@ -175,8 +175,8 @@ class DrSettings:
             raise ValueError("gate_chi2_by_dof must be > 0")
         if self.zupt_rollback_s < 0:
             raise ValueError("zupt_rollback_s must be >= 0")
-        if self.max_pending < 1 or self.seed_sign_samples < 1:
-            raise ValueError("max_pending and seed_sign_samples must be >= 1")
+        if self.seed_sign_samples < 1:
+            raise ValueError("seed_sign_samples must be >= 1")
         if self.seed_release_m_s < self.seed_band_m_s:
             raise ValueError("seed_release_m_s must be >= seed_band_m_s")
         if max(self.seed_highpass_hz, self.seed_lowpass_hz) >= 0.5 * self.imu_rate_hz:

@@ -2,9 +2,10 @@
 
 Subscribes ``imu`` (every sample; the compass uses the fresh mag ones),
 ``attitude`` (matched to its IMU sample by seq) and ``gps`` (applied at a
-time-stamped point of the IMU stream: ``shared.ordering``, so estimates do
-not depend on arrival order); publishes ``heading``,
-``diag/heading`` and, on every change, the calibration on ``calib/mag``.
+time-stamped point of the IMU stream), through the generic shell and its
+input schedule (``shared.shell``, ``shared.schedule``: estimates do not
+depend on arrival order); publishes ``heading``, ``diag/heading`` and, on
+every change, the calibration on ``calib/mag``.
 
 The calibration is a queryable on ``keys.calib_mag(vid)``: a get without
 payload returns it (a ``calib_mag`` message); a get whose payload is a
@@ -38,11 +39,12 @@ from pathlib import Path
 import msgpack
 
 from services.heading.calib import CalibrationError
-from services.heading.core import HeadingCore, SampleDropped, calib_message
+from services.heading.core import HeadingCore, calib_message
 from services.heading.settings import HeadingSettings
 from shared import keys, messages
-from shared.ordering import AidingQueue, SeqPairer
-from shared.runtime import Service, load_service_config, service_args
+from shared.profile import ServiceConfig
+from shared.runtime import Service
+from shared.shell import CoreShell, serve
 
 _ENVELOPE = tuple(messages.COMMON)
 
@@ -73,53 +75,24 @@ def load_calibration(core: HeadingCore, path: str) -> str | None:
     return None
 
 
-class HeadingShell:
-    def __init__(self, service: Service, settings: HeadingSettings):
+NAME = "heading"
+
+
+class HeadingWiring:
+    """The heading core in the generic shell, plus its calibration queryable and file."""
+
+    def __init__(self, service: Service, core: HeadingCore, config: ServiceConfig):
         self.service = service
-        self.settings = settings
-        self.core = HeadingCore(settings)
-        vid = service.vid
-        if settings.calib_path:
-            error = load_calibration(self.core, settings.calib_path)
+        self.settings = config.settings
+        self.core = core
+        if self.settings.calib_path:
+            error = load_calibration(core, self.settings.calib_path)
             if error:
                 service.count_error(error)
                 print(error, file=sys.stderr, flush=True)
-        self.pubs = {
-            "heading": service.publisher(keys.heading(vid), "heading"),
-            "diag": service.publisher(keys.diag(vid, "heading"), "diag"),
-            "calib_mag": service.publisher(keys.calib_mag(vid), "calib_mag", sensor_stream=False),
-        }
-        self._pairs = SeqPairer()
-        self._aiding = AidingQueue()
-        self._on_imu = self.on_input(self.core.on_imu)
-        self._on_attitude = self.on_input(self.core.on_attitude)
-        on_gps = self.on_input(self.core.on_gps)
-        service.subscribe(keys.imu(vid), "imu", lambda m: self.step(self._pairs.add_imu(m)))
-        service.subscribe(keys.attitude(vid), "attitude",
-                          lambda m: self.step(self._pairs.add_derived(m)))
-        service.subscribe(keys.gps(vid), "gps", lambda m: self._aiding.push(m, on_gps))
-        service.queryable(keys.calib_mag(vid), self.on_query)
-
-    def step(self, pairs: list):
-        """Feed (imu, its attitude or None) pairs to the core, GPS at its due point."""
-        for imu, attitude in pairs:
-            self._aiding.release(imu["t"])
-            if attitude is not None:
-                self._on_attitude(attitude)
-            self._on_imu(imu)
-
-    def on_input(self, step):
-        def handle(msg):
-            try:
-                out = step(msg)
-            except SampleDropped as exc:
-                self.service.count_dropped(str(exc))
-                return
-            for kind, m in out:
-                self.pubs[kind].put(m)
-                if kind == "calib_mag":
-                    self.persist(m)
-        return handle
+        self.shell = CoreShell(service, core, config)
+        self.shell.after_publish("calib_mag", self.persist)
+        service.queryable(keys.calib_mag(service.vid), self.on_query)
 
     def persist(self, msg: dict):
         if not self.settings.calib_path:
@@ -145,22 +118,18 @@ class HeadingShell:
                     self.service.count_dropped(f"calibration refused: {exc}")
                     query.reply_err(str(exc).encode())
                     return
-                msg = self.current_message()
-                self.pubs["calib_mag"].put(msg)
-                self.persist(msg)
-            else:
-                msg = self.current_message()
+                self.shell.publish("calib_mag", self.current_message())
+            msg = self.current_message()
             query.reply(key, msgpack.packb(msg, use_bin_type=True))
         finally:
             query.drop()
 
 
-def main():
-    args = service_args("Heading: tilt-compensated compass, calibration, GPS course").parse_args()
-    bus, settings = load_service_config(args, "heading", HeadingSettings)
-    service = Service("heading", bus)
-    HeadingShell(service, settings)
-    service.run()
+def main(argv=None):
+    serve(NAME, "Heading: tilt-compensated compass, calibration, GPS course", HeadingSettings,
+          lambda settings, args: HeadingCore(settings),
+          wire=lambda service, core, config, args: HeadingWiring(service, core, config),
+          argv=argv)
 
 
 if __name__ == "__main__":

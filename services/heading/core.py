@@ -50,7 +50,9 @@ from services.heading.calib import (
 )
 from services.heading.settings import HeadingSettings
 from shared import messages
-from shared.frames import wrap_2pi, wrap_pi
+from shared.core import Core, Result
+from shared.frames import level_from_specific_force, wrap_2pi, wrap_pi
+from shared.schedule import Inputs
 
 PLANAR_FIELDS = ("planar_a_uT", "planar_b_uT", "planar_h_uT", "planar_k_uT", "planar_angle")
 QUALITY_FIELDS = ("coverage", "heading_coverage", "residual_rms_uT", "cond", "n_samples")
@@ -66,12 +68,6 @@ def down_b(roll_rad: float, pitch_rad: float) -> np.ndarray:
     """Unit down direction (3,) in the body frame: third row of C_nb."""
     return np.array([-math.sin(pitch_rad), math.sin(roll_rad) * math.cos(pitch_rad),
                      math.cos(roll_rad) * math.cos(pitch_rad)])
-
-
-def level_from_acc(acc_b_m_s2) -> tuple[float, float]:
-    """(roll, pitch) rad from specific force at rest, FRD (``f_b = -C_bn g_n``)."""
-    fx, fy, fz = acc_b_m_s2
-    return math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz))
 
 
 def tilt_compensated_heading(mag_b_uT, roll_rad: float, pitch_rad: float) -> float:
@@ -187,14 +183,17 @@ class HeadingState:
 
 # ---- the core ---------------------------------------------------------------
 
-class HeadingCore:
+class HeadingCore(Core):
     """Heading from magnetometer, attitude and GPS messages (module docstring).
 
-    ``on_imu``, ``on_attitude``, ``on_gps`` take validated messages and
-    return a list of ``(kind, message)`` to publish: "heading", "diag",
-    and "calib_mag" when an automatic fit was accepted (the shell then
+    Inputs: ``imu`` drives, each sample with its ``attitude`` (paired by
+    seq); ``gps`` course aids.  Outputs: ``heading``, ``diag``, and
+    ``calib_mag`` when an automatic fit was accepted (the shell then
     persists it).
     """
+
+    inputs = Inputs(drive="imu", paired="attitude", aiding=("gps",))
+    outputs = ("heading", "diag", "calib_mag")
 
     def __init__(self, settings: HeadingSettings, calibration: Calibration | None = None):
         self.settings = settings
@@ -222,11 +221,35 @@ class HeadingCore:
         return cal
 
     # ---- inputs -----------------------------------------------------------
-    def on_attitude(self, msg: dict) -> list:
+    def on_attitude(self, msg: dict, res: Result):
         self.state.attitude = msg
-        return []
 
-    def on_gps(self, msg: dict) -> list:
+    def on_gps(self, msg: dict, res: Result):
+        self._fill(res, self._gps, msg)
+
+    def on_imu(self, msg: dict, res: Result):
+        self._fill(res, self._imu, msg)
+
+    def on_time_reset(self, msg: dict, res: Result):
+        """The IMU clock jumped: no prediction across it, and the time-stamped history goes."""
+        st = self.state
+        st.t_imu = st.gps_t = None
+        st.attitude = None
+        st.turned_hist.clear()
+        st.last_mag_fused_t = st.last_gps_fused_t = st.last_kept_t = st.last_fit_t = -math.inf
+        st.mag_rejected_since_t = st.gps_rejected_since_t = None
+        if st.filt.initialised:
+            st.filt.P[0, 0] += self.settings.uncal_heading_std_rad ** 2
+
+    @staticmethod
+    def _fill(res: Result, step, msg: dict):
+        try:
+            for kind, out in step(msg):
+                res.emit(kind, out)
+        except SampleDropped as exc:
+            res.drop(str(exc))
+
+    def _gps(self, msg: dict) -> list:
         s, st = self.settings, self.state
         if st.gps_t is not None and msg["t"] <= st.gps_t:
             raise SampleDropped("gps t not increasing")
@@ -240,10 +263,10 @@ class HeadingCore:
         # The course is of the fix's time; the vehicle has turned since (22 deg/s
         # in the heli's turns, and a fix is 0.1-0.5 s old when it arrives).
         z = wrap_2pi(course - (s.declination_rad or 0.0) + self._turned_since(msg["t"]))
-        std = math.hypot(s.gps_course_std_m_s / speed, math.radians(s.gps_course_min_std_deg))
+        std = math.hypot(s.gps_course_std_m_s / speed, s.gps_course_min_std_rad)
         return [self._correct(msg, "gps_course", z, std * std)]
 
-    def on_imu(self, msg: dict) -> list:
+    def _imu(self, msg: dict) -> list:
         st = self.state
         t = msg["t"]
         if st.t_imu is not None and t <= st.t_imu:
@@ -264,7 +287,7 @@ class HeadingCore:
         att = self.state.attitude
         if att is not None and abs(imu["t"] - att["t"]) <= self.settings.attitude_max_age_s:
             return att["roll"], att["pitch"], att["gyro_bias"]
-        roll, pitch = level_from_acc(imu["acc"])
+        roll, pitch = level_from_specific_force(imu["acc"])
         return roll, pitch, [0.0, 0.0, 0.0]
 
     def _turned_since(self, t: float) -> float:
@@ -288,7 +311,7 @@ class HeadingCore:
         if not f.initialised or dt is None:
             return
         if dt > s.dt_max_s:  # a gap: no prediction across it, trust the heading less
-            f.P[0, 0] += (math.radians(s.uncal_heading_std_deg)) ** 2
+            f.P[0, 0] += s.uncal_heading_std_rad ** 2
             return
         st.turned_rad += (rate_rad_s - f.x[1]) * dt
         st.turned_hist.append((t, st.turned_rad))
@@ -296,7 +319,7 @@ class HeadingCore:
             st.turned_hist.popleft()
         F = np.array([[1.0, -dt], [0.0, 1.0]])
         sec = 1.0 / max(abs(math.cos(pitch_rad)), 0.05)
-        tilt_rate_err = gyr_norm_rad_s * math.radians(s.tilt_std_deg) * sec
+        tilt_rate_err = gyr_norm_rad_s * s.tilt_std_rad * sec
         Q = np.diag([(s.gyr_arw_rad_rt_s * sec) ** 2 * dt + (tilt_rate_err * dt) ** 2,
                      s.gyr_bias_rw_rad_s_rt_s ** 2 * dt])
         f.x[0] = wrap_2pi(f.x[0] + (rate_rad_s - f.x[1]) * dt)
@@ -311,8 +334,7 @@ class HeadingCore:
         z = tilt_compensated_heading(m, roll, pitch)
         disturbed = None if cal is None else self._disturbance(cal, m, d)
         out = []
-        std = math.hypot(math.radians(s.mag_heading_std_deg if cal is not None
-                                      else s.uncal_heading_std_deg),
+        std = math.hypot(s.mag_heading_std_rad if cal is not None else s.uncal_heading_std_rad,
                          self._tilt_heading_std_rad(m, d, gyr_norm_rad_s))
         if disturbed is None:
             self._collect(mag_raw, d)
@@ -350,7 +372,7 @@ class HeadingCore:
         s = self.settings
         h = level_field(m[None, :], d[None, :])[0]
         tan_dip = abs(h[2]) / max(math.hypot(h[0], h[1]), 1e-6)
-        e = math.hypot(math.radians(s.tilt_std_deg), gyr_norm_rad_s * s.mag_timing_std_s)
+        e = math.hypot(s.tilt_std_rad, gyr_norm_rad_s * s.mag_timing_std_s)
         return e * min(tan_dip, 10.0)
 
     def _disturbance(self, cal: Calibration, m_cal: np.ndarray, d: np.ndarray) -> str | None:
@@ -362,7 +384,7 @@ class HeadingCore:
             return f"disturbed: field {strength:.1f} uT, expected {cal.field_uT:.1f}"
         if cal.inclination_rad is not None:
             dip = math.atan2(h[2], math.hypot(h[0], h[1]))
-            if abs(dip - cal.inclination_rad) > math.radians(s.dip_gate_deg):
+            if abs(dip - cal.inclination_rad) > s.dip_gate_rad:
                 return (f"disturbed: dip {math.degrees(dip):.1f} deg, expected "
                         f"{math.degrees(cal.inclination_rad):.1f}")
         return None
@@ -426,7 +448,7 @@ class HeadingCore:
         if st.t_imu - st.last_kept_t < s.calib_sample_period_s:
             return
         if st.last_kept_dir is not None and (
-                float(u @ st.last_kept_dir) > math.cos(math.radians(s.calib_min_step_deg))):
+                float(u @ st.last_kept_dir) > math.cos(s.calib_min_step_rad)):
             return
         st.samples.append((mag_raw, d, float(st.filt.x[0])))
         st.last_kept_t, st.last_kept_dir = st.t_imu, u

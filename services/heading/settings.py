@@ -18,7 +18,7 @@ class HeadingSettings:
     """Frozen settings of the heading core.
 
     Earth field
-        declination_deg: magnetic declination (east of true north positive);
+        declination_rad: magnetic declination (east of true north positive);
             None: unknown, ``heading_true`` is nil and GPS course (true) is
             taken as magnetic.
         expected_field_uT: earth-field strength here (from a geomagnetic
@@ -32,7 +32,7 @@ class HeadingSettings:
         calib_method: "ellipsoid" (3D, with the down direction) or "planar"
             (the thesis's x-y ellipse, for vehicles that only turn flat).
         calib_sample_period_s: at most one sample kept per this period.
-        calib_min_step_deg: a sample is kept only once the field direction
+        calib_min_step_rad: a sample is kept only once the field direction
             has turned by this much since the last one (the vehicle moves).
         calib_max_samples: sliding buffer of kept samples.
         calib_min_samples: no fit below this many samples.
@@ -55,13 +55,13 @@ class HeadingSettings:
     Disturbance
         field_gate_frac: a calibrated magnitude off the expected one by more
             than this fraction marks the sample disturbed (rejected).
-        dip_gate_deg: same for the dip of the field below the horizontal,
+        dip_gate_rad: same for the dip of the field below the horizontal,
             when the calibration knows the inclination and roll and pitch
             are known.
 
     Filter (states: magnetic heading, residual vertical gyro bias)
-        mag_heading_std_deg: 1 sigma of a calibrated compass heading.
-        uncal_heading_std_deg: 1 sigma of a compass heading without any
+        mag_heading_std_rad: 1 sigma of a calibrated compass heading.
+        uncal_heading_std_rad: 1 sigma of a compass heading without any
             calibration.
         gate_sigma: innovation gate; ``test_ratio = innov^2 / (gate^2 S)``,
             fused when <= 1.
@@ -72,7 +72,7 @@ class HeadingSettings:
         gyr_bias_init_std_rad_s: 1 sigma of the residual bias at start
             (the attitude service removes most of it; without attitude the
             raw ITG-3200 offset can reach 40 deg/s).
-        tilt_std_deg: roll and pitch error (1 sigma) of the attitude input;
+        tilt_std_rad: roll and pitch error (1 sigma) of the attitude input;
             with the body rate it sets how far the Euler yaw rate can be
             trusted (see ``HeadingCore._predict``).
         mag_timing_std_s: timing skew (1 sigma) between a field sample and
@@ -87,21 +87,21 @@ class HeadingSettings:
     GPS course fallback
         gps_min_speed_m_s: course over ground is used above this speed.
         gps_course_std_m_s: velocity noise; the course 1 sigma is this over
-            the speed (plus ``gps_course_min_std_deg``).
+            the speed (plus ``gps_course_min_std_rad``).
         gps_max_age_s: a fix older than this (against IMU time) is ignored.
         gps_reset_s: course rejected by the gate this long: reset onto it.
         mag_timeout_s: no compass fused for this long means the compass is
             absent or disturbed: GPS course takes over.
     """
 
-    declination_deg: float | None = None
+    declination_rad: float | None = None
     expected_field_uT: float | None = None
 
     calib_path: str | None = None
     auto_calibrate: bool = True
     calib_method: str = "ellipsoid"
     calib_sample_period_s: float = 0.1
-    calib_min_step_deg: float = 3.0
+    calib_min_step_rad: float = math.radians(3.0)
     calib_max_samples: int = 600
     calib_min_samples: int = 60
     calib_fit_period_s: float = 5.0
@@ -114,23 +114,23 @@ class HeadingSettings:
     calib_refine_coverage_gain: float = 0.03
 
     field_gate_frac: float = 0.15
-    dip_gate_deg: float = 8.0
+    dip_gate_rad: float = math.radians(8.0)
 
-    mag_heading_std_deg: float = 2.0
-    uncal_heading_std_deg: float = 20.0
+    mag_heading_std_rad: float = math.radians(2.0)
+    uncal_heading_std_rad: float = math.radians(20.0)
     gate_sigma: float = 4.0
     mag_reset_s: float = 2.0
     gyr_arw_rad_rt_s: float = 2e-3
     gyr_bias_rw_rad_s_rt_s: float = 1e-4
     gyr_bias_init_std_rad_s: float = 0.1
-    tilt_std_deg: float = 1.0
+    tilt_std_rad: float = math.radians(1.0)
     mag_timing_std_s: float = 0.005
     dt_max_s: float = 0.5
     attitude_max_age_s: float = 0.5
 
     gps_min_speed_m_s: float = 1.5
     gps_course_std_m_s: float = 0.15
-    gps_course_min_std_deg: float = 1.0
+    gps_course_min_std_rad: float = math.radians(1.0)
     gps_max_age_s: float = 1.5
     gps_reset_s: float = 10.0
     mag_timeout_s: float = 1.0
@@ -139,8 +139,8 @@ class HeadingSettings:
         if self.calib_method not in CALIB_METHODS:
             raise ValueError(f"calib_method must be one of {CALIB_METHODS}, "
                              f"not {self.calib_method!r}")
-        for name in ("calib_sample_period_s", "calib_fit_period_s", "mag_heading_std_deg",
-                     "uncal_heading_std_deg", "gate_sigma", "dt_max_s", "gps_course_std_m_s",
+        for name in ("calib_sample_period_s", "calib_fit_period_s", "mag_heading_std_rad",
+                     "uncal_heading_std_rad", "gate_sigma", "dt_max_s", "gps_course_std_m_s",
                      "mag_timeout_s", "field_gate_frac"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
@@ -148,7 +148,3 @@ class HeadingSettings:
             raise ValueError("expected_field_uT must be > 0")
         if self.calib_min_samples < 12 or self.calib_max_samples < self.calib_min_samples:
             raise ValueError("need 12 <= calib_min_samples <= calib_max_samples")
-
-    @property
-    def declination_rad(self) -> float | None:
-        return None if self.declination_deg is None else math.radians(self.declination_deg)

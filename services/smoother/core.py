@@ -42,17 +42,27 @@ import bisect
 import math
 import operator
 from collections import deque
-from dataclasses import dataclass, field, replace
 
 import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, G, V, X
 
+from services.smoother.factors import (
+    gauss_markov_factor,
+    gps_bias_factor,
+    heading_factor,
+    yaw_jacobian,
+    yaw_of,
+)
 from services.smoother.fixed_lag import TimeOrderedFixedLag
+from services.smoother.gnss import Fix, to_fix, unusable, with_track_velocity
 from services.smoother.settings import SmootherSettings
-from shared import messages
+from shared.aiding import diag_record
+from shared.core import Result
 from shared.earth import LocalFrame
-from shared.frames import skew, wrap_2pi, wrap_pi
+from shared.frames import level_from_specific_force, skew, wrap_pi
+from shared.navigator import NavigatorCore, nav_message
+from shared.schedule import Inputs
 
 SOURCE = "smoother"
 COUNTERS = (
@@ -68,114 +78,30 @@ the gate, without fix, dropped bad or dropped stale (older than the lag);
 of which then initialise (and count as used)."""
 
 
-@dataclass
-class Outputs:
-    """What one input produced.
+class SmootherCore(NavigatorCore):
+    """The smoother (module docstring).
 
-    nav: ``nav`` message (IMU rate, once initialised) or None.
-    diag: ``diag`` messages (GPS decisions).
-    dropped: reasons of inputs dropped (the shell counts each).
-    initialised: True on the step that initialised the smoother (its origin
-        is then ``SmootherCore.origin``).
-    """
-
-    nav: dict | None = None
-    diag: list[dict] = field(default_factory=list)
-    dropped: list[str] = field(default_factory=list)
-    initialised: bool = False
-
-
-@dataclass(frozen=True)
-class _Fix:
-    """A GPS epoch in NED, waiting for its keyframe."""
-
-    t: float
-    src_ns: int
-    pos_n_m: np.ndarray          # (3,) antenna position, NED m
-    pos_var_n_m2: np.ndarray     # (3,) variances north, east, down
-    vel_ne_m_s: np.ndarray | None  # (2,) north, east m/s, or None
-    vel_std_m_s: float             # its sigma per axis
-
-
-def gauss_markov_factor(key_a: int, key_b: int, a: float, std_m) -> gtsam.CustomFactor:
-    """``g_b = a g_a + w``, ``w ~ N(0, diag(std_m^2))``: one step of a first-order
-    Gauss-Markov process between two (3,) vector states."""
-    def error(this, values, H):
-        if H is not None:
-            H[0] = -a * np.eye(3)
-            H[1] = np.eye(3)
-        return values.atVector(key_b) - a * values.atVector(key_a)
-    return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std_m, float)),
-                              [key_a, key_b], error)
-
-
-def gps_bias_factor(key_x: int, key_g: int, pos_n_m, lever_b_m, noise) -> gtsam.CustomFactor:
-    """A fix ``pos_n_m`` (3,) NED m of the antenna at ``p + C_nb l`` (pose ``key_x``,
-    lever arm ``lever_b_m`` (3,) body m) plus the receiver's slow error ``key_g``
-    (3,) NED m; residual = predicted - measured.  Jacobian wrt the Pose3 tangent
-    [dtheta, dp] (body) is [-C_nb [l]x, C_nb], wrt the error the identity."""
-    pos_n_m = np.asarray(pos_n_m, float)
-    lever_b_m = np.asarray(lever_b_m, float)
-
-    def error(this, values, H):
-        pose = values.atPose3(key_x)
-        C_nb = pose.rotation().matrix()
-        if H is not None:
-            H[0] = np.hstack([-C_nb @ skew(lever_b_m), C_nb])
-            H[1] = np.eye(3)
-        return pose.translation() + C_nb @ lever_b_m + values.atVector(key_g) - pos_n_m
-    return gtsam.CustomFactor(noise, [key_x, key_g], error)
-
-
-def yaw_of(C_nb: np.ndarray) -> float:
-    """Yaw (rad, the heading of body x) of a body-to-NED DCM."""
-    return math.atan2(C_nb[1, 0], C_nb[0, 0])
-
-
-def yaw_jacobian(C_nb: np.ndarray) -> np.ndarray:
-    """(1, 6) Jacobian of ``yaw_of`` wrt the Pose3 tangent [dtheta, dp] (body):
-    C_nb Exp(dtheta) moves the first column of C_nb by C_nb [0, dtheta_z, -dtheta_y]."""
-    c00, c10 = C_nb[0, 0], C_nb[1, 0]
-    n = c00 * c00 + c10 * c10
-    return np.array([[0.0, (c10 * C_nb[0, 2] - c00 * C_nb[1, 2]) / n,
-                      (c00 * C_nb[1, 1] - c10 * C_nb[0, 1]) / n, 0.0, 0.0, 0.0]])
-
-
-def heading_factor(key_x: int, yaw_rad: float, noise) -> gtsam.CustomFactor:
-    """The yaw of pose ``key_x`` measured (a compass heading, true north, rad);
-    residual = predicted - measured, wrapped to [-pi, pi)."""
-    def error(this, values, H):
-        C_nb = values.atPose3(key_x).rotation().matrix()
-        if H is not None:
-            H[0] = yaw_jacobian(C_nb)
-        return np.array([wrap_pi(yaw_of(C_nb) - yaw_rad)])
-    return gtsam.CustomFactor(noise, [key_x], error)
-
-
-def level_from_specific_force(f_b_m_s2) -> tuple[float, float]:
-    """Roll and pitch (rad) from the mean specific force at rest (thesis eq. 3.1).
-
-    f_b_m_s2: (3,) body frame; level at rest it is [0, 0, -g].
-    """
-    fx, fy, fz = f_b_m_s2
-    return math.atan2(-fy, -fz), math.atan2(fx, math.hypot(fy, fz))
-
-
-class SmootherCore:
-    """The smoother. Feed messages in time order of arrival; read ``Outputs``.
+    Inputs: ``imu`` drives; ``gps`` fixes, the latest ``attitude`` (roll,
+    pitch, gyro bias for the alignment) and ``heading`` (yaw for the
+    alignment, then heading factors) aid.  Outputs: ``nav`` at the IMU rate
+    once initialised, ``nav_origin`` on initialisation, a ``diag`` per GPS
+    epoch and heading attempt.  Its origin is the configured one, the one
+    the handover adopts, or (once permitted: it is the only navigator) its
+    first good fix.
 
     Parameters
     ----------
     settings : SmootherSettings
-    wait_for_origin : bool
-        Do not pick an origin from GPS: wait for ``set_origin`` (a standby
-        navigator adopts the active one's origin).
     """
 
-    def __init__(self, settings: SmootherSettings, wait_for_origin: bool = False):
+    inputs = Inputs(drive="imu", aiding=("gps", "attitude", "heading"))
+    outputs = ("nav", "nav_origin", "diag")
+    source = SOURCE
+
+    def __init__(self, settings: SmootherSettings):
         self.settings = settings
-        self.wait_for_origin = wait_for_origin
-        self.counters = dict.fromkeys(COUNTERS, 0)
+        self._may_pick_origin = False
+        self.counters_ = dict.fromkeys(COUNTERS, 0)
         self.frame: LocalFrame | None = None
         self.origin: tuple[float, float, float] | None = None
         if settings.configured_origin is not None:
@@ -200,6 +126,9 @@ class SmootherCore:
     def initialised(self) -> bool:
         return self._smoother is not None
 
+    def counters(self) -> dict:
+        return dict(self.counters_)
+
     def set_origin(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
         """Fix the NED origin (WGS-84 deg, m MSL); only before initialisation."""
         if self.initialised:
@@ -207,11 +136,23 @@ class SmootherCore:
         self.origin = (float(lat0_deg), float(lon0_deg), float(alt0_m))
         self.frame = LocalFrame(*self.origin)
 
-    def on_attitude(self, msg: dict):
+    def permit_own_origin(self, res: Result):
+        self._may_pick_origin = True
+
+    def adopt(self, origin: tuple[float, float, float], nav: dict, res: Result):
+        """The active navigator's origin (the smoother initialises on its next good fix)."""
+        if tuple(origin) == self.origin:
+            return
+        if self.initialised:
+            self.counters_["resets"] += 1
+            self._reset_graph()
+        self.set_origin(*origin)
+
+    def on_attitude(self, msg: dict, res: Result):
         """Latest ``attitude`` message: roll, pitch (and gyro bias) for the alignment."""
         self._attitude = msg
 
-    def on_heading(self, msg: dict):
+    def on_heading(self, msg: dict, res: Result):
         """Latest ``heading`` message: yaw for the alignment; once the yaw is
         aligned, a calibrated true heading every ``heading_factor_period_s``
         is a factor on the keyframe of its time (see ``_heading_factors``)."""
@@ -224,29 +165,34 @@ class SmootherCore:
             self._heading_pending.append(msg)
             self._heading_queued_t = msg["t"]
 
-    def on_imu(self, msg: dict) -> Outputs:
-        out = Outputs()
+    def on_time_reset(self, msg: dict, res: Result):
+        """The IMU clock jumped: the graph starts again from the next fix."""
+        self._imu_t = None
+        if self.initialised:
+            self.counters_["resets"] += 1
+            res.drop("imu clock jumped: smoother reset")
+        self._reset_graph()
+
+    def on_imu(self, msg: dict, res: Result):
         t = msg["t"]
         acc_b = np.asarray(msg["acc"], float)
         gyr_b = np.asarray(msg["gyr"], float)
         dt = None if self._imu_t is None else t - self._imu_t
-        if dt is not None and dt <= 0.0:
-            return self._drop(out, "imu", "imu t not increasing")
         self._imu_t = t
-        self.counters["imu_used"] += 1
+        self.counters_["imu_used"] += 1
         if dt is not None and dt > self.settings.imu_max_dt_s and self.initialised:
             # A hole in the IMU stream: preintegrating across it would be a
             # guess; start again from the next fix instead.
-            self.counters["resets"] += 1
-            out.dropped.append(f"imu gap {dt:.3f} s: smoother reset")
+            self.counters_["resets"] += 1
+            res.drop(f"imu gap {dt:.3f} s: smoother reset")
             self._reset_graph()
         if not self.initialised:
             self._align.append((t, acc_b, gyr_b))
             while self._align and self._align[0][0] < t - self.settings.align_window_s:
                 self._align.popleft()
             if self._init_fix is not None:
-                self._initialise(out)
-            return out
+                self._initialise(res)
+            return
         # The sample is the mean specific force over (t - dt, t]: the body turned
         # through gyr dt meanwhile, so on average it was measured half a step
         # after the start attitude that preintegration applies it with;
@@ -254,52 +200,52 @@ class SmootherCore:
         acc_b = acc_b + np.cross(gyr_b, acc_b) * (0.5 * dt)
         self._pim.integrateMeasurement(acc_b, gyr_b, dt)
         if t - self._kf_t[-1] >= 1.0 / self.settings.keyframe_rate_hz - 1e-9:
-            self._add_keyframe(t, out)
+            self._add_keyframe(t, res)
         for _, _, pim in self._yaw_refs:
             pim.integrateMeasurement(acc_b, gyr_b, dt)
-        out.nav = self._nav_message(t, msg["src_ns"])
-        return out
+        res.emit("nav", self._nav_message(t, msg["src_ns"]))
 
-    def on_gps(self, msg: dict) -> Outputs:
-        out = Outputs()
-        self.counters["gps_received"] += 1
-        bad = self._bad_gps(msg)
+    def on_gps(self, msg: dict, res: Result):
+        out = res
+        self.counters_["gps_received"] += 1
+        bad = unusable(msg)
         if bad is not None:
-            self.counters["gps_dropped_bad"] += 1
-            return self._drop(out, "gps", bad)
+            self.counters_["gps_dropped_bad"] += 1
+            res.drop(bad)
+            return
         t = msg["t"]
         if msg["fix"] == 0 or msg["lat"] is None:
-            self.counters["gps_no_fix"] += 1
-            out.diag.append(self._diag(t, msg["src_ns"], "gps", [], [], 0.0, False, "no fix"))
-            return out
+            self.counters_["gps_no_fix"] += 1
+            out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="no fix", attempt=False))
+            return
         if self.frame is None:
-            if self.wait_for_origin:
-                self.counters["gps_waiting"] += 1
-                out.diag.append(self._diag(t, msg["src_ns"], "gps", [], [], 0.0, False,
-                                           "waiting for the active navigator's origin"))
-                return out
+            if not self._may_pick_origin:
+                self.counters_["gps_waiting"] += 1
+                out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="waiting for the "
+                                             "active navigator's origin", attempt=False))
+                return
             self.set_origin(msg["lat"], msg["lon"], msg["alt"])
-        fix = self._to_fix(msg)
+        fix = to_fix(msg, self.frame, self.settings)
         if not self.initialised:
-            self._init_fix = self._with_track_velocity(fix)
+            self._init_fix = with_track_velocity(fix, self._prev_fix,
+                                                 self.settings.track_velocity_max_gap_s)
             self._prev_fix = fix
             self._initialise(out)
             if not self.initialised:
-                self.counters["gps_waiting"] += 1
-                out.diag.append(self._diag(t, fix.src_ns, "gps", [], [], 0.0, False,
-                                           "waiting for IMU samples to align"))
-            return out
+                self.counters_["gps_waiting"] += 1
+                out.emit("diag", diag_record(t, fix.src_ns, "gps", reason="waiting for IMU "
+                                             "samples to align", attempt=False))
+            return
         oldest_t = self._kf_t[self._oldest_usable()]
         if t < oldest_t - 0.5 / self.settings.keyframe_rate_hz:
-            self.counters["gps_dropped_stale"] += 1
-            out.diag.append(self._diag(t, fix.src_ns, "gps", [], [], 0.0, False,
-                                       "older than the smoother lag"))
-            out.dropped.append("gps fix older than the smoother lag")
-            return out
+            self.counters_["gps_dropped_stale"] += 1
+            out.emit("diag", diag_record(t, fix.src_ns, "gps", reason="older than the "
+                                         "smoother lag", attempt=False))
+            out.drop("gps fix older than the smoother lag")
+            return
         if not self._yaw_aligned and fix.vel_ne_m_s is not None:
             self._align_yaw_in_motion(fix, out)
         self._pending.append(fix)
-        return out
 
     def keyframe_positions(self) -> tuple[np.ndarray, np.ndarray]:
         """Smoothed body positions of the keyframes in the lag window.
@@ -325,19 +271,19 @@ class SmootherCore:
     def _make_imu_params(s: SmootherSettings):
         p = gtsam.PreintegrationCombinedParams.MakeSharedD(s.gravity_m_s2)
         eye = np.eye(3)
-        p.setAccelerometerCovariance(eye * s.acc_noise_m_s2_rt_hz ** 2)
-        p.setGyroscopeCovariance(eye * s.gyr_arw_rad_s_rt_hz ** 2)
-        p.setIntegrationCovariance(eye * s.integration_std_m_s_rt_hz ** 2)
-        p.setBiasAccCovariance(eye * s.acc_bias_rw_m_s3_rt_hz ** 2)
-        p.setBiasOmegaCovariance(eye * s.gyr_bias_rw_rad_s2_rt_hz ** 2)
+        p.setAccelerometerCovariance(eye * s.acc_vrw_m_s_rt_s ** 2)
+        p.setGyroscopeCovariance(eye * s.gyr_arw_rad_rt_s ** 2)
+        p.setIntegrationCovariance(eye * s.integration_rw_m_rt_s ** 2)
+        p.setBiasAccCovariance(eye * s.acc_bias_rw_m_s2_rt_s ** 2)
+        p.setBiasOmegaCovariance(eye * s.gyr_bias_rw_rad_s_rt_s ** 2)
         return p
 
     def _reset_graph(self):
         self._smoother = None
         self._align: deque = deque()
-        self._init_fix: _Fix | None = None
-        self._prev_fix: _Fix | None = None
-        self._pending: list[_Fix] = []
+        self._init_fix: Fix | None = None
+        self._prev_fix: Fix | None = None
+        self._pending: list[Fix] = []
         self._heading_pending: list[dict] = []  # heading messages waiting for their keyframe
         self._heading_queued_t: float | None = None
         self._yaw_refs: deque = deque()
@@ -367,7 +313,7 @@ class SmootherCore:
         return TimeOrderedFixedLag(lag_s, params, thresholds)
 
     # ---- initialisation (static alignment) ------------------------------
-    def _initialise(self, out: Outputs):
+    def _initialise(self, out: Result):
         s = self.settings
         t0, _, _ = self._align[-1]
         if t0 - self._align[0][0] < s.align_min_s:
@@ -441,10 +387,12 @@ class SmootherCore:
         self._yaw_refs = deque()  # (t, vel_ne_m_s, preintegration since) of recent fixes
         self._init_fix = None
         self._align.clear()
-        out.initialised = True
-        out.diag.append(self._diag(fix.t, fix.src_ns, "gps", [], [], 0.0, True,
-                                   "initial position prior"))
-        self.counters["gps_used"] += 1
+        lat0, lon0, alt0 = self.origin
+        out.emit("nav_origin", {"v": 1, "t": t0, "src_ns": fix.src_ns, "lat0": lat0,
+                                "lon0": lon0, "alt0": alt0})
+        out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", fused=True,
+                                     reason="initial position prior", attempt=False))
+        self.counters_["gps_used"] += 1
         self._gps_fused_t = fix.t
 
     def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov,
@@ -476,8 +424,9 @@ class SmootherCore:
         self._state = gtsam.NavState(pose, vel_n)
         self._bias = bias
         self._pose_cov = self._smoother.marginalCovariance(X(k))
+        self._vel_cov = self._smoother.marginalCovariance(V(k))
 
-    def _align_yaw_in_motion(self, fix: _Fix, out: Outputs):
+    def _align_yaw_in_motion(self, fix: Fix, out: Result):
         """Yaw started loose (no heading, at rest): find it from the first change
         of velocity (in-motion alignment, Groves 14.2.3).  Since a recent fix
         the IMU's velocity change, preintegrated in that fix's body frame and
@@ -486,7 +435,8 @@ class SmootherCore:
         """
         s = self.settings
         refs = self._yaw_refs
-        while refs and refs[0][0] < max(fix.t - s.yaw_align_window_s, self._kf_t[0]):
+        oldest_t = self._kf_t[self._oldest_usable()]  # keyframes before it are marginalised
+        while refs and refs[0][0] < max(fix.t - s.yaw_align_window_s, oldest_t):
             refs.popleft()
         for t_ref, vel_ref_ne, pim in refs:
             d_gps = fix.vel_ne_m_s - vel_ref_ne
@@ -499,15 +449,15 @@ class SmootherCore:
             self._yaw_aligned = True
             self._restart_with_yaw_turned(turn, fix, out)
             self._yaw_refs = deque()
-            self.counters["yaw_alignments"] += 1
-            out.diag.append(self._diag(fix.t, fix.src_ns, "yaw_align", [-turn],
+            self.counters_["yaw_alignments"] += 1
+            out.emit("diag", diag_record(fix.t, fix.src_ns, "yaw_align", [-turn],
                                        [s.yaw_align_std_rad ** 2], 0.0, True,
                                        "in-motion yaw alignment from the GPS velocity change"))
             return
         refs.append((fix.t, fix.vel_ne_m_s,
                      gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)))
 
-    def _restart_with_yaw_turned(self, turn_rad: float, fix: _Fix, out: Outputs):
+    def _restart_with_yaw_turned(self, turn_rad: float, fix: Fix, out: Result):
         """Restart the smoother at its latest keyframe with the attitude turned by
         ``turn_rad`` about down; vertical velocity, biases and the receiver's slow
         error carry over with their marginal covariances; the horizontal
@@ -546,14 +496,14 @@ class SmootherCore:
         pose = gtsam.Pose3(gtsam.Rot3(C_nb), pos_n)
         for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
             # their keyframes are gone with the old smoother
-            self.counters["gps_dropped_stale"] += 1
-            out.diag.append(self._diag(old.t, old.src_ns, "gps", [], [], 0.0, False,
-                                       "older than the yaw alignment restart"))
+            self.counters_["gps_dropped_stale"] += 1
+            out.emit("diag", diag_record(old.t, old.src_ns, "gps", reason="older than the yaw "
+                                         "alignment restart", attempt=False))
         self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
         self._start_smoother(k, self._kf_t[-1], pose, new_pose_cov, vel_n, new_vel_cov,
                              self._bias, bias_cov, g_n, g_cov, s.lag_s)
 
-    def _initial_yaw(self, fix: _Fix, speed: float) -> tuple[float, float]:
+    def _initial_yaw(self, fix: Fix, speed: float) -> tuple[float, float]:
         s = self.settings
         if self._heading is not None:
             if self._heading["heading_true"] is not None:
@@ -566,54 +516,6 @@ class SmootherCore:
         return 0.0, s.loose_yaw_std_rad
 
     # ---- GPS -------------------------------------------------------------
-    @staticmethod
-    def _bad_gps(msg: dict) -> str | None:
-        lat, lon, hdop, speed = msg["lat"], msg["lon"], msg["hdop"], msg["speed"]
-        if msg["fix"] < 0:
-            return f"gps fix quality {msg['fix']} < 0"
-        if msg["fix"] > 0 and (lat is None or lon is None or msg["alt"] is None):
-            return "gps fix without lat, lon or alt"
-        if lat is not None and not -90.0 <= lat <= 90.0:
-            return f"gps latitude {lat} out of range"
-        if lon is not None and not -180.0 <= lon <= 180.0:
-            return f"gps longitude {lon} out of range"
-        if hdop is not None and hdop <= 0.0:
-            return f"gps hdop {hdop} <= 0"
-        if speed is not None and speed < 0.0:
-            return f"gps speed {speed} < 0"
-        return None
-
-    def _to_fix(self, msg: dict) -> _Fix:
-        s = self.settings
-        hdop = msg["hdop"] if msg["hdop"] is not None else s.gps_default_hdop
-        quality = s.gps_dgps_factor if msg["fix"] >= 2 else 1.0
-        std_h = max(hdop * s.gps_uere_m * quality, s.gps_min_std_m)
-        var = np.array([std_h ** 2, std_h ** 2, (s.gps_vertical_factor * std_h) ** 2])
-        pos_n = self.frame.to_ned(msg["lat"], msg["lon"], msg["alt"])
-        vel_ne, vel_std = None, s.gps_vel_std_m_s
-        if msg["speed"] is not None:
-            if msg["course"] is not None:
-                # RMC / VTG: speed over ground along the course (clockwise from north)
-                vel_ne = msg["speed"] * np.array([math.cos(msg["course"]),
-                                                  math.sin(msg["course"])])
-            elif msg["speed"] < s.min_course_speed_m_s:
-                # slow: receivers withhold the course; zero is within the speed of it
-                vel_ne, vel_std = np.zeros(2), max(vel_std, msg["speed"])
-        return _Fix(msg["t"], msg["src_ns"], pos_n, var, vel_ne, vel_std)
-
-    def _with_track_velocity(self, fix: _Fix) -> _Fix:
-        """For alignment, a receiver without speed: velocity from the last two fixes."""
-        prev = self._prev_fix
-        if fix.vel_ne_m_s is not None or prev is None:
-            return fix
-        dt = fix.t - prev.t
-        if not 0.0 < dt <= self.settings.track_velocity_max_gap_s:
-            return fix
-        vel_ne = (fix.pos_n_m[:2] - prev.pos_n_m[:2]) / dt
-        # two position errors over dt, plus the change of velocity within dt
-        std = math.sqrt(fix.pos_var_n_m2[0] + prev.pos_var_n_m2[0]) / dt + 1.0
-        return replace(fix, vel_ne_m_s=vel_ne, vel_std_m_s=std)
-
     def _oldest_usable(self) -> int:
         """Index in ``_kf_t`` of the oldest keyframe safely inside the lag."""
         horizon = self._kf_t[-1] - self._smoother.lag_s + 1.0 / self.settings.keyframe_rate_hz
@@ -625,7 +527,7 @@ class SmootherCore:
             i -= 1
         return i
 
-    def _gps_factors(self, graph, out: Outputs):
+    def _gps_factors(self, graph, out: Result):
         """Gate the fixes whose keyframe has been optimised; add those that pass."""
         s = self.settings
         waiting = []
@@ -637,10 +539,10 @@ class SmootherCore:
             i = self._nearest_keyframe(fix.t)
             if i < oldest:
                 # a late sentence whose keyframe is about to be marginalised
-                self.counters["gps_dropped_stale"] += 1
-                out.diag.append(self._diag(fix.t, fix.src_ns, "gps", [], [], 0.0, False,
-                                           "older than the smoother lag"))
-                out.dropped.append("gps fix older than the smoother lag")
+                self.counters_["gps_dropped_stale"] += 1
+                out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", reason="older than the "
+                                             "smoother lag", attempt=False))
+                out.drop("gps fix older than the smoother lag")
                 continue
             k = self._k0 + i
             t_kf = self._kf_t[i]
@@ -675,8 +577,8 @@ class SmootherCore:
             if ratio > 1.0 and not timed_out and not after_gap:
                 if self._gps_rejected_since is None:
                     self._gps_rejected_since = fix.t
-                self.counters["gps_rejected_gate"] += 1
-                out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
+                self.counters_["gps_rejected_gate"] += 1
+                out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
                                            False, "innovation gate"))
             else:
                 # Huber knee at gps_huber_k sigmas of the innovation (S), expressed
@@ -689,18 +591,18 @@ class SmootherCore:
                 if timed_out:
                     reason = "fused after the gate timeout"
                     knee = 1e9
-                    self.counters["gps_gate_timeouts"] += 1
-                    self.counters["gps_used"] += 1
+                    self.counters_["gps_gate_timeouts"] += 1
+                    self.counters_["gps_used"] += 1
                 elif ratio > 1.0:  # after_gap
                     reason = (f"not gated: {fix.t - self._gps_fused_t:.1f} s since the last "
                               f"fused fix; Huber weight {s.gps_huber_k / dist_S:.2f}")
-                    self.counters["gps_ungated_after_gap"] += 1
-                    self.counters["gps_down_weighted"] += 1
+                    self.counters_["gps_ungated_after_gap"] += 1
+                    self.counters_["gps_down_weighted"] += 1
                 elif dist_S > s.gps_huber_k:
                     reason = f"down-weighted: Huber weight {s.gps_huber_k / dist_S:.2f}"
-                    self.counters["gps_down_weighted"] += 1
+                    self.counters_["gps_down_weighted"] += 1
                 else:
-                    self.counters["gps_used"] += 1
+                    self.counters_["gps_used"] += 1
                 noise = gtsam.noiseModel.Robust.Create(
                     gtsam.noiseModel.mEstimator.Huber.Create(max(knee, 1e-3)),
                     gtsam.noiseModel.Gaussian.Covariance(R))
@@ -711,7 +613,7 @@ class SmootherCore:
                     graph.add(gps_bias_factor(X(k), G(k), pos_kf_n, self._lever_b_m, noise))
                 self._gps_rejected_since = None
                 self._gps_fused_t = fix.t
-                out.diag.append(self._diag(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
+                out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
                                            True, reason))
             if fix.vel_ne_m_s is not None:
                 self._velocity_factor(graph, out, fix, i, dt, vel_n, vel_cov)
@@ -730,7 +632,7 @@ class SmootherCore:
         return (difference(value(self._k0 + i_b), value(self._k0 + i_a))
                 / (self._kf_t[i_b] - self._kf_t[i_a]))
 
-    def _velocity_factor(self, graph, out, fix: _Fix, i: int, dt: float, vel_n, vel_cov):
+    def _velocity_factor(self, graph, out, fix: Fix, i: int, dt: float, vel_n, vel_cov):
         s = self.settings
         k = self._k0 + i
         # The fix's velocity moved to the keyframe's time with the acceleration
@@ -753,8 +655,8 @@ class SmootherCore:
             self._vel_rejected_since = None
             if ratio > 1.0:
                 reason = "fused after the gate timeout"
-                self.counters["vel_gate_timeouts"] += 1
-            self.counters["vel_used"] += 1
+                self.counters_["vel_gate_timeouts"] += 1
+            self.counters_["vel_used"] += 1
             meas = np.array([*vel_ne, vel_n[2]])
             sigmas = np.array([fix.vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
             graph.add(gtsam.PriorFactorVector(V(k), meas, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
@@ -762,11 +664,11 @@ class SmootherCore:
             if self._vel_rejected_since is None:
                 self._vel_rejected_since = fix.t
             reason = "innovation gate"
-            self.counters["vel_rejected_gate"] += 1
-        out.diag.append(self._diag(fix.t, fix.src_ns, "gps_vel", innov, np.diag(S), ratio, fused,
+            self.counters_["vel_rejected_gate"] += 1
+        out.emit("diag", diag_record(fix.t, fix.src_ns, "gps_vel", innov, np.diag(S), ratio, fused,
                                    reason))
 
-    def _heading_factors(self, graph, out: Outputs):
+    def _heading_factors(self, graph, out: Result):
         """Gate the queued headings whose keyframe has been optimised; add those
         that pass.  The heading service's output is filtered, its errors
         correlated from sample to sample: one per ``heading_factor_period_s``
@@ -781,9 +683,9 @@ class SmootherCore:
                 continue
             i = self._nearest_keyframe(t)
             if i < oldest:
-                self.counters["heading_dropped_stale"] += 1
-                out.diag.append(self._diag(t, msg["src_ns"], "heading", [], [], 0.0, False,
-                                           "older than the smoother lag"))
+                self.counters_["heading_dropped_stale"] += 1
+                out.emit("diag", diag_record(t, msg["src_ns"], "heading", reason="older than "
+                                             "the smoother lag", attempt=False))
                 continue
             k = self._k0 + i
             C_nb = self._smoother.calculateEstimatePose3(X(k)).rotation().matrix()
@@ -798,12 +700,12 @@ class SmootherCore:
             ratio = innov * innov / S / s.heading_gate_chi2
             fused = ratio <= 1.0
             if fused:
-                self.counters["heading_used"] += 1
+                self.counters_["heading_used"] += 1
                 graph.add(heading_factor(X(k), yaw_kf, gtsam.noiseModel.Isotropic.Sigma(
                     1, s.heading_factor_std_rad)))
             else:
-                self.counters["heading_rejected_gate"] += 1
-            out.diag.append(self._diag(t, msg["src_ns"], "heading", [innov], [S], ratio, fused,
+                self.counters_["heading_rejected_gate"] += 1
+            out.emit("diag", diag_record(t, msg["src_ns"], "heading", [innov], [S], ratio, fused,
                                        None if fused else "innovation gate"))
         self._heading_pending = waiting
 
@@ -813,7 +715,7 @@ class SmootherCore:
         return a, self._gps_bias_std_n_m ** 2 * (1.0 - a * a)
 
     # ---- keyframes ---------------------------------------------------------
-    def _add_keyframe(self, t: float, out: Outputs):
+    def _add_keyframe(self, t: float, out: Result):
         k_prev = self._k0 + len(self._kf_t) - 1
         k = k_prev + 1
         graph = gtsam.NonlinearFactorGraph()
@@ -837,7 +739,7 @@ class SmootherCore:
         self._heading_factors(graph, out)
         self._smoother.update(graph, values, stamps)
         self._kf_t.append(t)
-        self.counters["keyframes"] += 1
+        self.counters_["keyframes"] += 1
         # forget keyframe times the smoother has marginalised
         drop = bisect.bisect_left(self._kf_t, t - self._smoother.lag_s - 1.0)
         if drop:
@@ -847,33 +749,15 @@ class SmootherCore:
                                      self._smoother.calculateEstimateVector(V(k)))
         self._bias = self._smoother.calculateEstimateConstantBias(B(k))
         self._pose_cov = self._smoother.marginalCovariance(X(k))
+        self._vel_cov = self._smoother.marginalCovariance(V(k))
         self._pim.resetIntegrationAndSetBias(self._bias)
 
     def _nav_message(self, t: float, src_ns: int) -> dict:
         state = self._pim.predict(self._state, self._bias)
-        pos_n = np.asarray(state.position())
-        vel_n = np.asarray(state.velocity())
         C_nb = state.attitude().matrix()
         # Pose3 covariance is in the body tangent space: position block to NED.
         pos_cov_n = C_nb @ self._pose_cov[3:, 3:] @ C_nb.T + self._unmodelled_cov_n_m2
-        lat, lon, alt = self.frame.to_geodetic(pos_n)
         q = state.attitude().toQuaternion()
-        return messages.make(
-            "nav", t=t, src_ns=src_ns, source=SOURCE, pos_ned=pos_n.tolist(),
-            vel_ned=vel_n.tolist(), lat=lat, lon=lon, alt=alt,
-            pos_std=np.sqrt(np.diag(pos_cov_n)).tolist(),
-            q=[q.w(), q.x(), q.y(), q.z()], yaw=wrap_2pi(state.attitude().yaw()))
-
-    # ---- helpers -------------------------------------------------------
-    def _drop(self, out: Outputs, what: str, reason: str) -> Outputs:
-        if what == "imu":
-            self.counters["imu_dropped"] += 1
-        out.dropped.append(reason)
-        return out
-
-    @staticmethod
-    def _diag(t, src_ns, source, innov, innov_var, ratio, fused, reason) -> dict:
-        return messages.make("diag", t=t, src_ns=src_ns, source=source,
-                             innov=[float(x) for x in innov],
-                             innov_var=[float(x) for x in innov_var], test_ratio=float(ratio),
-                             fused=fused, reason=reason)
+        return nav_message(t, src_ns, SOURCE, self.frame, state.position(), state.velocity(),
+                           np.sqrt(np.diag(pos_cov_n)), np.sqrt(np.diag(self._vel_cov)),
+                           (q.w(), q.x(), q.y(), q.z()))

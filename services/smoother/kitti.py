@@ -30,8 +30,8 @@ SETTINGS = dict(
     gps_uere_m=0.26, gps_min_std_m=0.1, gps_bias_std_m=0.0, gps_unmodelled_std_m=0.0,
     gps_vertical_factor=1.0,
     gravity_m_s2=9.8,
-    acc_noise_m_s2_rt_hz=0.1, gyr_arw_rad_s_rt_hz=2e-3, acc_bias_rw_m_s3_rt_hz=1e-2,
-    gyr_bias_rw_rad_s2_rt_hz=2.91e-5, acc_bias_std_m_s2=0.1, gyr_bias_std_rad_s=5e-3)
+    acc_vrw_m_s_rt_s=0.1, gyr_arw_rad_rt_s=2e-3, acc_bias_rw_m_s2_rt_s=1e-2,
+    gyr_bias_rw_rad_s_rt_s=2.91e-5, acc_bias_std_m_s2=0.1, gyr_bias_std_rad_s=5e-3)
 """``SmootherSettings`` overrides for this data set (tests and benchmark)."""
 
 

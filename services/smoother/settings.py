@@ -37,10 +37,11 @@ class SmootherSettings:
             nothing the factors' Jacobians depend on).
 
     IMU (continuous-time densities; GTSAM's ``PreintegrationCombinedParams``)
-        acc_noise_m_s2_rt_hz: accelerometer white noise, m/s^2/sqrt(Hz).
-        gyr_arw_rad_s_rt_hz: gyroscope angle random walk, rad/s/sqrt(Hz).
-        acc_bias_rw_m_s3_rt_hz, gyr_bias_rw_rad_s2_rt_hz: bias random walks.
-        integration_std_m_s_rt_hz: preintegration (position) error density.
+        acc_vrw_m_s_rt_s: accelerometer white noise (velocity random walk),
+            m/s/sqrt(s) = m/s^2/sqrt(Hz).
+        gyr_arw_rad_rt_s: gyroscope angle random walk, rad/sqrt(s) = rad/s/sqrt(Hz).
+        acc_bias_rw_m_s2_rt_s, gyr_bias_rw_rad_s_rt_s: bias random walks.
+        integration_rw_m_rt_s: preintegration (position) error density, m/sqrt(s).
         imu_max_dt_s: a larger gap between IMU samples resets the smoother.
         gravity_m_s2: magnitude of gravity, pointing down in NED.
 
@@ -144,11 +145,11 @@ class SmootherSettings:
     relinearize_threshold: float = 0.1
     relinearize_pos_vel_threshold: float = 5.0
 
-    acc_noise_m_s2_rt_hz: float = 0.01
-    gyr_arw_rad_s_rt_hz: float = 1.0e-3
-    acc_bias_rw_m_s3_rt_hz: float = 1.0e-3
-    gyr_bias_rw_rad_s2_rt_hz: float = 1.0e-4
-    integration_std_m_s_rt_hz: float = 1.0e-4
+    acc_vrw_m_s_rt_s: float = 0.01
+    gyr_arw_rad_rt_s: float = 1.0e-3
+    acc_bias_rw_m_s2_rt_s: float = 1.0e-3
+    gyr_bias_rw_rad_s_rt_s: float = 1.0e-4
+    integration_rw_m_rt_s: float = 1.0e-4
     imu_max_dt_s: float = 0.5
     gravity_m_s2: float = G0_M_S2
 
@@ -200,8 +201,8 @@ class SmootherSettings:
 
     def __post_init__(self):
         positive = ("keyframe_rate_hz", "lag_s", "loose_yaw_lag_s", "relinearize_threshold",
-                    "relinearize_pos_vel_threshold", "acc_noise_m_s2_rt_hz", "gyr_arw_rad_s_rt_hz",
-                    "acc_bias_rw_m_s3_rt_hz", "gyr_bias_rw_rad_s2_rt_hz", "imu_max_dt_s",
+                    "relinearize_pos_vel_threshold", "acc_vrw_m_s_rt_s", "gyr_arw_rad_rt_s",
+                    "acc_bias_rw_m_s2_rt_s", "gyr_bias_rw_rad_s_rt_s", "imu_max_dt_s",
                     "gravity_m_s2", "align_window_s", "align_min_s", "init_fix_max_age_s",
                     "attitude_std_rad", "heading_std_rad", "uncalibrated_heading_std_rad",
                     "magnetic_heading_std_rad", "course_heading_std_rad", "loose_yaw_std_rad",

@@ -1,6 +1,9 @@
-"""The thesis's dead-reckoning conditioning (seed mode; thesis section 5.4).
+"""The thesis's dead reckoning as a core of its own (seed mode; thesis fig 3.2, section 5.4).
 
-Per NED axis, on the gravity-free acceleration:
+Static calibration first (fig 3.2): for ``seed_calibration_s`` from the
+start the accelerometer's reading less what gravity gives at the attitude
+is averaged: that is the bias, subtracted from then on.  Then, per NED axis,
+on the gravity-free acceleration:
 
 1. a 2nd-order Butterworth low-pass on acceleration (fig 5.15);
 2. rectangle-rule integration to velocity (fig 5.16);
@@ -24,7 +27,10 @@ import math
 
 import numpy as np
 
+from services.dr.base import DrBase
+from services.dr.mechanisation import G_N_M_S2, gravity_free_acc_n
 from services.dr.settings import DrSettings
+from shared.core import Result
 
 
 def butterworth2(cutoff_hz: float, rate_hz: float, kind: str) -> tuple[np.ndarray, np.ndarray]:
@@ -159,3 +165,48 @@ class SeedConditioner:
         self.vel_int_n_m_s = self.vel_n_m_s.copy()
         self.highpass.z[:] = 0.0
         self.band.snapped = np.abs(self.vel_n_m_s) <= self.band.band
+
+
+class SeedDrCore(DrBase):
+    """The thesis's dead reckoning (module docstring); no covariance (``pos_std`` nil),
+    no aiding: GPS only sets the origin."""
+
+    def __init__(self, settings: DrSettings):
+        super().__init__(settings)
+        self.seed = SeedConditioner(settings)
+        self._calib_sum_b = np.zeros(3)
+        self._calib_n = 0
+        self.acc_bias_b_m_s2: np.ndarray | None = None
+
+    @property
+    def pos_n_m(self) -> np.ndarray:
+        return self.seed.pos_n_m
+
+    @property
+    def vel_n_m_s(self) -> np.ndarray:
+        return self.seed.vel_n_m_s
+
+    pos_std_m = None
+    vel_std_m_s = None
+
+    def _shift(self, shift_n_m: np.ndarray):
+        self.seed.pos_n_m = self.seed.pos_n_m - shift_n_m
+
+    def _continue_from(self, pos_n_m, vel_n_m_s, pos_std_m):
+        self.seed.seed(pos_n_m, vel_n_m_s)
+
+    def _gps_speed(self, msg: dict, res: Result):
+        """The thesis uses GPS for the map only."""
+
+    def _odom(self, msg: dict, res: Result):
+        """The thesis has no odometer."""
+
+    def _integrate(self, t, dt, C_nb, f_b, gyr_b, att_std, src_ns, res):
+        if self.acc_bias_b_m_s2 is None:
+            if t - self.t0_s < self.settings.seed_calibration_s:
+                # At rest the accelerometer should read -g resolved in body.
+                self._calib_sum_b += f_b + C_nb.T @ G_N_M_S2
+                self._calib_n += 1
+                return
+            self.acc_bias_b_m_s2 = self._calib_sum_b / max(1, self._calib_n)
+        self.seed.step(gravity_free_acc_n(C_nb, f_b - self.acc_bias_b_m_s2), dt)
