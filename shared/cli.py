@@ -4,15 +4,15 @@
     ins status [--router EP] [--vid ID]
     ins record FILE [KEYEXPR ...] [--router EP] [--duration S]
     ins replay FILE [--speed X] [--only KEYEXPR] [--router EP]
+    ins convert OLD.insrec NEW.mcap
 
 Connecting to the router endpoint is all any of them needs, so they work
 from a laptop on the ground as well as on the vehicle.  Zenoh callbacks only
 enqueue; the main thread decodes and prints.
 
-A recording is a file of msgpack records ``[key, recv_ns, payload]`` after a
-header map ``{"format": "ins-recording", "v": 1}``; ``recv_ns`` is the
-recorder's ``time.monotonic_ns()`` at receipt, ``payload`` the bytes exactly
-as they were on the bus, so a replay is bit for bit what the services saw.
+A recording is an MCAP file, one channel per key, the payloads exactly as
+they were on the bus (``shared.recording`` has the layout); ``ins convert``
+turns a recording of the old ``.insrec`` format into one.
 """
 
 from __future__ import annotations
@@ -20,7 +20,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import queue
 import signal
 import sys
@@ -28,13 +27,10 @@ import threading
 import time
 from collections import deque
 
-import msgpack
 import zenoh
 
-from shared import keys, messages
+from shared import keys, messages, recording
 from shared.runtime import DEFAULT_ROUTER, BusSettings, open_session
-
-RECORDING_HEADER = {"format": "ins-recording", "v": 1}
 
 
 class RateMeter:
@@ -168,68 +164,28 @@ def cmd_status(args) -> int:
 
 
 def cmd_record(args) -> int:
-    if os.path.isdir(args.file):  # a folder: one new file per run, named by its start
-        args.file = os.path.join(args.file, time.strftime("%Y%m%d-%H%M%S.insrec"))
     stop = _stop_event()
-    inbox: queue.Queue = queue.Queue()
     session = _session(args.router)
-    subs = [session.declare_subscriber(
-        k, lambda s: inbox.put((str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
-        for k in args.keyexpr]
-    n = 0
-    deadline = None if args.duration is None else time.monotonic() + args.duration
-    with open(args.file, "wb") as f:
-        packer = msgpack.Packer(use_bin_type=True)
-        f.write(packer.pack(RECORDING_HEADER))
-        try:
-            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
-                try:
-                    record = inbox.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                f.write(packer.pack(list(record)))
-                n += 1
-        finally:
-            for s in subs:
-                s.undeclare()
-            session.close()
-            while not inbox.empty():
-                f.write(packer.pack(list(inbox.get_nowait())))
-                n += 1
-    print(f"recorded {n} samples to {args.file}", file=sys.stderr)
+    try:
+        path, n = recording.record(session, args.keyexpr, args.file, stop, args.duration)
+    finally:
+        session.close()
+    print(f"recorded {n} samples to {path}", file=sys.stderr)
     return 0
 
 
-def read_recording(path: str):
-    """Iterator of ``(key, recv_ns, payload)``; raises ValueError at once if not a recording."""
-    f = open(path, "rb")
-    unpacker = msgpack.Unpacker(f, raw=False)
-    try:
-        header = next(unpacker, None)
-    except (ValueError, msgpack.UnpackException):
-        header = None
-    if header != RECORDING_HEADER:
-        f.close()
-        raise ValueError(f"{path} is not an ins recording")
-
-    def records():
-        with f:
-            for record in unpacker:
-                if (not isinstance(record, list) or len(record) != 3
-                        or not isinstance(record[0], str) or not isinstance(record[2], bytes)):
-                    raise ValueError(f"{path}: malformed record {record!r:.80}")
-                yield record[0], record[1], record[2]
-
-    return records()
+def cmd_convert(args) -> int:
+    n = recording.convert_insrec(args.src, args.dst)
+    print(f"converted {n} samples from {args.src} to {args.dst}", file=sys.stderr)
+    return 0
 
 
 def cmd_replay(args) -> int:
     if args.speed <= 0:
         print("--speed must be > 0", file=sys.stderr)
         return 2
-    records = read_recording(args.file)
+    records = recording.read_recording(args.file, only=args.only)
     stop = _stop_event()
-    only = [zenoh.KeyExpr(k) for k in args.only]
     session = _session(args.router)
     pubs: dict[str, zenoh.Publisher] = {}
     n = 0
@@ -238,8 +194,6 @@ def cmd_replay(args) -> int:
         for key, recv_ns, payload in records:
             if stop.is_set():
                 break
-            if only and not any(o.intersects(zenoh.KeyExpr(key)) for o in only):
-                continue
             if t0_rec is None:
                 t0_rec, t0_host = recv_ns, time.monotonic_ns()
             due_ns = t0_host + (recv_ns - t0_rec) / args.speed
@@ -280,11 +234,16 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--wait", type=float, default=1.5, help="seconds to collect status")
     st.set_defaults(func=cmd_status)
 
-    rec = common(sub.add_parser("record", help="record key expressions to a file"))
+    rec = common(sub.add_parser("record", help="record key expressions to an MCAP file"))
     rec.add_argument("file", help="file, or folder for a new timestamped file")
     rec.add_argument("keyexpr", nargs="*", default=["ins/**"])
     rec.add_argument("--duration", type=float, help="stop after S seconds")
     rec.set_defaults(func=cmd_record)
+
+    conv = sub.add_parser("convert", help="convert an old .insrec recording to MCAP")
+    conv.add_argument("src", help="the .insrec file")
+    conv.add_argument("dst", help="the .mcap file to write")
+    conv.set_defaults(func=cmd_convert)
 
     rep = common(sub.add_parser("replay", help="publish a recording again"))
     rep.add_argument("file")

@@ -10,7 +10,8 @@ import time
 
 import msgpack
 
-from shared import cli, keys, messages
+from shared import keys, messages
+from shared.recording import read_recording
 from shared.runtime import Service
 from tests.conftest import REPO, wait_for
 
@@ -75,7 +76,7 @@ def test_status_lists_every_live_service_with_its_counters(router, bus):
 
 def test_replay_republishes_recorded_payloads_bit_for_bit_given_a_recording(router, session,
                                                                              tmp_path):
-    path = tmp_path / "r.insrec"
+    path = tmp_path / "r.mcap"
     rec = _ins("record", str(path), "ins/uav0/imu", "--duration", "2.5", "--router", router)
     sent = []
 
@@ -87,7 +88,7 @@ def test_replay_republishes_recorded_payloads_bit_for_bit_given_a_recording(rout
     time.sleep(1.0)  # the recorder's subscription is declared by then; samples before are not
     _publish_until_done(session, keys.imu("uav0"), rec, payload)
     rec.communicate(timeout=20)
-    recorded = [p for _, _, p in cli.read_recording(str(path))]
+    recorded = [p for _, _, p in read_recording(str(path))]
     assert len(recorded) > 50
     start = sent.index(recorded[0])
     assert recorded == sent[start:start + len(recorded)]
@@ -107,7 +108,7 @@ def test_replay_republishes_recorded_payloads_bit_for_bit_given_a_recording(rout
     wait_for(lambda: len(got) >= len(recorded), timeout_s=5, what="replayed samples")
     sub.undeclare()
     assert got == recorded
-    recv_ns = [r for _, r, _ in cli.read_recording(str(path))]
+    recv_ns = [r for _, r, _ in read_recording(str(path))]
     recorded_span_s = (recv_ns[-1] - recv_ns[0]) * 1e-9
     replayed_span_s = arrival_s[-1] - arrival_s[0]
     assert replayed_span_s < recorded_span_s / 2  # paced four times faster, not all at once
@@ -119,4 +120,4 @@ def test_replay_refuses_a_file_that_is_not_a_recording(tmp_path):
     bad.write_bytes(b"not msgpack at all")
     out = subprocess.run([sys.executable, "-m", "shared.cli", "replay", str(bad), "--router",
                           "tcp/127.0.0.1:1"], cwd=REPO, capture_output=True, text=True, timeout=30)
-    assert out.returncode != 0 and "is not an ins recording" in out.stderr
+    assert out.returncode != 0 and "is not an MCAP recording" in out.stderr

@@ -21,14 +21,13 @@ import sys
 import time
 from pathlib import Path
 
-import msgpack
 import numpy as np
 import pytest
 
 from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from shared import keys, messages
-from shared.cli import RECORDING_HEADER
+from shared.recording import RecordingWriter
 from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.timeout(240)
@@ -50,11 +49,9 @@ def write_recording(path: Path):
     timed += [(m["t"] + GPS_LATENCY_S, keys.gps("uav0"), messages.encode("gps", m))
               for m in fixes]
     timed.sort(key=lambda r: r[0])
-    packer = msgpack.Packer(use_bin_type=True)
-    with open(path, "wb") as f:
-        f.write(packer.pack(RECORDING_HEADER))
+    with RecordingWriter(path) as writer:
         for recv_s, key, payload in timed:
-            f.write(packer.pack([key, int(recv_s * 1e9), payload]))
+            writer.write(key, payload, int(recv_s * 1e9))
     return len(imus)
 
 
@@ -105,7 +102,7 @@ def estimates(out: dict) -> dict:
 
 def test_estimates_are_identical_given_a_recording_when_replayed_at_two_speeds(
         router, session, tmp_path):
-    recording = tmp_path / "rover.insrec"
+    recording = tmp_path / "rover.mcap"
     n_imu = write_recording(recording)
     # Aiding is applied at a point fixed by time stamps as long as it arrives
     # within the services' hold (0.3 s of data): 0.15 s of wall time at 2x,
