@@ -34,9 +34,10 @@ PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
 KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
                   "recorder", "hmi")
-# Lower starts first; supervisord stops in the reverse order.
-PRIORITY = {"router": 10, "sim": 20, "acquisition": 30, "attitude": 40, "heading": 50,
-            "dr": 60, "smoother": 60, "recorder": 70, "hmi": 80}
+# Lower starts first; supervisord stops in the reverse order.  The recorder
+# starts right after the router and stops just before it: it sees everything.
+PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "attitude": 40,
+            "heading": 50, "dr": 60, "smoother": 60, "hmi": 80}
 
 
 class DeployError(RuntimeError):
@@ -118,6 +119,8 @@ def plan(args) -> dict:
     rd = run_dir()
     if "heading" in services:  # the magnetometer calibration outlives a deploy/down
         doc.setdefault("heading", {}).setdefault("calib_path", str(rd / "mag_calib.json"))
+    if "recorder" in services:
+        doc.setdefault("recorder", {}).setdefault("folder", str(rd / "recordings"))
     links = {"imu": args.imu_port, "gps": args.gps_port}
     if meta.get("requires_ports") and "acquisition" in services and not all(links.values()):
         raise DeployError(f"profile {args.profile} reads real ports: give --imu-port and "
@@ -149,9 +152,6 @@ def command(p: dict, name: str) -> list[str]:
         return base + ["--imu-port", p["links"]["imu"], "--gps-port", p["links"]["gps"]]
     if name in NAVIGATORS:
         return base + ["--standby"]
-    if name == "recorder":
-        return [str(PYTHON), "-m", "shared.cli", "record", str(rd / "recordings"),
-                f"ins/{p['vid']}/**", "--router", p["connect"]]
     return base
 
 
@@ -239,7 +239,6 @@ def cmd_up(args) -> int:
     if supervisord_pid():
         raise DeployError(f"already running (run dir {rd}); deploy/down first")
     (rd / "logs").mkdir(parents=True, exist_ok=True)
-    (rd / "recordings").mkdir(exist_ok=True)
     (rd / "config.toml").write_text(dump_toml(p["doc"]))
     (rd / "supervisord.conf").write_text(supervisord_conf(p))
     subprocess.run([str(REPO / ".venv" / "bin" / "supervisord"), "-c",
@@ -247,7 +246,7 @@ def cmd_up(args) -> int:
     write_state({"profile": p["profile"], "navigator": p["navigator"], "router": p["router"],
                  "connect": p["connect"], "vid": p["vid"], "services": p["services"]})
     try:
-        wait_alive(p["connect"], p["vid"], set(p["services"]) - {"recorder"}, args.timeout)
+        wait_alive(p["connect"], p["vid"], set(p["services"]), args.timeout)
     except DeployError:
         cmd_down(args)
         raise

@@ -147,13 +147,15 @@ class RecordingWriter:
                 "start_monotonic_ns": str(time.monotonic_ns())})
             self._file.flush()  # a file killed before its first chunk still opens
         except BaseException:
-            self._file.close()
+            self.abandon()
+            self.path.unlink(missing_ok=True)  # nothing in it: leave no file that is not MCAP
             raise
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
         self._pending_since_ns: int | None = None
         self.messages_written = 0
+        self.messages_pending = 0  # written since the last flush: what a crash now loses
 
     def _channel(self, key: str) -> int:
         channel_id = self._channels.get(key)
@@ -180,6 +182,7 @@ class RecordingWriter:
                                  publish_time=receive_ns if publish_ns is None else publish_ns,
                                  sequence=self._sequence[channel_id])
         self.messages_written += 1
+        self.messages_pending += 1
         if self._pending_since_ns is None:
             self._pending_since_ns = receive_ns
         self.poll(receive_ns)
@@ -196,6 +199,7 @@ class RecordingWriter:
         self._writer.flush()
         if self._fsync:
             os.fsync(self._file.fileno())
+        self.messages_pending = 0
 
     @property
     def bytes_written(self) -> int:
@@ -213,6 +217,16 @@ class RecordingWriter:
                 os.fsync(self._file.fileno())
         finally:
             self._file.close()
+
+    def abandon(self):
+        """Close the file as it is, without a summary (its file system failed).
+
+        What was flushed before stays readable; the chunk in progress is lost.
+        """
+        try:
+            self._file.close()
+        except OSError:
+            pass  # the buffer cannot be written either; the descriptor is closed
 
     def __enter__(self) -> "RecordingWriter":
         return self
