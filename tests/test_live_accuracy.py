@@ -20,7 +20,7 @@ pytestmark = pytest.mark.timeout(300)
 
 
 def test_default_system_tracks_the_truth_given_the_simulated_rover_when_deployed(tmp_path):
-    path = tmp_path / "live.insrec"
+    path = tmp_path / "live.mcap"
     record_live(80.0, "rover", 0, "dr", path, run_dir=tmp_path)
     result = score(load(path))
     nav = result["nav"]

@@ -50,7 +50,7 @@ import msgpack
 import numpy as np
 
 from services.sim.scenarios import QUITO_ORIGIN_DEG_M
-from shared.cli import read_recording
+from shared.recording import read_recording
 from shared.earth import LocalFrame
 from shared.frames import wrap_pi
 from tests.conftest import free_tcp_port
@@ -258,7 +258,7 @@ def main(argv=None) -> int:
     if args.score:
         path = args.score
     else:
-        path = args.keep or Path(tempfile.mkdtemp(prefix="ins-live-rec-")) / "live.insrec"
+        path = args.keep or Path(tempfile.mkdtemp(prefix="ins-live-rec-")) / "live.mcap"
         record_live(args.seconds, args.scenario, args.seed, args.navigator, path)
     result = score(load(path))
     series = result.pop("_series", None)
