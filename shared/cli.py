@@ -5,6 +5,8 @@
     ins record FILE [KEYEXPR ...] [--router EP] [--duration S]
     ins replay FILE [--speed X] [--only KEYEXPR] [--router EP]
     ins convert OLD.insrec NEW.mcap
+    ins export FILE (--foxglove | --csv) [--only KEYEXPR] [-o OUT]
+    ins report FILE [-o OUT.html] [--vid ID]
 
 Connecting to the router endpoint is all any of them needs, so they work
 from a laptop on the ground as well as on the vehicle.  Zenoh callbacks only
@@ -26,6 +28,7 @@ import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
 import zenoh
 
@@ -180,6 +183,31 @@ def cmd_convert(args) -> int:
     return 0
 
 
+def cmd_export(args) -> int:
+    from shared import export
+    stem = Path(args.file).with_suffix("")
+    if args.foxglove:
+        out = args.output or f"{stem}.foxglove.mcap"
+        counts = export.export_foxglove(args.file, out, only=args.only or None)
+        print(f"wrote {sum(counts.values())} messages on {len(counts)} channels to {out}",
+              file=sys.stderr)
+    else:
+        out = args.output or f"{stem}_csv"
+        for key, (path, n, bad) in export.export_csv(args.file, out,
+                                                      only=args.only or None).items():
+            dropped = f" ({bad} undecodable left out)" if bad else ""
+            print(f"{path}: {n} rows of {key}{dropped}", file=sys.stderr)
+    return 0
+
+
+def cmd_report(args) -> int:
+    from shared import report
+    out = report.write_report(args.file, args.output or Path(args.file).with_suffix(".html"),
+                              vid=args.vid)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
+
+
 def cmd_replay(args) -> int:
     if args.speed <= 0:
         print("--speed must be > 0", file=sys.stderr)
@@ -244,6 +272,22 @@ def main(argv: list[str] | None = None) -> int:
     conv.add_argument("src", help="the .insrec file")
     conv.add_argument("dst", help="the .mcap file to write")
     conv.set_defaults(func=cmd_convert)
+
+    exp = sub.add_parser("export", help="a recording for Foxglove, or as CSV files")
+    exp.add_argument("file")
+    fmt = exp.add_mutually_exclusive_group(required=True)
+    fmt.add_argument("--foxglove", action="store_true",
+                     help="an MCAP file with Foxglove's own schemas beside the raw channels")
+    fmt.add_argument("--csv", action="store_true", help="one CSV file per key")
+    exp.add_argument("--only", action="append", default=[], help="export only these keys")
+    exp.add_argument("-o", "--output", help="file (--foxglove) or folder (--csv) to write")
+    exp.set_defaults(func=cmd_export)
+
+    rpt = sub.add_parser("report", help="a self-contained HTML page of plots of a recording")
+    rpt.add_argument("file")
+    rpt.add_argument("-o", "--output", help="the .html file (default: beside the recording)")
+    rpt.add_argument("--vid", help="vehicle id (default: the one with the most messages)")
+    rpt.set_defaults(func=cmd_report)
 
     rep = common(sub.add_parser("replay", help="publish a recording again"))
     rep.add_argument("file")

@@ -33,6 +33,7 @@ recording.
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -86,6 +87,14 @@ def json_schema(kind: str) -> dict:
             "title": schema_name(kind), "type": "object",
             "properties": {name: _json_type(spec) for name, spec in fields.items()},
             "required": list(fields), "additionalProperties": True}
+
+
+@functools.cache
+def kind_schema(kind: str | None) -> tuple[str, str, bytes] | None:
+    """The MCAP schema ``(name, encoding, data)`` of a message kind; None for unknown kinds."""
+    if kind not in messages.SCHEMAS:
+        return None
+    return schema_name(kind), SCHEMA_ENCODING, json.dumps(json_schema(kind)).encode()
 
 
 def message_time_ns(payload: bytes) -> int | None:
@@ -150,42 +159,55 @@ class RecordingWriter:
             self.abandon()
             self.path.unlink(missing_ok=True)  # nothing in it: leave no file that is not MCAP
             raise
-        self._schemas: dict[str, int] = {}
+        self._schemas: dict[tuple[str, str], int] = {}
         self._channels: dict[str, int] = {}
         self._sequence: dict[int, int] = {}
         self._pending_since_ns: int | None = None
         self.messages_written = 0
         self.messages_pending = 0  # written since the last flush: what a crash now loses
 
-    def _channel(self, key: str) -> int:
-        channel_id = self._channels.get(key)
+    def _channel(self, topic: str, message_encoding: str,
+                 schema: tuple[str, str, bytes] | None) -> int:
+        channel_id = self._channels.get(topic)
         if channel_id is None:
-            kind = keys.kind_of(key)
             schema_id = 0
-            if kind in messages.SCHEMAS:
-                schema_id = self._schemas.get(kind, 0)
+            if schema is not None:
+                schema_id = self._schemas.get(schema[:2], 0)
                 if not schema_id:
-                    schema_id = self._schemas[kind] = self._writer.register_schema(
-                        schema_name(kind), SCHEMA_ENCODING,
-                        json.dumps(json_schema(kind)).encode())
-            channel_id = self._channels[key] = self._writer.register_channel(
-                key, MESSAGE_ENCODING, schema_id)
+                    schema_id = self._schemas[schema[:2]] = self._writer.register_schema(*schema)
+            channel_id = self._channels[topic] = self._writer.register_channel(
+                topic, message_encoding, schema_id)
             self._sequence[channel_id] = 0
         return channel_id
 
-    def write(self, key: str, payload: bytes, receive_ns: int):
-        """Add one sample as it arrived on ``key`` at ``receive_ns`` (host monotonic ns)."""
-        channel_id = self._channel(key)
+    def _add(self, channel_id: int, data: bytes, log_ns: int, publish_ns: int):
         self._sequence[channel_id] += 1
-        publish_ns = message_time_ns(payload)
-        self._writer.add_message(channel_id, log_time=receive_ns, data=bytes(payload),
-                                 publish_time=receive_ns if publish_ns is None else publish_ns,
+        self._writer.add_message(channel_id, log_time=log_ns, data=data, publish_time=publish_ns,
                                  sequence=self._sequence[channel_id])
         self.messages_written += 1
         self.messages_pending += 1
         if self._pending_since_ns is None:
-            self._pending_since_ns = receive_ns
-        self.poll(receive_ns)
+            self._pending_since_ns = log_ns
+        self.poll(log_ns)
+
+    def write(self, key: str, payload: bytes, receive_ns: int):
+        """Add one sample as it arrived on ``key`` at ``receive_ns`` (host monotonic ns)."""
+        channel_id = self._channels.get(key)
+        if channel_id is None:
+            channel_id = self._channel(key, MESSAGE_ENCODING, kind_schema(keys.kind_of(key)))
+        publish_ns = message_time_ns(payload)
+        self._add(channel_id, bytes(payload), receive_ns,
+                  receive_ns if publish_ns is None else publish_ns)
+
+    def write_other(self, topic: str, message_encoding: str,
+                    schema: tuple[str, str, bytes] | None, data: bytes, log_ns: int,
+                    publish_ns: int):
+        """Add a message of another encoding (an export's Foxglove or JSON channels).
+
+        ``schema`` is ``(name, encoding, data)``, registered once per name and
+        encoding; ``read_recording`` does not yield these channels.
+        """
+        self._add(self._channel(topic, message_encoding, schema), data, log_ns, publish_ns)
 
     def poll(self, now_ns: int):
         """Close the chunk in progress if its first message is ``flush_period_s`` old."""

@@ -67,3 +67,28 @@ def session(bus):
     s = open_session(bus)
     yield s
     s.close()
+
+
+@pytest.fixture(scope="session")
+def default_recording(tmp_path_factory) -> Path:
+    """A recording of the deployed default profile (every service, simulated rover), ~20 s.
+
+    ``deploy/up`` on free loopback ports in a run dir of its own; the
+    profile's recorder writes the file; ``deploy/down`` closes it.
+    """
+    run_dir = tmp_path_factory.mktemp("deployed") / "run"
+    env = os.environ | {"INS_RUN_DIR": str(run_dir)}
+    up = subprocess.run([str(REPO / "deploy" / "up"), "--router",
+                         f"tcp/127.0.0.1:{free_tcp_port()}", "--hmi",
+                         f"127.0.0.1:{free_tcp_port()}"],
+                        env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert up.returncode == 0, up.stdout + up.stderr
+    try:
+        time.sleep(20.0)  # the recording's length: nothing to wait for but time
+    finally:
+        down = subprocess.run([str(REPO / "deploy" / "down")], env=env, cwd=REPO,
+                              capture_output=True, text=True, timeout=120)
+    assert down.returncode == 0, down.stdout + down.stderr
+    files = sorted((run_dir / "recordings").glob("*.mcap"))
+    assert len(files) == 1, files
+    return files[0]

@@ -126,12 +126,15 @@ class PlayerSettings:
 
 
 def truth_nav_message(truth: Truth, k: int, t: float) -> dict:
+    """Truth of sample k; ``lat0``, ``lon0``, ``alt0`` (deg, deg, m MSL) is the origin of
+    its NED frame, so a recording can put it beside a navigator's own frame."""
     roll, pitch, yaw = quat_to_euler(truth.q_nb[k])
     return messages.make(
         "truth_nav", t=t, src_ns=int(round(t * 1e9)), pos_ned=truth.pos_n_m[k].tolist(),
         vel_ned=truth.vel_n_m_s[k].tolist(), q=truth.q_nb[k].tolist(), roll=float(roll),
         pitch=float(pitch), yaw=float(yaw), stationary=bool(truth.stationary[k]),
-        scenario=truth.scenario)
+        scenario=truth.scenario, lat0=float(truth.origin_deg_m[0]),
+        lon0=float(truth.origin_deg_m[1]), alt0=float(truth.origin_deg_m[2]))
 
 
 def truth_imu_message(truth: Truth, samples, k: int, t: float) -> dict:

@@ -50,9 +50,9 @@ import msgpack
 import numpy as np
 
 from services.sim.scenarios import QUITO_ORIGIN_DEG_M
-from shared.recording import read_recording
 from shared.earth import LocalFrame
 from shared.frames import wrap_pi
+from shared.recording import read_recording
 from tests.conftest import free_tcp_port
 
 REPO = Path(__file__).resolve().parents[2]
