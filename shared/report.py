@@ -448,19 +448,34 @@ def _truth(page: _Page, flight: Flight, go, make_subplots):
     at = flight.t("attitude")
     if at.size:
         k = _every(len(at))
-        for name in ("roll", "pitch", "yaw"):
+        inside = (at >= tt[0]) & (at <= tt[-1])
+        # RMS as bench_live scores it: once aligned (after the start-up rest), and
+        # yaw once it is referenced to north (its std under 10 deg)
+        aligned = inside & np.array([m.get("aligned", True) for m in flight.msgs("attitude")])
+        yaw_std = flight.vectors("attitude", "std", 3)[:, 2]
+        first = aligned & (yaw_std < math.radians(10.0))
+        referenced = np.zeros_like(aligned)
+        if first.any():
+            referenced[np.argmax(first):] = True
+        for name, used, what in (("roll", aligned, "aligned"), ("pitch", aligned, "aligned"),
+                                 ("yaw", aligned & referenced, "referenced to north")):
             true = np.unwrap(flight.field("truth/nav", name)[order])
             err = wrap_pi(flight.field("attitude", name) - np.interp(at, tt, true)) * DEG
             fig.add_trace(go.Scatter(x=at[k], y=err[k], name=name), row=1, col=1)
-            rows.append([f"attitude {name}", "deg", len(err), _fmt(_rms(err))])
+            rows.append([f"attitude {name} ({what})", "deg", int(used.sum()),
+                         _fmt(_rms(err[used]))])
     ht = flight.t("heading")
     if ht.size:
         true_yaw = np.unwrap(flight.field("truth/nav", "yaw")[order])
         heading = flight.field("heading", "heading_true")
         err = wrap_pi(heading - np.interp(ht, tt, true_yaw)) * DEG
+        err[(ht < tt[0]) | (ht > tt[-1])] = np.nan
         k = _every(len(ht))
         fig.add_trace(go.Scatter(x=ht[k], y=err[k], name="heading_true"), row=2, col=1)
         rows.append(["heading_true", "deg", int(np.isfinite(err).sum()), _fmt(_rms(err))])
+        cal = np.array([m["calibrated"] for m in flight.msgs("heading")])
+        rows.append(["heading_true (calibrated)", "deg", int(np.isfinite(err[cal]).sum()),
+                     _fmt(_rms(err[cal]))])
     frame = _origin(flight)
     truth_ned = _truth_in_nav_frame(flight, frame)
     nt = flight.t("nav")
