@@ -33,11 +33,11 @@ PROFILES = REPO / "deploy" / "profiles"
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
 KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
-                  "recorder", "hmi")
+                  "recorder", "hmi", "foxglove_bridge")
 # Lower starts first; supervisord stops in the reverse order.  The recorder
 # starts right after the router and stops just before it: it sees everything.
 PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "attitude": 40,
-            "heading": 50, "dr": 60, "smoother": 60, "hmi": 80}
+            "heading": 50, "dr": 60, "smoother": 60, "hmi": 80, "foxglove_bridge": 85}
 
 
 class DeployError(RuntimeError):

@@ -93,15 +93,19 @@ class FoxgloveConverter:
 
     ``convert(key, msg)`` returns ``[(topic, foxglove message), ...]``; the
     pose of one stream takes the newest value of the other (attitude for
-    nav, nav position for attitude).
+    nav, nav position for attitude).  ``json_copy(key, msg)`` is the
+    message's JSON channel: ``(topic, schema or None, data)``.
     """
 
-    def __init__(self):
+    def __init__(self, static_every_s: float | None = None):
+        """static_every_s: repeat ``map`` -> ``ned`` this often (live: for clients that
+        join later); None sends it once."""
         import foxglove.messages as fm
         self.fm = fm
+        self._static_every_s = static_every_s
         self._q_wxyz: dict[str, list[float]] = {}
         self._pos_ned_m: dict[str, list[float]] = {}
-        self._map_sent = False
+        self._map_sent_t: float | None = None
 
     def _stamp(self, t_s: float):
         sec = math.floor(t_s)
@@ -127,8 +131,9 @@ class FoxgloveConverter:
         if kind == "attitude":
             q = self._q_wxyz[vid] = msg["q"]
             pos = self._pos_ned_m.get(vid, [0.0, 0.0, 0.0])
-            if not self._map_sent:
-                self._map_sent = True
+            every_s, last_t = self._static_every_s, self._map_sent_t
+            if last_t is None or (every_s is not None and msg["t"] - last_t >= every_s):
+                self._map_sent_t = msg["t"]
                 out.append((f"{base}/tf", fm.FrameTransform(
                     timestamp=stamp, parent_frame_id="map", child_frame_id="ned",
                     translation=self._vec([0.0, 0.0, 0.0]),
@@ -163,6 +168,12 @@ class FoxgloveConverter:
         return out
 
 
+def json_copy(key: str, msg: dict) -> tuple[str, tuple[str, str, bytes] | None, bytes]:
+    """The JSON channel of a message: ``("/" + key, its kind's JSON Schema, JSON bytes)``."""
+    return (f"/{key}", recording.kind_schema(keys.kind_of(key)),
+            json.dumps(_json_ready(msg), allow_nan=False).encode())
+
+
 def _json_ready(value):
     """msgpack values as JSON can carry them (bytes as hex)."""
     if isinstance(value, dict):
@@ -188,10 +199,9 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike,
             if msg is None:
                 continue
             publish_ns = recording.message_time_ns(payload) or receive_ns
-            out.write_other(f"/{key}", "json", recording.kind_schema(keys.kind_of(key)),
-                            json.dumps(_json_ready(msg), allow_nan=False).encode(),
-                            receive_ns, publish_ns)
-            counts[f"/{key}"] += 1
+            topic, schema, data = json_copy(key, msg)
+            out.write_other(topic, "json", schema, data, receive_ns, publish_ns)
+            counts[topic] += 1
             for topic, fmsg in convert.convert(key, msg):
                 name = type(fmsg).__name__
                 if name not in schemas:
