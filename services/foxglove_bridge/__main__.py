@@ -42,6 +42,7 @@ class BridgeService(Service):
         self._last_t: dict[str, float] = {}
         for k in settings.keyexprs:
             self.subscribe(k.format(vid=self.vid), None, self._on_sample)
+        self.add_status(lambda: {"channels": len(self._channels)})
 
     def _due(self, topic: str, t_s: float) -> bool:
         if not self.settings.max_rate_hz:
@@ -82,9 +83,6 @@ class BridgeService(Service):
         for topic, fmsg in self.converter.convert(key, msg):
             s = type(fmsg).get_schema()
             self._log(topic, s.encoding, (s.name, s.encoding, bytes(s.data)), fmsg.encode(), t_ns)
-
-    def status_message(self) -> dict:
-        return super().status_message() | {"channels": len(self._channels)}
 
     def close(self):
         try:

@@ -23,7 +23,7 @@ NAME = "recorder"
 
 
 class RecorderService(Service):
-    """The runtime with the recorder's file state in its status."""
+    """The runtime with the recorder's files, whose state its status carries."""
 
     def __init__(self, bus: BusSettings, settings: RecorderSettings):
         super().__init__(NAME, bus)
@@ -33,6 +33,12 @@ class RecorderService(Service):
             self.session.declare_subscriber(k.format(vid=self.vid), self._on_sample)
             for k in settings.keyexprs]
         self.every(settings.flush_period_s / 2, lambda: self.files.poll(time.monotonic_ns()))
+        self.add_status(self._file_status)
+
+    def _file_status(self) -> dict:
+        current = self.files.current
+        return {"file": None if current is None else current.name,
+                "files": self.files.files_opened, "bytes": self.files.bytes_total}
 
     def _on_sample(self, sample):  # Zenoh thread: stamp and hand over, nothing else
         self.post(self._record, str(sample.key_expr), sample.payload.to_bytes(),
@@ -41,12 +47,6 @@ class RecorderService(Service):
     def _record(self, key: str, payload: bytes, receive_ns: int):
         self.rx += 1
         self.files.write(key, payload, receive_ns)
-
-    def status_message(self) -> dict:
-        current = self.files.current
-        return super().status_message() | {
-            "file": None if current is None else current.name,
-            "files": self.files.files_opened, "bytes": self.files.bytes_total}
 
     def close(self):
         for s in self._subscribers:

@@ -283,8 +283,10 @@ def main(argv=None) -> int:
         for name, s in run["services"].items():
             cpu = f"cpu {100 * s['cpu_share']:5.1f} %  rss {s['rss_mb']:6.1f} MB" \
                 if "cpu_share" in s else ""
+            why = f"  ({s['last_error']})" if s["dropped_in_window"] or s["errors_in_window"] \
+                else ""
             print(f"  {name:<12} rx {s['rx_hz']:7.1f}/s dropped {s['dropped_in_window']} "
-                  f"errors {s['errors_in_window']}  {cpu}")
+                  f"errors {s['errors_in_window']}  {cpu}{why}")
         if run["soak"]:
             print(f"  soak {run['soak']['duration_s']:.0f} s, rss end / 1 min: " + ", ".join(
                 f"{n} {v:.2f}" for n, v in sorted(run["soak"]["end_over_1_min"].items())))
