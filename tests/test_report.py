@@ -7,11 +7,15 @@ every network request sent to a dead proxy: each plot must draw.
 
 from __future__ import annotations
 
+import base64
+import json
+import math
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tests.conftest import REPO
@@ -85,3 +89,51 @@ def test_every_plot_draws_in_a_browser_with_no_network_given_the_page(page, tmp_
     for plot_id, traces, svgs in drawn:
         assert traces and svgs > 0, (plot_id, traces, svgs)
     assert errors == []
+
+
+def _figure(text: str, div_id: str) -> list[dict]:
+    """The traces of a figure of the page, numpy's typed arrays decoded."""
+    start = re.search(r'Plotly\.newPlot\(\s*"' + re.escape(div_id) + '"', text).end()
+    traces, _ = json.JSONDecoder().raw_decode(text, text.index("[", start))
+
+    def arrays(v):
+        if isinstance(v, dict) and set(v) == {"dtype", "bdata"}:
+            return np.frombuffer(base64.b64decode(v["bdata"]), dtype=v["dtype"])
+        if isinstance(v, dict):
+            return {k: arrays(x) for k, x in v.items()}
+        return v
+    return [arrays(t) for t in traces]
+
+
+def test_calibrated_field_is_a_centred_circle_of_flat_magnitude_given_a_calibration(tmp_path):
+    """A field on a shifted, stretched ellipse and the calibration that undoes it."""
+    from shared import keys, messages
+    from shared.recording import RecordingWriter
+    from shared.report import render
+
+    hard_uT = np.array([12.0, -7.0, 3.0])
+    stretch = np.diag([1.4, 0.8, 1.0])
+    soft = np.linalg.inv(stretch)
+    path = tmp_path / "mag.mcap"
+    with RecordingWriter(path) as w:
+        for i in range(720):  # two turns, level, 30 uT horizontal, 20 uT down
+            t = 100.0 + i * 0.05
+            psi = math.radians(i)
+            field = np.array([30.0 * math.cos(psi), -30.0 * math.sin(psi), 20.0])
+            m = stretch @ field + hard_uT
+            w.write(keys.imu("uav0"), messages.encode("imu", messages.make(
+                "imu", t=t, src_ns=int(t * 1e9), seq=i, acc=[0.0, 0.0, -9.80665],
+                gyr=[0.0, 0.0, 0.0], mag=m.tolist())), int(t * 1e9) + 1000)
+        w.write(keys.calib_mag("uav0"), messages.encode("calib_mag", messages.make(
+            "calib_mag", t=140.0, src_ns=0, method="ellipsoid", source="auto",
+            hard_iron_uT=hard_uT.tolist(), soft_iron=soft.ravel().tolist(), field_uT=36.06,
+            inclination=None, planar_a_uT=None, planar_b_uT=None, planar_h_uT=None,
+            planar_k_uT=None, planar_angle=None, coverage=1.0, heading_coverage=1.0,
+            residual_rms_uT=0.0, cond=1.0, n_samples=720)), int(140e9))
+    text = render(path)
+    traces = {t["name"]: t for t in _figure(text, "plot-mag")}
+    raw, cal = traces["raw |m|"]["y"], traces["calibrated |m|"]["y"]
+    assert np.ptp(raw) > 10.0  # the ellipse: the raw magnitude swings
+    assert np.allclose(cal, math.hypot(30.0, 20.0), atol=1e-9)  # calibrated: flat
+    xy = traces["calibrated (ellipsoid)"]
+    assert np.allclose(np.hypot(xy["x"], xy["y"]), 30.0, atol=1e-9)  # a circle about 0
