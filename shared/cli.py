@@ -3,7 +3,8 @@
     ins tap KEYEXPR [--router EP] [--json] [--count N] [--duration S]
     ins status [--router EP] [--vid ID]
     ins record FILE [KEYEXPR ...] [--router EP] [--duration S]
-    ins replay FILE [--speed X] [--only KEYEXPR] [--router EP]
+    ins replay FILE [--speed X|max] [--only KEYEXPR] [--router EP]
+    ins replay --offline FILE [--profile P] [-o OUT.mcap]
     ins convert OLD.insrec NEW.mcap
     ins export FILE (--foxglove | --csv) [--only KEYEXPR] [-o OUT]
     ins report FILE [-o OUT.html] [--vid ID]
@@ -209,34 +210,24 @@ def cmd_report(args) -> int:
 
 
 def cmd_replay(args) -> int:
-    if args.speed <= 0:
-        print("--speed must be > 0", file=sys.stderr)
+    from shared import replay
+    if args.offline:
+        out = args.output or Path(args.file).with_name(Path(args.file).stem + ".offline.mcap")
+        runs = replay.replay_offline(args.file, out, profile=args.profile, vid=args.vid,
+                                     heading_calib=args.heading_calib)
+        n = sum(len(v) for r in runs.values() for v in r.outputs.values())
+        print(f"wrote {n} estimates of {', '.join(runs)} to {out}", file=sys.stderr)
+        return 0
+    speed = None if args.speed == "max" else float(args.speed)
+    if speed is not None and not speed > 0:
+        print("--speed must be > 0 or max", file=sys.stderr)
         return 2
-    records = recording.read_recording(args.file, only=args.only)
     stop = _stop_event()
     session = _session(args.router)
-    pubs: dict[str, zenoh.Publisher] = {}
-    n = 0
     try:
-        t0_rec = t0_host = None
-        for key, recv_ns, payload in records:
-            if stop.is_set():
-                break
-            if t0_rec is None:
-                t0_rec, t0_host = recv_ns, time.monotonic_ns()
-            due_ns = t0_host + (recv_ns - t0_rec) / args.speed
-            wait_s = (due_ns - time.monotonic_ns()) * 1e-9
-            if wait_s > 0:
-                time.sleep(wait_s)
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK)
-            pub.put(payload)
-            n += 1
+        n = replay.replay_live(session, args.file, speed, only=args.only or None,
+                               window_s=args.window, stop=stop, progress=sys.stderr.isatty())
     finally:
-        for p in pubs.values():
-            p.undeclare()
         session.close()
     print(f"replayed {n} samples from {args.file}", file=sys.stderr)
     return 0
@@ -289,10 +280,21 @@ def main(argv: list[str] | None = None) -> int:
     rpt.add_argument("--vid", help="vehicle id (default: the one with the most messages)")
     rpt.set_defaults(func=cmd_report)
 
-    rep = common(sub.add_parser("replay", help="publish a recording again"))
+    rep = common(sub.add_parser("replay", help="publish a recording again, or run it offline"))
     rep.add_argument("file")
-    rep.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    rep.add_argument("--speed", default="1", help="time scale (2 = twice as fast), or max: "
+                     "as fast as the services keep up")
     rep.add_argument("--only", action="append", default=[], help="replay only these keys")
+    rep.add_argument("--window", type=float, default=0.2,
+                     help="data seconds the replay may run ahead of the estimators' outputs")
+    rep.add_argument("--offline", action="store_true",
+                     help="no bus: run the recording's imu, gps and odom through the pure "
+                          "cores of a profile's estimators and write their outputs")
+    rep.add_argument("--profile", default="default", help="the profile (--offline)")
+    rep.add_argument("--vid", default=keys.DEFAULT_VID, help="vehicle id (--offline)")
+    rep.add_argument("--heading-calib", help="magnetometer calibration file to start from "
+                     "(--offline; the heading service's calib_path)")
+    rep.add_argument("-o", "--output", help="the MCAP file to write (--offline)")
     rep.set_defaults(func=cmd_replay)
 
     args = parser.parse_args(argv)

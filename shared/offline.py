@@ -44,6 +44,7 @@ class Run:
     outputs: dict[str, list[dict]] = field(default_factory=lambda: defaultdict(list))
     dropped: list[str] = field(default_factory=list)
     counters: dict = field(default_factory=dict)
+    stamp_ns: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
 
     def of(self, kind: str) -> list[dict]:
         return self.outputs.get(kind, [])
@@ -96,32 +97,50 @@ def run_core(core: Core, messages: Iterable[tuple[str, dict]],
 
 
 def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, dict]],
-                 flush: bool = True) -> dict[str, Run]:
+                 flush: bool = True, stamp: list[int] | None = None) -> dict[str, Run]:
     """Run several services' pipelines over source messages, routing outputs as the bus does.
 
     ``pipelines`` maps service names to their pipelines, in the order a
     message is delivered to them.  ``messages`` are ``(kind, msg)`` of the
     source kinds in arrival order (a recording's order).  Each output is
-    delivered at once to every other pipeline that takes its kind.
+    delivered at once to every other pipeline that takes its kind; a
+    navigator's ``nav``, ``nav_origin`` and ``nav_claim`` also reach the
+    other navigators' handovers.  ``stamp``, when given, is a receive time
+    (ns) per message; each output's is the one of the message that produced
+    it (``Run.stamp_ns``).
     """
     runs = {name: Run() for name in pipelines}
     takers: dict[str, list[str]] = defaultdict(list)
     for name, p in pipelines.items():
         for kind in p.core.inputs.kinds:
             takers[kind].append(name)
+    navigators = [name for name, p in pipelines.items() if p.handover is not None]
+    for name in navigators:
+        for other in navigators:
+            if other != name:
+                pipelines[name].handover.on_alive(pipelines[other].core.source, True)
+    now_ns = 0
 
     def deliver(kind: str, msg: dict, sender: str | None):
         for name in takers.get(kind, ()):
             if name != sender:
                 publish(name, pipelines[name].push(kind, msg))
+        if kind in ("nav", "nav_origin", "nav_claim"):
+            for name in navigators:
+                if name != sender:
+                    publish(name, pipelines[name].bus_input(kind, msg))
 
     def publish(name: str, res: Result):
-        runs[name].dropped += res.dropped
+        run = runs[name]
+        run.dropped += res.dropped
         for kind, msg in res.out:
-            runs[name].outputs[kind].append(msg)
+            run.outputs[kind].append(msg)
+            run.stamp_ns[kind].append(now_ns)
             deliver(kind, msg, name)
 
-    for kind, msg in messages:
+    for i, (kind, msg) in enumerate(messages):
+        if stamp is not None:
+            now_ns = stamp[i]
         deliver(kind, msg, None)
     if flush:
         for name, p in pipelines.items():

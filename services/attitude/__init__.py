@@ -35,6 +35,7 @@ from __future__ import annotations
 from .settings import AttitudeSettings
 
 NAME = "attitude"
+SETTINGS = AttitudeSettings
 
 
 def make_core(settings: AttitudeSettings, args=None):

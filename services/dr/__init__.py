@@ -25,6 +25,7 @@ from __future__ import annotations
 from .settings import DrSettings
 
 NAME = "dr"
+SETTINGS = DrSettings
 
 
 def make_core(settings: DrSettings):

@@ -38,6 +38,7 @@ from pathlib import Path
 
 import msgpack
 
+from services.heading import NAME, make_core
 from services.heading.calib import CalibrationError
 from services.heading.core import HeadingCore, calib_message
 from services.heading.settings import HeadingSettings
@@ -75,7 +76,7 @@ def load_calibration(core: HeadingCore, path: str) -> str | None:
     return None
 
 
-NAME = "heading"
+
 
 
 class HeadingWiring:
@@ -127,7 +128,7 @@ class HeadingWiring:
 
 def main(argv=None):
     serve(NAME, "Heading: tilt-compensated compass, calibration, GPS course", HeadingSettings,
-          lambda settings, args: HeadingCore(settings),
+          lambda settings, args: make_core(settings),
           wire=lambda service, core, config, args: HeadingWiring(service, core, config),
           argv=argv)
 

@@ -13,15 +13,13 @@ from __future__ import annotations
 from shared.navigator import Handover
 from shared.shell import CoreShell, serve
 
-from .core import SOURCE, SmootherCore
+from . import NAME, make_core
 from .settings import SmootherSettings
-
-NAME = SOURCE
 
 
 def main(argv=None):
     serve(NAME, "GPS-aided smoother navigator (source smoother)", SmootherSettings,
-          lambda settings, args: SmootherCore(settings),
+          lambda settings, args: make_core(settings),
           add_args=lambda p: p.add_argument(
               "--standby", action="store_true",
               help="start silent, adopt the active navigator's origin, take over when ready"),
