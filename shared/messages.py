@@ -9,6 +9,8 @@ named in the schema and passes the others through untouched.
 ``decode`` raises ``MessageError`` with a human-readable reason for anything
 it cannot accept: undecodable bytes, a missing field, a wrong type or a
 non-finite number.  Receivers count and drop those (the runtime does).
+Fields of ``OPTIONAL_FIELDS`` may be left out; when present they are
+checked like the others.
 """
 
 from __future__ import annotations
@@ -52,6 +54,19 @@ OI = Field("int", optional=True)
 VN = Field("float", -1)
 
 COMMON = {"v": I, "t": F, "src_ns": I}
+
+# Fields that may be absent altogether (not only nil): extensions added after
+# other publishers existed.  Checked when present, as the schema says.
+OPTIONAL_FIELDS: dict[str, dict[str, Field]] = {
+    # The receiver's own figures (project extension, README "Project
+    # extensions"): vel_ned [3] m/s, h_acc_m / v_acc_m 1-sigma position
+    # accuracy per horizontal axis / vertical, speed_acc_m_s, course_acc_rad,
+    # pdop, vdop, and protocol "nmea" | "ubx" | "mavlink".
+    "gps": {
+        "vel_ned": OV3, "h_acc_m": OF, "v_acc_m": OF, "speed_acc_m_s": OF,
+        "course_acc_rad": OF, "pdop": OF, "vdop": OF, "protocol": OS,
+    },
+}
 
 SCHEMAS: dict[str, dict[str, Field]] = {
     "imu_raw": {
@@ -156,6 +171,9 @@ def validate(kind: str, msg) -> dict:
         if name not in msg:
             raise MessageError(f"field {name!r}: missing")
         out[name] = _check_field(name, spec, msg[name])
+    for name, spec in OPTIONAL_FIELDS.get(kind, {}).items():
+        if name in msg:
+            out[name] = _check_field(name, spec, msg[name])
     if out["v"] != VERSION:
         raise MessageError(f"unsupported version v={out['v']!r}")
     return out

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from services.acquisition.core_clock import ClockMapper, ClockSettings
+from shared.clock import ClockMapper, ClockSettings
 
 DRIFT = 50e-6  # the MCU oscillator runs 50 ppm fast
 

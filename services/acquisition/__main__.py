@@ -1,27 +1,29 @@
-"""Acquisition service: serial IMU frames and NMEA in, ``imu``, ``imu/raw``, ``gps`` out.
+"""Acquisition service: serial IMU frames and NMEA/UBX in, ``imu``, ``imu/raw``, ``gps`` out.
 
     python -m services.acquisition --imu-port URL --gps-port URL \\
-        [--imu-baud N --gps-baud N] --config FILE --router EP --vid ID
+        [--imu-baud N --gps-baud N --gps-protocol nmea|ubx|auto] \\
+        --config FILE --router EP --vid ID
 
 Each link has a reader thread (``link.SerialLink``) that posts the bytes it
 reads, stamped with ``time.monotonic_ns()``, to the service loop; the loop
-runs the pure cores (frame parser, clock mapping, NMEA merger) and publishes.
-Status: ``rx`` counts valid frames and sentences, ``dropped`` the frames lost
-to sequence gaps, ``errors``/``last_error`` rejected frames (bad CRC, bad
-length, unknown type), rejected sentences (bad checksum, bad fields, ...)
-and port outages (one per outage).
+runs the pure cores (frame parser, clock mapping, the GPS port) and
+publishes.  Status: ``rx`` counts valid frames, sentences and UBX frames,
+``dropped`` the frames lost to sequence gaps, ``errors``/``last_error``
+rejected frames (bad CRC, bad length, unknown type), rejected GPS input
+(bad checksum, bad fields, bad UBX frames, garbage, implausible fixes, a
+jump of the receiver's clock) and port outages (one per outage).
 """
 
 from __future__ import annotations
 
 import dataclasses
 
-from services.acquisition.core_clock import ClockMapper
-from services.acquisition.core_gps import GpsMerger, NmeaSplitter
 from services.acquisition.core_imu import FrameParser, imu_messages
+from services.acquisition.core_port import PROTOCOLS, GpsPort
 from services.acquisition.link import SerialLink
 from services.acquisition.settings import AcquisitionSettings
 from shared import keys
+from shared.clock import ClockMapper
 from shared.runtime import Service, load_service_config, service_args
 
 NAME = "acquisition"
@@ -42,11 +44,11 @@ class Acquisition:
             self.links.append(self._link("imu", settings.imu_port, settings.imu_baud,
                                          self.on_imu_bytes, self.parser))
         if settings.gps_port is not None:
-            self.splitter = NmeaSplitter()
-            self.merger = GpsMerger()
+            self.gps = GpsPort(settings.gps_protocol, settings.gps_baud, settings.gps_uart,
+                               settings.gps_latency_s, settings.gps_clock)
             self.pub_gps = service.publisher(keys.gps(service.vid), "gps")
             self.links.append(self._link("gps", settings.gps_port, settings.gps_baud,
-                                         self.on_gps_bytes, self.splitter))
+                                         self.on_gps_bytes, self.gps))
 
     def _link(self, name, url, baud, on_bytes, stream) -> SerialLink:
         post = self.service.post
@@ -78,19 +80,12 @@ class Acquisition:
             self.pub_raw.put(raw)
 
     def on_gps_bytes(self, data: bytes, src_ns: int):
-        garbled = self.splitter.garbled
-        sentences = self.splitter.feed(data)
-        if self.splitter.garbled > garbled:
-            self.service.count_error("gps: garbled sentence")
-        arrival_s = src_ns * 1e-9
-        for sentence in sentences:
-            msgs, reason = self.merger.feed(sentence, arrival_s, src_ns)
-            if reason is not None:
-                self.service.count_error(f"gps sentence: {reason}")
-            else:
-                self.service.rx += 1
-            for msg in msgs:
-                self.pub_gps.put(msg)
+        result = self.gps.feed(data, src_ns)
+        for reason in result.errors:
+            self.service.count_error(f"gps: {reason}")
+        self.service.rx += result.used
+        for msg in result.messages:
+            self.pub_gps.put(msg)
 
     def run(self):
         for link in self.links:
@@ -108,10 +103,12 @@ def main():
     p.add_argument("--gps-port", help="GPS device path or pyserial URL")
     p.add_argument("--imu-baud", type=int, help="IMU baud rate (default 57600)")
     p.add_argument("--gps-baud", type=int, help="GPS baud rate (default 4800)")
+    p.add_argument("--gps-protocol", choices=PROTOCOLS, help="GPS protocol (default nmea)")
     args = p.parse_args()
     bus, settings = load_service_config(args, NAME, AcquisitionSettings)
     overrides = {k: v for k, v in (("imu_port", args.imu_port), ("gps_port", args.gps_port),
-                                   ("imu_baud", args.imu_baud), ("gps_baud", args.gps_baud))
+                                   ("imu_baud", args.imu_baud), ("gps_baud", args.gps_baud),
+                                   ("gps_protocol", args.gps_protocol))
                  if v is not None}
     settings = dataclasses.replace(settings, **overrides)
     if settings.imu_port is None and settings.gps_port is None:

@@ -1,12 +1,8 @@
-"""GPS link core: NMEA 0183 sentences in, one ``gps`` message per epoch out.
+"""NMEA 0183 core: sentences in, one receiver ``Fix`` per epoch out.
 
-Pure code: bytes and their arrival times in, messages out; no I/O, no clock.
-
-Splitting.  A sentence runs from ``$`` to the next CR, LF or ``$`` (NMEA
-reserves ``$`` as the start delimiter, so a sentence whose line ending was
-lost still ends where the next begins).  A piece with non-printable bytes or
-longer than ``MAX_SENTENCE_LEN`` is counted as garbled and dropped; bytes
-outside any piece are line noise and are skipped.
+Pure code: sentences and their arrival times in, fixes out; no I/O, no clock.
+The byte stream is cut into sentences by ``core_split``; ``core_port`` maps
+each fix's time onto the host timeline and publishes it.
 
 Parsing.  pynmea2 checks the checksum (which we require) and the talker and
 type; we convert the fields ourselves, strictly, so that a malformed field
@@ -16,7 +12,7 @@ Sentence types other than GGA, RMC, VTG, GSA, ZDA are checked and ignored.
 
 Epochs.  Sentences with the same UTC time of day belong to one epoch; GGA
 and RMC carry the time, VTG and GSA (no time) join the epoch in progress,
-ZDA only supplies the date.  An epoch is published
+ZDA only supplies the date.  An epoch is handed on
 
 * as soon as it holds a GGA and a velocity (RMC or VTG): everything the
   message needs is then in, whatever the receiver sends after it; or
@@ -27,35 +23,31 @@ ZDA only supplies the date.  An epoch is published
 A GGA or RMC without a time (some receivers before their first fix) starts a
 new epoch when the one in progress already has that sentence type.
 
-Message.  ``t`` (and ``src_ns``) is the host arrival time of the epoch's
-first sentence: at 4800 baud and 70-odd characters per sentence that is tens
-of ms after the fix, which consumers must allow for.  ``utc`` is ISO 8601
+Fix.  Its time is the epoch's UTC time of day (``time_us``, wrapping daily;
+None without a time) and ``sent_s`` the arrival of the epoch's first timed
+sentence.  ``utc`` is ISO 8601
 with the date of the epoch's RMC, else the last RMC or ZDA date (advanced at
 midnight), else None.  ``fix`` is the GGA quality (0 none, 1 GPS, 2 DGPS,
 ...), or 1/0 from the RMC status when there is no GGA; a GGA quality
 above 0 with zero satellites in use (Hemisphere and Haicom receivers hold
 their last position that way) is taken as no fix, as gpsd does.  Without a fix, lat,
-lon, alt, geoid_sep, hdop, speed and course are None.
+lon, alt, geoid_sep, hdop, speed and course are None.  Of the extension
+fields NMEA gives ``pdop`` and ``vdop`` (GSA); the others are None, and
+``protocol`` is "nmea".
 """
 
 from __future__ import annotations
 
 import datetime as dt
 import math
-import re
 from dataclasses import dataclass, field
 
 import pynmea2
 
-from shared import messages
+from services.acquisition.core_fix import DAY_US, EXTENSION_FIELDS, Fix
 
-MAX_SENTENCE_LEN = 120  # NMEA allows 82 characters; some receivers exceed it
 KNOT_M_S = 1852.0 / 3600.0
-_PIECE = re.compile(rb"\$[^\r\n$]*(?=[\r\n$])")
-_PRINTABLE = re.compile(r"[\x20-\x7e]*\Z")
-_MIN_STEP_S = 1e-6
 
-GARBLED = "garbled sentence"
 BAD_CHECKSUM = "bad checksum"
 BAD_SENTENCE = "bad sentence"
 BAD_FIELDS = "bad fields"
@@ -63,43 +55,6 @@ BAD_FIELDS = "bad fields"
 
 class FieldError(ValueError):
     """An NMEA field that does not hold what its sentence defines."""
-
-
-class NmeaSplitter:
-    """Cuts a byte stream into candidate sentences (module docstring).
-
-    Totals: ``garbled`` pieces dropped.
-    """
-
-    def __init__(self):
-        self._buf = bytearray()
-        self.garbled = 0
-
-    def reset_stream(self):
-        """Forget a partial sentence (the link was reopened)."""
-        self._buf.clear()
-
-    def feed(self, data: bytes) -> list[str]:
-        buf = self._buf
-        buf += data
-        out = []
-        end = 0
-        for m in _PIECE.finditer(buf):
-            end = m.end()
-            text = m.group().decode("latin-1")
-            if len(text) > MAX_SENTENCE_LEN or not _PRINTABLE.match(text):
-                self.garbled += 1
-            else:
-                out.append(text)
-        start = buf.find(b"$", end)
-        if start < 0:
-            buf.clear()
-        else:
-            del buf[:start]
-            if len(buf) > MAX_SENTENCE_LEN:
-                self.garbled += 1
-                buf.clear()
-        return out
 
 
 # ---- field conversions ------------------------------------------------------
@@ -180,12 +135,12 @@ class _Epoch:
     """The sentences of one UTC time of day, merged as they arrive."""
 
     tod_ms: int | None
-    t: float
+    sent_s: float
     src_ns: int
     gga: dict | None = None
     rmc: dict | None = None
     vtg: dict | None = None
-    gsa_hdop: float | None = None
+    gsa: dict | None = None
     published: bool = False
 
     def has_position(self) -> bool:
@@ -205,21 +160,31 @@ class GpsCounts:
         default_factory=lambda: {BAD_CHECKSUM: 0, BAD_SENTENCE: 0, BAD_FIELDS: 0})
 
 
+@dataclass(frozen=True)
+class NmeaResult:
+    """What one sentence gave: the fixes now due, why it was dropped (or
+    None), and its GGA fields when it was a valid GGA (``core_ubx`` takes
+    the HDOP of a UBX epoch from it when the receiver sends no NAV-DOP)."""
+
+    fixes: list[Fix]
+    reason: str | None = None
+    gga: dict | None = None
+
+
 class GpsMerger:
-    """Merges the sentences of each epoch into one ``gps`` message (module docstring)."""
+    """Merges the sentences of each epoch into one ``Fix`` (module docstring)."""
 
     def __init__(self):
         self.counts = GpsCounts()
         self._epoch: _Epoch | None = None
         self._date: dt.date | None = None  # last known date ...
         self._date_tod_ms = 0  # ... and the time of day it was seen at
-        self._last_t = -math.inf
 
-    def feed(self, sentence: str, arrival_s: float, arrival_ns: int
-             ) -> tuple[list[dict], str | None]:
-        """Take one sentence; return (gps messages now due, drop reason or None).
+    def feed(self, sentence: str, sent_s: float, arrival_ns: int) -> NmeaResult:
+        """Take one sentence (without its line ending).
 
-        arrival_s, arrival_ns: host monotonic time the sentence was received.
+        sent_s: host monotonic estimate, s, of when its first byte arrived.
+        arrival_ns: host ``monotonic_ns()`` of the read that completed it.
         """
         try:
             s = pynmea2.parse(sentence, check=True)
@@ -227,35 +192,36 @@ class GpsMerger:
             return self._drop(BAD_CHECKSUM)
         except pynmea2.SentenceTypeError:
             self.counts.ignored += 1
-            return [], None
+            return NmeaResult([])
         except pynmea2.ParseError:
             return self._drop(BAD_SENTENCE)
         kind = getattr(s, "sentence_type", "")
         try:
             if kind == "GGA":
-                return self._timed(self._gga(s), "gga", arrival_s, arrival_ns), None
+                gga = self._gga(s)
+                return NmeaResult(self._timed(gga, "gga", sent_s, arrival_ns), gga=gga)
             if kind == "RMC":
-                return self._timed(self._rmc(s), "rmc", arrival_s, arrival_ns), None
+                return NmeaResult(self._timed(self._rmc(s), "rmc", sent_s, arrival_ns))
             if kind == "VTG":
-                return self._untimed("vtg", self._vtg(s)), None
+                return NmeaResult(self._untimed("vtg", self._vtg(s)))
             if kind == "GSA":
-                return self._untimed("gsa_hdop", _opt_float(_fields(s, 17)[15])), None
+                return NmeaResult(self._untimed("gsa", self._gsa(s)))
             if kind == "ZDA":
                 self._zda(s)
                 self.counts.used += 1
-                return [], None
+                return NmeaResult([])
         except FieldError:
             return self._drop(BAD_FIELDS)
         self.counts.ignored += 1
-        return [], None
+        return NmeaResult([])
 
-    def flush(self) -> list[dict]:
-        """Publish the epoch in progress if it was not (end of a recording)."""
+    def flush(self) -> list[Fix]:
+        """Hand on the epoch in progress if it was not (end of a recording)."""
         return self._close()
 
-    def _drop(self, reason: str):
+    def _drop(self, reason: str) -> NmeaResult:
         self.counts.dropped[reason] += 1
-        return [], reason
+        return NmeaResult([], reason)
 
     # ---- sentences ----------------------------------------------------------
     @staticmethod
@@ -303,6 +269,11 @@ class GpsMerger:
         return {"speed": speed,
                 "course": None if course_deg is None else math.radians(course_deg % 360.0)}
 
+    @staticmethod
+    def _gsa(s) -> dict:
+        f = _fields(s, 17)
+        return {"pdop": _opt_float(f[14]), "hdop": _opt_float(f[15]), "vdop": _opt_float(f[16])}
+
     def _zda(self, s):
         f = _fields(s, 4)
         tod_ms = _time_of_day_ms(f[0])
@@ -310,43 +281,41 @@ class GpsMerger:
             self._date, self._date_tod_ms = _date(f[1], f[2], f[3]), tod_ms
 
     # ---- epochs -------------------------------------------------------------
-    def _timed(self, parsed: dict, slot: str, arrival_s: float, arrival_ns: int) -> list[dict]:
+    def _timed(self, parsed: dict, slot: str, sent_s: float, arrival_ns: int) -> list[Fix]:
         self.counts.used += 1
         tod_ms = parsed["tod_ms"]
         out = []
         ep = self._epoch
         if ep is None or tod_ms != ep.tod_ms or (tod_ms is None and getattr(ep, slot)):
             out = self._close()
-            t = max(arrival_s, self._last_t + _MIN_STEP_S)
-            self._last_t = t
-            ep = self._epoch = _Epoch(tod_ms, t, arrival_ns)
+            ep = self._epoch = _Epoch(tod_ms, sent_s, arrival_ns)
         if getattr(ep, slot) is None:
             setattr(ep, slot, parsed)
         if slot == "rmc" and parsed["date"] is not None and tod_ms is not None:
             self._date, self._date_tod_ms = parsed["date"], tod_ms
         return out + self._publish_if_complete()
 
-    def _untimed(self, slot: str, value) -> list[dict]:
+    def _untimed(self, slot: str, value) -> list[Fix]:
         self.counts.used += 1
         ep = self._epoch
         if ep is not None and not ep.published and getattr(ep, slot) is None:
             setattr(ep, slot, value)
         return self._publish_if_complete()
 
-    def _publish_if_complete(self) -> list[dict]:
+    def _publish_if_complete(self) -> list[Fix]:
         ep = self._epoch
         if ep is None or ep.published or not ep.complete():
             return []
         ep.published = True
-        return [self._message(ep)]
+        return [self._fix(ep)]
 
-    def _close(self) -> list[dict]:
+    def _close(self) -> list[Fix]:
         ep = self._epoch
         self._epoch = None
         if ep is None or ep.published or not ep.has_position():
             return []
         ep.published = True
-        return [self._message(ep)]
+        return [self._fix(ep)]
 
     def _utc(self, ep: _Epoch) -> str | None:
         if ep.tod_ms is None:
@@ -362,23 +331,27 @@ class GpsMerger:
         stamp = dt.datetime.combine(date, dt.time()) + dt.timedelta(milliseconds=ep.tod_ms)
         return stamp.isoformat(timespec="milliseconds") + "Z"
 
-    def _message(self, ep: _Epoch) -> dict:
-        gga, rmc, vtg = ep.gga, ep.rmc, ep.vtg
+    def _fix(self, ep: _Epoch) -> Fix:
+        gga, rmc, vtg, gsa = ep.gga, ep.rmc, ep.vtg, ep.gsa
         fix = gga["fix"] if gga is not None else int(rmc["valid"])
         if gga is not None and gga["sats"] == 0:
             fix = 0  # a "fix" from no satellites is a held position (gpsd agrees)
         fields = {"utc": self._utc(ep), "fix": fix,
                   "sats": gga["sats"] if gga is not None else None,
                   "lat": None, "lon": None, "alt": None, "geoid_sep": None, "hdop": None,
-                  "speed": None, "course": None}
+                  "speed": None, "course": None, "protocol": "nmea",
+                  **dict.fromkeys(EXTENSION_FIELDS)}
         if fix > 0:
             pos = gga if gga is not None else rmc
             vel = rmc if rmc is not None and rmc["valid"] else vtg
             fields.update(lat=pos["lat"], lon=pos["lon"])
             if gga is not None:
                 fields.update(alt=gga["alt"], geoid_sep=gga["geoid_sep"], hdop=gga["hdop"])
-            if fields["hdop"] is None:
-                fields["hdop"] = ep.gsa_hdop
+            if gsa is not None:
+                fields.update(pdop=gsa["pdop"], vdop=gsa["vdop"])
+                if fields["hdop"] is None:
+                    fields["hdop"] = gsa["hdop"]
             if vel is not None:
                 fields.update(speed=vel["speed"], course=vel["course"])
-        return messages.make("gps", t=ep.t, src_ns=ep.src_ns, **fields)
+        time_us = None if ep.tod_ms is None else ep.tod_ms * 1000
+        return Fix(fields, time_us, DAY_US, ep.sent_s, ep.src_ns)

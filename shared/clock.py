@@ -1,4 +1,5 @@
-"""Mapping the MCU microsecond counter onto the host monotonic timeline.
+"""Mapping a device's clock (the MCU counter, a receiver's fix time, a flight
+controller's boot time) onto the host monotonic timeline.
 
 The board stamps each frame with ``t_us`` (uint32, wraps every 71.6 min) from
 its own oscillator, which drifts by tens of ppm against the host's.  The host
@@ -19,11 +20,18 @@ points gives offset ``a`` and skew ``b``.  The mapped time is capped at the
 arrival time (a sample cannot be sent after it was received) and forced
 strictly increasing.
 
-A wrap of ``t_us`` is unwrapped.  A step backwards, a sample that would have
-been sent more than ``reanchor_s`` after it arrived, or ``reanchor_blocks``
-consecutive blocks whose smallest delay is ``reanchor_s`` beyond the fit,
-mean the MCU clock jumped (board reset, reconnect): the fit starts over
-from that sample (counted in ``reanchors``).
+A wrap of ``t_us`` (at ``wrap_us``) is unwrapped.  A step backwards, a
+sample that would have been sent more than ``reanchor_s`` after it arrived,
+or ``reanchor_blocks`` consecutive blocks whose smallest delay is
+``reanchor_s`` beyond the fit, mean the clock jumped (board reset,
+reconnect): the fit starts over from that sample (counted in ``reanchors``).
+
+The same mapping serves every device clock that stamps what it sends: a
+GNSS receiver's time of its fix (NMEA's UTC time of day wraps daily, UBX's
+GPS time of week weekly; ``services.acquisition.core_port``) and a flight
+controller's boot time (``services.mavlink``).  The arrival given is then
+the best host estimate of when the message's first byte arrived, less the
+device's known output latency, so that the envelope is the transport delay.
 
 Pure code: arrival times are inputs.
 """
@@ -34,7 +42,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-_WRAP_US = 1 << 32
+MCU_WRAP_US = 1 << 32  # the board's uint32 microsecond counter
 _MIN_STEP_S = 1e-6  # strict increase of the mapped time
 
 
@@ -63,10 +71,14 @@ class ClockSettings:
 
 
 class ClockMapper:
-    """Online map from MCU ``t_us`` to host monotonic seconds (module docstring)."""
+    """Online map from a device's ``t_us`` to host monotonic seconds (module docstring).
 
-    def __init__(self, settings: ClockSettings = ClockSettings()):
+    wrap_us: the device counter wraps at this many microseconds.
+    """
+
+    def __init__(self, settings: ClockSettings = ClockSettings(), wrap_us: int = MCU_WRAP_US):
         self.settings = settings
+        self.wrap_us = wrap_us
         self.reanchors = 0
         self._last_raw_us: int | None = None
         self._last_t_s = -math.inf
@@ -100,8 +112,8 @@ class ClockMapper:
         s = self.settings
         jumped = False
         if self._last_raw_us is not None:
-            step_us = (t_us - self._last_raw_us) % _WRAP_US
-            jumped = step_us >= _WRAP_US // 2  # a step backwards
+            step_us = (t_us - self._last_raw_us) % self.wrap_us
+            jumped = step_us >= self.wrap_us // 2  # a step backwards
             self._x_us += step_us
         self._last_raw_us = t_us
         x_s = self._x_us * 1e-6
@@ -123,6 +135,20 @@ class ClockMapper:
         t_s = max(t_s, self._last_t_s + _MIN_STEP_S)
         self._last_t_s = t_s
         return t_s
+
+    def peek(self, t_us: int) -> float | None:
+        """Host monotonic time, s, of a stamp of the same clock, without taking
+        it into the fit (a stamp older than the latest, such as a flight
+        controller's GPS fix time beside its IMU stream); None before the
+        first ``map``.  Not capped at any arrival, not forced increasing.
+        """
+        if self._last_raw_us is None:
+            return None
+        back_us = (self._last_raw_us - t_us) % self.wrap_us
+        if back_us >= self.wrap_us // 2:  # ahead of the latest stamp
+            back_us -= self.wrap_us
+        x_s = (self._x_us - back_us) * 1e-6
+        return x_s + self._envelope(x_s)
 
     def _close_block(self) -> bool:
         """Fold the finished block into the fit; True when the clock jumped forwards."""
