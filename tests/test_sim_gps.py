@@ -161,20 +161,53 @@ def test_acquisition_parser_recovers_the_fixes_given_our_nmea(heli):
     merger, parsed = GpsMerger(), []
     for m in fixes:
         for s in nmea_sentences(m):
-            out, reason = merger.feed(s, m["t"], m["src_ns"])
-            assert reason is None
-            parsed += out
+            result = merger.feed(s, m["t"], m["src_ns"])
+            assert result.reason is None
+            parsed += result.fixes
     parsed += merger.flush()
     assert len(parsed) == len(fixes)
     tolerance = {"lat": 1e-6, "lon": 1e-6, "alt": 0.051, "speed": 0.003, "course": 1e-4,
                  "hdop": 0.0, "geoid_sep": 0.051}
-    for a, b in zip(fixes, parsed):
-        assert (a["fix"], a["sats"], a["utc"], a["t"]) == (b["fix"], b["sats"], b["utc"], b["t"])
+    for a, fix in zip(fixes, parsed):
+        b = fix.fields
+        assert (a["fix"], a["sats"], a["utc"]) == (b["fix"], b["sats"], b["utc"])
+        assert fix.sent_s == a["t"]
         for name, tol in tolerance.items():
             if a[name] is None:
                 assert b[name] is None
             else:
                 assert b[name] == pytest.approx(a[name], abs=tol)
+
+
+def test_acquisition_port_recovers_the_fixes_given_our_ubx(heli):
+    """Our NAV-DOP and NAV-PVT through acquisition's UBX path give our
+    messages back, the receiver's own figures included, to the wire's
+    resolution (mm, mm/s, 1e-7 deg, 1e-5 deg, 0.01 DOP)."""
+    from services.acquisition.core_port import GpsPort
+    from services.sim.ubx import ubx_frames
+
+    fixes = simulate_gps(heli, seed=4)
+    port, parsed = GpsPort("ubx", uart=False), []
+    for m in fixes:
+        result = port.feed(b"".join(ubx_frames(m)), m["src_ns"])
+        assert result.errors == [] and result.used == 2
+        parsed += result.messages
+    assert len(parsed) == len(fixes)
+    tolerance = {"lat": 1e-7, "lon": 1e-7, "alt": 5e-4, "geoid_sep": 1e-3, "speed": 5e-4,
+                 "course": 1e-6, "hdop": 0.0, "h_acc_m": 5e-4, "v_acc_m": 5e-4,
+                 "speed_acc_m_s": 5e-4, "course_acc_rad": 1e-6}
+    for a, b in zip(fixes, parsed):
+        assert (a["fix"], a["sats"], a["utc"], b["protocol"]) == (b["fix"], b["sats"], b["utc"],
+                                                                 "ubx")
+        if a["fix"] == 0:
+            assert all(b[k] is None for k in ("lat", "alt", "vel_ned", "h_acc_m", "hdop"))
+            continue
+        assert b["vel_ned"] == pytest.approx(a["vel_ned"], abs=5e-4)
+        for name, tol in tolerance.items():
+            if a[name] is None:
+                assert b[name] is None, name
+            else:
+                assert b[name] == pytest.approx(a[name], abs=tol), name
 
 
 def test_fixes_fall_on_whole_seconds_given_a_continued_run():

@@ -14,9 +14,9 @@ import serial
 
 from services.sim import truth as T
 from services.sim.__main__ import parse_args
-from services.sim.player import Player, PlayerSettings, PtyLink
+from services.sim.player import Player, PlayerSettings, PtyLink, gps_epoch_bytes
 from services.sim.scenarios import make_truth
-from services.sim.sensors import SensorErrors, simulate_imu
+from services.sim.sensors import SensorErrors, simulate_gps, simulate_imu
 from shared import keys, messages
 from shared.board import FRAME_LEN, SYNC, FrameError, decode_frame, encode_frame
 from shared.config import ConfigError, section
@@ -97,19 +97,22 @@ def test_frames_and_nmea_on_the_ptys_match_the_simulation_given_a_playing_board(
     samples = simulate_imu(truth, settings.errors, settings.seed)
     assert [f.seq for f in frames] == list(range(len(frames)))
     assert all(f == samples.frame(f.seq) for f in frames)
-    # NMEA: each epoch starts gps_latency_s after its fix, one sentence after another at 4800 baud
-    arrivals = [(t - player.start_s, line) for t, chunk in gps_chunks
-                for line in chunk.decode("ascii").split("\r\n") if line]
-    assert all(pynmea2.parse(line, check=True) for _, line in arrivals)
-    gga = [t for t, line in arrivals if line.startswith("$GPGGA")]
-    # lower bounds are the property; upper bounds leave room for a loaded host
-    assert len(gga) >= 2 and all(0.05 <= t - j <= 0.25 for j, t in enumerate(gga))
-    epoch0 = [(t, line) for t, line in arrivals if t < 1.0]
-    assert len(epoch0) == 4
-    due_s = settings.gps_latency_s
-    for t, line in epoch0:
-        assert due_s - 0.001 <= t <= due_s + 0.25  # written on the IMU tick at or after due
-        due_s += (len(line) + 2) * 10 / settings.gps_baud
+    # GPS, as a UART at 4800 baud sends it: each epoch's first byte leaves
+    # gps_latency_s after its fix (whole seconds here), one byte every 10 bits
+    data = b"".join(c for _, c in gps_chunks)
+    lines = [line for line in data.decode("ascii").split("\r\n") if line]
+    assert all(pynmea2.parse(line, check=True) for line in lines)
+    fixes = simulate_gps(truth, settings.errors, settings.seed)
+    byte_s = 10 / settings.gps_baud
+    ends_s = [m["t"] - truth.t_s[0] + settings.gps_latency_s + (i + 1) * byte_s
+              for m in fixes for i in range(len(gps_epoch_bytes(m, "nmea")))]
+    assert data == b"".join(gps_epoch_bytes(m, "nmea") for m in fixes)[:len(data)]
+    assert len(data) >= len(gps_epoch_bytes(fixes[0], "nmea"))
+    n = 0
+    for t, chunk in gps_chunks:
+        # never before its transmission ended; within a loaded host's lateness after it
+        assert ends_s[n + len(chunk) - 1] - 0.001 <= t - player.start_s <= ends_s[n] + 0.25
+        n += len(chunk)
     assert got_truth.count("truth_imu") == got_truth.count("truth_nav")
     assert got_truth.count("truth_nav") == pytest.approx(len(frames) / 5, abs=2)  # 20 Hz
     assert not (tmp_path / "imu").exists()

@@ -10,11 +10,12 @@
 Opens two pty pairs and symlinks ``--imu-link`` and ``--gps-link`` to their
 slave devices (replacing existing symlinks atomically); acquisition opens
 those paths like any serial port.  The IMU link carries the 31-byte frames
-of interface section 5 at the IMU rate, the GPS link the NMEA sentences
-(GGA, RMC, VTG, GSA, CRLF) of each epoch at the GPS rate, paced by the host
-monotonic clock: an epoch's first sentence leaves ``gps_latency_s`` (0.05 s)
-after its fix and each next one when the one before has been transmitted at
-``gps_baud`` (4800), as on the real receiver's UART.
+of interface section 5 at the IMU rate, the GPS link the receiver's
+messages about each fix at the GPS rate (``gps_protocol``: NMEA GGA, RMC,
+VTG, GSA; or UBX NAV-DOP and NAV-PVT; or both), paced by the host monotonic
+clock as the receiver's UART sends them: the first byte ``gps_latency_s``
+(0.05 s) after the fix, then one byte every 10 bits at ``gps_baud`` (4800),
+each written on the first IMU tick after its transmission ended.
 
 It is the ``sim`` service: status, liveliness and, unless ``--no-truth``,
 the truth on ``ins/{vid}/truth/nav`` (kind truth_nav, 20 Hz:
@@ -30,7 +31,7 @@ it ended (rotated about the vertical and moved, so nothing jumps);
 
 Config: table ``[sim]`` (``PlayerSettings``: scenario, seed, imu_rate_hz,
 gps_rate_hz, duration_s, loop, truth, truth_rate_hz, gps_latency_s,
-gps_baud) with a sub-table ``[sim.errors]`` overriding any ``SensorErrors``
+gps_baud, gps_protocol) with a sub-table ``[sim.errors]`` overriding any ``SensorErrors``
 setting, e.g.::
 
     [sim]

@@ -1,9 +1,11 @@
 """Plays a scenario onto two pseudo-terminals as the real board and receiver would.
 
 ``PtyLink`` is one pty pair in raw mode whose slave device is reachable under
-a symlink; ``Player`` writes the 31-byte IMU frames and the NMEA sentences
-onto two links at their rates, paced by the host monotonic clock, and hands
-truth messages to a callback.
+a symlink; ``Player`` writes the 31-byte IMU frames and the GPS receiver's
+messages (NMEA sentences, UBX frames or both) onto two links at their
+rates, paced by the host monotonic clock, and hands truth messages to a
+callback.  The GPS bytes go out as a UART at ``gps_baud`` sends them: on
+each IMU tick, the bytes whose transmission has ended by then.
 
 Writes never block: when a link's buffer is full (nobody reads it) its
 pending input is discarded and the write is retried once, the way a UART
@@ -15,7 +17,6 @@ the link late sees fresh data, not a backlog.
 from __future__ import annotations
 
 import itertools
-import math
 import os
 import termios
 import threading
@@ -25,14 +26,21 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from typing import Callable
 
+import numpy as np
+
 from services.sim.nmea import nmea_sentences
 from services.sim.sensors import SensorErrors, simulate_gps, simulate_imu
 from services.sim.truth import Truth, at_rest, continued, quat_to_euler
+from services.sim.ubx import ubx_frames
 from shared import messages
 from shared.board import encode_frame
 
 HOLD_CHUNK_S = 60.0
-EPOCH_CHARS_MAX = 300  # GGA + RMC + VTG + GSA with CRLF are about 260 characters
+GPS_PROTOCOLS = ("nmea", "ubx", "both")
+# Longest epoch on the wire, bytes: GGA + RMC + VTG + GSA with CRLF are about
+# 260 characters, NAV-DOP + NAV-PVT 126 bytes.
+EPOCH_BYTES_MAX = {"nmea": 300, "ubx": 130, "both": 430}
+BITS_PER_BYTE = 10  # 8N1
 
 
 class PtyLink:
@@ -96,11 +104,16 @@ class PlayerSettings:
     truth_rate_hz: rate of the truth_nav and truth_imu messages (a
         decimation of the samples; 20 Hz is plenty to score estimates and
         keeps the board's own load small).
-    gps_latency_s: from the fix to the first NMEA byte (the receiver's
+    gps_latency_s: from the fix to the first byte about it (the receiver's
         computing time).
-    gps_baud: the GPS link's rate; each sentence goes out when the one
-        before it has been transmitted at this rate (10 bits a character),
-        on the next IMU tick.  An epoch must fit into one GPS period.
+    gps_baud: the GPS link's rate: a byte is written on the first IMU tick
+        after its transmission at this rate (10 bits a byte) has ended.  An
+        epoch must fit into one GPS period.
+    gps_protocol: what the receiver speaks: "nmea" (GGA, RMC, VTG, GSA, as
+        the LS20031), "ubx" (NAV-DOP and NAV-PVT, as a u-blox configured for
+        UBX) or "both" (the UBX frames, then the NMEA sentences, as a u-blox
+        with both enabled); acquisition reads them with ``gps_protocol``
+        "nmea", "ubx" and "auto".
     """
 
     scenario: str = "rover"
@@ -113,16 +126,31 @@ class PlayerSettings:
     truth_rate_hz: float = 20.0
     gps_latency_s: float = 0.05
     gps_baud: int = 4800
+    gps_protocol: str = "nmea"
     errors: SensorErrors = SensorErrors()
 
     def __post_init__(self):
         if not 0 < self.truth_rate_hz <= self.imu_rate_hz:
             raise ValueError("truth_rate_hz must be in (0, imu_rate_hz]")
-        epoch_s = self.gps_latency_s + EPOCH_CHARS_MAX * 10.0 / self.gps_baud
+        if self.gps_protocol not in GPS_PROTOCOLS:
+            raise ValueError(f"gps_protocol must be one of {', '.join(GPS_PROTOCOLS)}, "
+                             f"not {self.gps_protocol!r}")
+        epoch_s = (self.gps_latency_s
+                   + EPOCH_BYTES_MAX[self.gps_protocol] * BITS_PER_BYTE / self.gps_baud)
         if self.gps_latency_s < 0 or epoch_s >= 1.0 / self.gps_rate_hz:
-            raise ValueError(f"an epoch of NMEA takes up to {epoch_s:.2f} s at {self.gps_baud} "
+            raise ValueError(f"an epoch of {self.gps_protocol} takes up to {epoch_s:.2f} s at "
+                             f"{self.gps_baud} "
                              f"baud with {self.gps_latency_s} s latency: more than a GPS period "
                              f"at {self.gps_rate_hz} Hz (raise gps_baud)")
+
+
+def gps_epoch_bytes(gps_msg: dict, protocol: str) -> bytes:
+    """What the receiver sends about one fix (``PlayerSettings.gps_protocol``)."""
+    nmea = b"".join((line + "\r\n").encode("ascii") for line in nmea_sentences(gps_msg))
+    if protocol == "nmea":
+        return nmea
+    ubx = b"".join(ubx_frames(gps_msg))
+    return ubx if protocol == "ubx" else ubx + nmea
 
 
 def truth_nav_message(truth: Truth, k: int, t: float) -> dict:
@@ -152,11 +180,11 @@ class Player:
 
     Sample k of the run is written at ``start + t_s[k] - t_s[0]`` on the host
     monotonic clock (sleeping until then, so the schedule never drifts);
-    the NMEA sentences of a GPS epoch go out at its fix time, CRLF
-    terminated.  ``on_truth(kind, msg)`` (if given) receives truth_nav and
-    truth_imu messages whose ``t`` is that scheduled write time; it is
-    called from the writer thread and must only hand them on (e.g.
-    ``Service.post``).
+    the bytes of a GPS epoch go out from ``gps_latency_s`` after its fix
+    time at ``gps_baud`` (``gps_epoch_bytes``).  ``on_truth(kind, msg)``
+    (if given) receives truth_nav and truth_imu messages whose ``t`` is
+    that scheduled write time; it is called from the writer thread and must
+    only hand them on (e.g. ``Service.post``).
     """
 
     def __init__(self, base: Truth, settings: PlayerSettings, imu_link: PtyLink,
@@ -185,18 +213,22 @@ class Player:
             yield truth
 
     def _prepare(self, segments):
-        """Next segment with its samples and NMEA bytes by sample index."""
+        """Next segment with its samples and GPS bytes by sample index."""
         s = self.settings
         truth = next(segments)
         samples = simulate_imu(truth, s.errors, s.seed)
+        byte_s = BITS_PER_BYTE / s.gps_baud
         gps: dict[int, bytes] = {}
         for msg in simulate_gps(truth, s.errors, s.seed, s.gps_rate_hz):
-            due_s = msg["t"] - truth.t_s[0] + s.gps_latency_s
-            for line in nmea_sentences(msg):
-                data = (line + "\r\n").encode("ascii")
-                k = min(int(math.ceil(due_s * truth.imu_rate_hz - 1e-9)), len(truth) - 1)
-                gps[k] = gps.get(k, b"") + data
-                due_s += len(data) * 10.0 / s.gps_baud
+            data = gps_epoch_bytes(msg, s.gps_protocol)
+            # sample index on or after the end of each byte's transmission
+            end_s = msg["t"] - truth.t_s[0] + s.gps_latency_s + byte_s * np.arange(1, len(data) + 1)
+            ks = np.minimum(np.ceil(end_s * truth.imu_rate_hz - 1e-9).astype(np.int64),
+                            len(truth) - 1)
+            cuts = np.flatnonzero(np.diff(ks)) + 1
+            for j0, j1 in zip(np.r_[0, cuts], np.r_[cuts, len(data)]):
+                k = int(ks[j0])
+                gps[k] = gps.get(k, b"") + data[j0:j1]
         return truth, samples, gps
 
     def run(self, start_s: float | None = None):

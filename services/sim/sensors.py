@@ -35,7 +35,14 @@ GPS (LS20031 class, 1 Hz default)
     0.3 m/s; 6-11 satellites changing now and then, HDOP from their count;
     alt above mean sea level (the datum of the origin's alt0) and a constant
     geoid separation (26 m by default: a rough figure for Quito, not taken
-    from a geoid model).
+    from a geoid model).  The receiver's own figures (``gps`` extension
+    fields, what a u-blox reports in NAV-PVT) are its error model's: NED
+    velocity (north and east as above, down with the same noise), ``h_acc_m``
+    and ``v_acc_m`` the 1-sigma of the position error per horizontal axis
+    and vertically (Gauss-Markov and white together: 1.53 m and 3.06 m by
+    default), ``speed_acc_m_s`` the velocity noise, ``course_acc_rad`` what
+    that noise does to the course at the fix's speed (pi below
+    ``gps_course_min_speed_m_s``); a glitch is not known to the receiver.
 
 Counts are in SENSOR axes; body = M @ (scale * counts) with the axis maps and
 scales of ``shared.board.SensorScales`` (seed map diag(1, -1, 1)).
@@ -345,6 +352,10 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
         gm[n] = a * gm[n - 1] + drive[n]
     white = _rng(seed, 32).normal(0.0, 1.0, (total, 3)) * np.asarray(errors.gps_white_std_m)
     vel_noise = _rng(seed, 33).normal(0.0, errors.gps_vel_std_m_s, (total, 2))
+    vel_d_noise = _rng(seed, 37).normal(0.0, errors.gps_vel_std_m_s, total)
+    pos_var = gm_std ** 2 + np.asarray(errors.gps_white_std_m) ** 2
+    h_acc_m = float(np.sqrt(pos_var[:2].mean()))
+    v_acc_m = float(np.sqrt(pos_var[2]))
     # satellites in use: 8 at first, a step of one now and then, within 6..11
     change = _rng(seed, 34).uniform(0.0, 1.0, total) < 0.02 * dt
     step = _rng(seed, 35).choice([-1, 1], total)
@@ -356,6 +367,7 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
 
     pos = truth.pos_n_m[idx] + gm[epoch] + white[epoch]
     vel_h = truth.vel_n_m_s[idx, :2] + vel_noise[epoch]
+    vel_d = truth.vel_n_m_s[idx, 2] + vel_d_noise[epoch]
     sats, hdop = sats[epoch], hdop[epoch]
     frame = LocalFrame(*truth.origin_deg_m)
     out = []
@@ -373,9 +385,12 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
                 p += offset
         lat, lon, alt = frame.to_geodetic(p)
         speed = float(np.hypot(*vel_h[j]))
-        course = (float(wrap_2pi(math.atan2(vel_h[j, 1], vel_h[j, 0])))
-                  if speed >= errors.gps_course_min_speed_m_s else None)
-        out.append(messages.make("gps", **common, lat=lat, lon=lon, alt=alt,
-                                 geoid_sep=errors.gps_geoid_sep_m, fix=1, sats=int(sats[j]),
-                                 hdop=float(hdop[j]), speed=speed, course=course))
+        moving = speed >= errors.gps_course_min_speed_m_s
+        course = float(wrap_2pi(math.atan2(vel_h[j, 1], vel_h[j, 0]))) if moving else None
+        out.append(messages.make(
+            "gps", **common, lat=lat, lon=lon, alt=alt, geoid_sep=errors.gps_geoid_sep_m, fix=1,
+            sats=int(sats[j]), hdop=float(hdop[j]), speed=speed, course=course,
+            vel_ned=[float(vel_h[j, 0]), float(vel_h[j, 1]), float(vel_d[j])], h_acc_m=h_acc_m,
+            v_acc_m=v_acc_m, speed_acc_m_s=errors.gps_vel_std_m_s,
+            course_acc_rad=min(math.pi, errors.gps_vel_std_m_s / speed) if moving else math.pi))
     return out
