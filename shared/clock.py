@@ -21,10 +21,12 @@ arrival time (a sample cannot be sent after it was received) and forced
 strictly increasing.
 
 A wrap of ``t_us`` (at ``wrap_us``) is unwrapped.  A step backwards, a
-sample that would have been sent more than ``reanchor_s`` after it arrived,
-or ``reanchor_blocks`` consecutive blocks whose smallest delay is
-``reanchor_s`` beyond the fit, mean the clock jumped (board reset,
-reconnect): the fit starts over from that sample (counted in ``reanchors``).
+sample that would have been sent more than ``reanchor_s`` after it arrived
+by the fit, or ``reanchor_blocks`` consecutive blocks whose smallest delay
+is ``reanchor_s`` beyond the fit, mean the clock jumped (board reset,
+reconnect): the fit starts over from that sample (counted in
+``reanchors``).  Before the first fit the smallest delay so far stands in
+for the envelope; a sample far below it just lowers it.
 
 The same mapping serves every device clock that stamps what it sends: a
 GNSS receiver's time of its fix (NMEA's UTC time of day wraps daily, UBX's
@@ -121,7 +123,10 @@ class ClockMapper:
         if not jumped and self._block_start_s is not None:
             if x_s - self._block_start_s >= s.block_s:
                 jumped = self._close_block()
-            jumped = jumped or d_s - self._envelope(x_s) < -s.reanchor_s
+            # Before the first fit the floor is the smallest delay so far: a
+            # much smaller one lowers it (the first samples came late), which
+            # is what a re-anchor would do too.
+            jumped = jumped or (self._fitted and d_s - self._envelope(x_s) < -s.reanchor_s)
         if jumped:
             self.reanchors += 1
             self._anchor()
