@@ -132,6 +132,10 @@ class GpsPort:
         for piece in pieces:
             sent_s = arrival_s - piece.since_start * self.byte_s
             if piece.kind == "ubx":
+                if not core_ubx.makes_fix(piece.data):
+                    used += 1
+                    self.ubx.counts.ignored += 1
+                    continue
                 msg = core_ubx.decode(piece.data)
                 if msg is None:
                     errors.append(core_ubx.UNDECODABLE)

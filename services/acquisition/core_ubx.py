@@ -51,7 +51,8 @@ import datetime as dt
 import math
 from dataclasses import dataclass, field
 
-from pyubx2 import UBX_CLASSES, UBXReader, calc_checksum
+import numpy as np
+from pyubx2 import UBX_CLASSES, UBXReader
 from pyubx2.exceptions import UBXMessageError, UBXParseError, UBXTypeError
 
 from services.acquisition.core_fix import EXTENSION_FIELDS, WEEK_US, Fix
@@ -60,6 +61,8 @@ SYNC = b"\xb5\x62"
 HEADER_LEN = 6  # sync, class, id, uint16 length
 MAX_PAYLOAD = 8192  # RXM-RAWX with its most measurements is about 8 kB
 _CLASSES = frozenset(c[0] for c in UBX_CLASSES)
+# (class, id) of what makes a fix: NAV-DOP, NAV-PVT, NAV-EOE; nothing else is decoded
+FIX_MESSAGES = frozenset({(0x01, 0x04), (0x01, 0x07), (0x01, 0x61)})
 
 # frame_at() verdicts besides a frame length
 INCOMPLETE = 0
@@ -85,13 +88,29 @@ def frame_at(buf, i: int) -> int | str:
     total = HEADER_LEN + n + 2
     if len(buf) - i < total:
         return INCOMPLETE
-    if calc_checksum(bytes(buf[i + 2:i + total - 2])) != bytes(buf[i + total - 2:i + total]):
+    if checksum(buf[i + 2:i + total - 2]) != bytes(buf[i + total - 2:i + total]):
         return BAD_CHECKSUM
     return total
 
 
+def checksum(body) -> bytes:
+    """UBX's 8-bit Fletcher checksum (CK_A, CK_B) over class, id, length and
+    payload: CK_A sums the bytes, CK_B the running CK_A, i.e. each byte
+    weighted by how many remain from it on (vectorised: a 2 kB RXM-RAWX
+    costs microseconds instead of pyubx2's per-byte loop's milliseconds)."""
+    b = np.frombuffer(bytes(body), dtype=np.uint8).astype(np.int64)
+    weights = np.arange(len(b), 0, -1)
+    return bytes((int(b.sum()) & 0xFF, int(b @ weights) & 0xFF))
+
+
+def makes_fix(frame: bytes) -> bool:
+    """Whether a frame is one of ``FIX_MESSAGES`` (the others are not decoded)."""
+    return (frame[2], frame[3]) in FIX_MESSAGES
+
+
 def decode(frame: bytes):
-    """pyubx2's message of a checked frame, or None when it does not decode."""
+    """pyubx2's message of a checked frame (it checks the checksum again), or
+    None when it does not decode."""
     try:
         return UBXReader.parse(frame)
     except (UBXParseError, UBXMessageError, UBXTypeError, ValueError, KeyError, IndexError):
