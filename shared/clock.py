@@ -15,8 +15,9 @@ latency only adds, so the smallest delays are the ones closest to the true
 send time (the convex-hull / minimum-delay idea of Moon, Skelly and Towsley,
 "Estimation and removal of clock skew from network delay measurements",
 INFOCOM 1999).  The smallest ``d`` of each block of ``block_s`` MCU seconds is
-one envelope point; a least-squares line through the last ``window_blocks``
-points gives offset ``a`` and skew ``b``.  The mapped time is capped at the
+one envelope point; the line under the last ``window_blocks`` points that
+lies closest to them (an edge of their lower convex hull, the linear
+programme of that paper) gives offset ``a`` and skew ``b``.  The mapped time is capped at the
 arrival time (a sample cannot be sent after it was received) and forced
 strictly increasing.
 
@@ -58,16 +59,20 @@ class ClockSettings:
     reanchor_s: size of an offset jump taken as an MCU clock jump.
     reanchor_blocks: consecutive blocks late by more than ``reanchor_s``
         taken as an MCU clock jump forwards of less than the elapsed time.
+    max_skew: the largest rate difference of the two clocks the fit may
+        find (0.01: a ceramic resonator's 1 %); a steeper fit of a few
+        noisy blocks is cut to it.
     """
 
     block_s: float = 0.5
     window_blocks: int = 40
     reanchor_s: float = 0.5
     reanchor_blocks: int = 3
+    max_skew: float = 0.01
 
     def __post_init__(self):
-        if self.block_s <= 0 or self.reanchor_s <= 0:
-            raise ValueError("block_s and reanchor_s must be > 0")
+        if self.block_s <= 0 or self.reanchor_s <= 0 or self.max_skew < 0:
+            raise ValueError("block_s and reanchor_s must be > 0, max_skew >= 0")
         if self.window_blocks < 2 or self.reanchor_blocks < 1:
             raise ValueError("window_blocks must be >= 2 and reanchor_blocks >= 1")
 
@@ -169,12 +174,28 @@ class ClockMapper:
         return False
 
     def _fit(self):
-        """Least-squares line ``d = a + b * x`` through the envelope points."""
-        n = len(self._points)
-        mx = sum(p[0] for p in self._points) / n
-        md = sum(p[1] for p in self._points) / n
-        sxx = sum((p[0] - mx) ** 2 for p in self._points)
-        sxd = sum((p[0] - mx) * (p[1] - md) for p in self._points)
-        self._b = sxd / sxx if sxx > 0 else 0.0
-        self._a = md - self._b * mx
+        """Line ``d = a + b * x`` under every envelope point that lies closest
+        to them in the mean (Moon et al.'s linear programme): the edge of
+        their lower convex hull above their mean ``x``.  Latency only adds,
+        so the points nearest the true line are the ones that shape it, and
+        a few late blocks (a 1 Hz GPS has 4 fixes a block) do not tilt it as
+        a least-squares line would.  The skew is cut to ``max_skew``."""
+        hull: list[tuple[float, float]] = []
+        for p in self._points:  # in x order
+            while len(hull) >= 2 and _turn(hull[-2], hull[-1], p) <= 0.0:
+                hull.pop()
+            hull.append(p)
+        mx = sum(p[0] for p in self._points) / len(self._points)
+        # two points only give the skew of their noise: level until a third
+        b = 0.0 if len(self._points) < 3 else next(
+            ((q[1] - p[1]) / (q[0] - p[0]) for p, q in zip(hull, hull[1:])
+             if p[0] <= mx <= q[0] and q[0] > p[0]), 0.0)
+        skew = self.settings.max_skew
+        self._b = min(skew, max(-skew, b))
+        self._a = min(p[1] - self._b * p[0] for p in self._points)
         self._fitted = True
+
+
+def _turn(o, a, b) -> float:
+    """> 0 when o, a, b turn left (counter-clockwise)."""
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])

@@ -24,8 +24,9 @@ A GGA or RMC without a time (some receivers before their first fix) starts a
 new epoch when the one in progress already has that sentence type.
 
 Fix.  Its time is the epoch's UTC time of day (``time_us``, wrapping daily;
-None without a time) and ``sent_s`` the arrival of the epoch's first timed
-sentence.  ``utc`` is ISO 8601
+None without a time), plus a second for each leap second seen (an epoch
+stamped 23:59:60), so that it runs on without a step; ``sent_s`` is the
+arrival of the epoch's first timed sentence.  ``utc`` is ISO 8601
 with the date of the epoch's RMC, else the last RMC or ZDA date (advanced at
 midnight), else None.  ``fix`` is the GGA quality (0 none, 1 GPS, 2 DGPS,
 ...), or 1/0 from the RMC status when there is no GGA; a GGA quality
@@ -47,6 +48,7 @@ import pynmea2
 from services.acquisition.core_fix import DAY_US, EXTENSION_FIELDS, Fix
 
 KNOT_M_S = 1852.0 / 3600.0
+_DAY_MS = 86_400_000
 
 BAD_CHECKSUM = "bad checksum"
 BAD_SENTENCE = "bad sentence"
@@ -179,6 +181,8 @@ class GpsMerger:
         self._epoch: _Epoch | None = None
         self._date: dt.date | None = None  # last known date ...
         self._date_tod_ms = 0  # ... and the time of day it was seen at
+        self._leap_ms = 0  # leap seconds seen (23:59:60), to keep the fix time continuous
+        self._last_tod_ms: int | None = None
 
     def feed(self, sentence: str, sent_s: float, arrival_ns: int) -> NmeaResult:
         """Take one sentence (without its line ending).
@@ -289,6 +293,11 @@ class GpsMerger:
         if ep is None or tod_ms != ep.tod_ms or (tod_ms is None and getattr(ep, slot)):
             out = self._close()
             ep = self._epoch = _Epoch(tod_ms, sent_s, arrival_ns)
+            if tod_ms is not None:
+                if (self._last_tod_ms is not None and self._last_tod_ms >= _DAY_MS
+                        and tod_ms < _DAY_MS):
+                    self._leap_ms += 1000  # past 23:59:60: UTC repeats a second
+                self._last_tod_ms = tod_ms
         if getattr(ep, slot) is None:
             setattr(ep, slot, parsed)
         if slot == "rmc" and parsed["date"] is not None and tod_ms is not None:
@@ -353,5 +362,5 @@ class GpsMerger:
                     fields["hdop"] = gsa["hdop"]
             if vel is not None:
                 fields.update(speed=vel["speed"], course=vel["course"])
-        time_us = None if ep.tod_ms is None else ep.tod_ms * 1000
+        time_us = None if ep.tod_ms is None else (ep.tod_ms + self._leap_ms) * 1000
         return Fix(fields, time_us, DAY_US, ep.sent_s, ep.src_ns)
