@@ -52,6 +52,9 @@ class Limits:
             raise ValueError("alt_min_m must be below alt_max_m")
 
 
+GEOID_SEP_MAX_M = 200.0  # the geoid stays within about 110 m of the WGS-84 ellipsoid
+
+
 def _vec_over(values, limit: float) -> bool:
     return any(abs(v) > limit for v in values)
 
@@ -131,4 +134,11 @@ def _gps(msg: dict, limits: Limits) -> str | None:
     if isinstance(vel, list) and any(not isinstance(v, (int, float)) or not math.isfinite(v)
                                      or abs(v) > limits.speed_max_m_s for v in vel):
         return "gps vel_ned beyond what receivers report"
+    geoid_sep = msg["geoid_sep"]
+    if geoid_sep is not None and not abs(geoid_sep) <= GEOID_SEP_MAX_M:
+        return f"gps geoid_sep {geoid_sep:.4g} m beyond the geoid's"
+    for name in ("h_acc_m", "v_acc_m", "speed_acc_m_s", "course_acc_rad", "pdop", "vdop"):
+        value = msg.get(name)  # the receiver's own figures (optional extension fields)
+        if value is not None and not value >= 0.0:
+            return f"gps {name} {value!r} negative"
     return _geodetic(msg["lat"], msg["lon"], msg["alt"], limits)

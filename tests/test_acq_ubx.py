@@ -159,11 +159,12 @@ def test_implausible_fixes_are_counted_and_never_published_given_impossible_valu
     port = GpsPort("ubx", uart=False)
     out, errors = feed_all(port, [pvt(ITOW0_MS, gSpeed=700_000),
                                   pvt(ITOW0_MS + 1000, velD=-650_000),
-                                  pvt(ITOW0_MS + 2000, hMSL=200_000_000),
+                                  pvt(ITOW0_MS + 2000, hMSL=200_000_000, height=200_048_000),
                                   pvt(ITOW0_MS + 3000)])
     assert [m["utc"][11:19] for m in out] == ["15:00:03"]
-    assert sorted(port.counts.rejected) == ["implausible alt 200000.0", "implausible speed 700.0",
-                                            "implausible vel_ned [1.0, -0.5, -650.0]"]
+    assert sorted(port.counts.rejected) == [
+        "altitude 200000 m outside [-1000, 50000]", "gps speed 700 m/s beyond what receivers report",
+        "gps vel_ned beyond what receivers report"]
     assert len(errors) == 3
 
 

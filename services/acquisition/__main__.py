@@ -24,7 +24,10 @@ from services.acquisition.link import SerialLink
 from services.acquisition.settings import AcquisitionSettings
 from shared import keys
 from shared.clock import ClockMapper
-from shared.runtime import Service, load_service_config, service_args
+from shared.config import load_toml
+from shared.limits import Limits
+from shared.profile import service_config
+from shared.runtime import Service, service_args
 
 NAME = "acquisition"
 
@@ -32,7 +35,8 @@ NAME = "acquisition"
 class Acquisition:
     """The shell: links, cores and publishers of one service."""
 
-    def __init__(self, service: Service, settings: AcquisitionSettings):
+    def __init__(self, service: Service, settings: AcquisitionSettings,
+                 limits: Limits | None = None):
         self.service = service
         self.settings = settings
         self.links: list[SerialLink] = []
@@ -45,7 +49,7 @@ class Acquisition:
                                          self.on_imu_bytes, self.parser))
         if settings.gps_port is not None:
             self.gps = GpsPort(settings.gps_protocol, settings.gps_baud, settings.gps_uart,
-                               settings.gps_latency_s, settings.gps_clock)
+                               settings.gps_latency_s, settings.gps_clock, limits)
             self.pub_gps = service.publisher(keys.gps(service.vid), "gps")
             self.links.append(self._link("gps", settings.gps_port, settings.gps_baud,
                                          self.on_gps_bytes, self.gps))
@@ -105,7 +109,9 @@ def main():
     p.add_argument("--gps-baud", type=int, help="GPS baud rate (default 4800)")
     p.add_argument("--gps-protocol", choices=PROTOCOLS, help="GPS protocol (default nmea)")
     args = p.parse_args()
-    bus, settings = load_service_config(args, NAME, AcquisitionSettings)
+    config = service_config(load_toml(args.config), NAME, AcquisitionSettings,
+                            {k: v for k, v in (("router", args.router), ("vid", args.vid)) if v})
+    bus, settings = config.bus, config.settings
     overrides = {k: v for k, v in (("imu_port", args.imu_port), ("gps_port", args.gps_port),
                                    ("imu_baud", args.imu_baud), ("gps_baud", args.gps_baud),
                                    ("gps_protocol", args.gps_protocol))
@@ -113,7 +119,7 @@ def main():
     settings = dataclasses.replace(settings, **overrides)
     if settings.imu_port is None and settings.gps_port is None:
         p.error("no port: give --imu-port and/or --gps-port (or set them in [acquisition])")
-    Acquisition(Service(NAME, bus), settings).run()
+    Acquisition(Service(NAME, bus), settings, config.limits).run()
 
 
 if __name__ == "__main__":

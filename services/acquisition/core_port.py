@@ -2,8 +2,10 @@
 
 Pure code: bytes and the host time of their arrival in, messages out.  The
 pieces are cut by ``core_split``, merged into fixes by ``core_gps`` (NMEA)
-and ``core_ubx`` (UBX), checked (``core_fix.implausible``), put on the host
-timeline and built into ``gps`` messages here.
+and ``core_ubx`` (UBX), put on the host timeline, built into ``gps``
+messages and checked against what a receiver can report
+(``shared.limits``, the same check every estimator applies to its input) here:
+a fix beyond it is counted and never published.
 
 Protocols (``gps_protocol``)
 
@@ -41,12 +43,13 @@ import math
 from dataclasses import dataclass, field
 
 from services.acquisition import core_ubx
-from services.acquisition.core_fix import Fix, implausible
+from services.acquisition.core_fix import Fix
 from services.acquisition.core_gps import GpsMerger
 from services.acquisition.core_split import GpsSplitter
 from services.acquisition.core_ubx import UbxMerger
 from shared import messages
 from shared.clock import ClockMapper, ClockSettings
+from shared.limits import Limits, check
 
 PROTOCOLS = ("nmea", "ubx", "auto")
 BITS_PER_BYTE = 10  # 8N1: start, 8 data, stop
@@ -97,16 +100,19 @@ class GpsPort:
     uart: bytes arrive no faster than ``baud`` (a UART, a USB-serial adapter).
     latency_s: the receiver's output latency, from its fix to its first byte.
     clock: the fix-time mapping.
+    limits: what a receiver can report (default: ``shared.limits.Limits()``).
     """
 
     def __init__(self, protocol: str = "nmea", baud: int = 4800, uart: bool = True,
-                 latency_s: float = 0.0, clock: ClockSettings = GpsClockSettings()):
+                 latency_s: float = 0.0, clock: ClockSettings = GpsClockSettings(),
+                 limits: Limits | None = None):
         if protocol not in PROTOCOLS:
             raise ValueError(f"gps protocol must be one of {PROTOCOLS}, not {protocol!r}")
         if baud <= 0 or latency_s < 0:
             raise ValueError("baud must be > 0 and latency_s >= 0")
         self.protocol = protocol
         self.latency_s = latency_s
+        self.limits = limits if limits is not None else Limits()
         self.byte_s = BITS_PER_BYTE / baud if uart else 0.0
         self.splitter = GpsSplitter(ubx=protocol != "nmea")
         self.nmea = GpsMerger()
@@ -173,22 +179,22 @@ class GpsPort:
             elif self._ubx_speaks:
                 self.counts.superseded += 1
                 continue
-            reason = implausible(fix.fields)
+            try:
+                msg = messages.make("gps", t=0.0, src_ns=fix.src_ns, **fix.fields)
+                reason = check("gps", msg, self.limits)
+            except messages.MessageError as exc:
+                reason = str(exc)
             if reason is not None:
                 self.counts.rejected[reason] = self.counts.rejected.get(reason, 0) + 1
-                errors.append(f"gps fix rejected: {reason}")
+                errors.append(f"fix rejected: {reason}")
                 continue
-            try:
-                msg = self._message(fix, errors)
-            except messages.MessageError as exc:
-                errors.append(f"gps fix rejected: {exc}")
-                continue
+            msg["t"] = self._fix_time(fix, errors)
             out.append(msg)
             self.counts.published += 1
             if protocol == "nmea":
                 self._last_nmea_utc = fix.fields["utc"]
 
-    def _message(self, fix: Fix, errors: list[str]) -> dict:
+    def _fix_time(self, fix: Fix, errors: list[str]) -> float:
         sent_s = fix.sent_s - self.latency_s
         if fix.time_us is None:
             t = sent_s
@@ -204,4 +210,4 @@ class GpsPort:
                 errors.append(CLOCK_JUMP)
         t = max(t, self._last_t + _MIN_STEP_S)
         self._last_t = t
-        return messages.make("gps", t=t, src_ns=fix.src_ns, **fix.fields)
+        return t
