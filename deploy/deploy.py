@@ -24,12 +24,13 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 import xmlrpc.client
 from pathlib import Path
 
+from shared import profile
+
 REPO = Path(__file__).resolve().parents[1]
-PROFILES = REPO / "deploy" / "profiles"
+PROFILES = profile.PROFILES
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
 KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
@@ -54,43 +55,13 @@ def local_endpoint(router: str) -> str:
 
 
 def load_profile(name: str) -> dict:
-    """A profile by name (``deploy/profiles/NAME.toml``) or by path to a ``.toml`` file."""
-    path = Path(name) if name.endswith(".toml") else PROFILES / f"{name}.toml"
-    if not path.is_file():
-        names = ", ".join(sorted(p.stem for p in PROFILES.glob("*.toml")))
-        raise DeployError(f"no profile {name!r} (profiles: {names})")
-    with open(path, "rb") as f:
-        return tomllib.load(f)
+    try:
+        return profile.load_profile(name)
+    except profile.ProfileError as exc:
+        raise DeployError(str(exc)) from None
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise DeployError(f"cannot write {v!r} to TOML")
-
-
-def dump_toml(doc: dict) -> str:
-    """TOML text of a document of tables of scalars, arrays and nested tables."""
-    out = []
-
-    def table(prefix: str, tbl: dict):
-        scalars = {k: v for k, v in tbl.items() if not isinstance(v, dict)}
-        out.append(f"[{prefix}]")
-        out.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
-        out.append("")
-        for k, v in tbl.items():
-            if isinstance(v, dict):
-                table(f"{prefix}.{k}", v)
-
-    for name, tbl in doc.items():
-        table(name, tbl)
-    return "\n".join(out)
+dump_toml = profile.dump_toml
 
 
 def plan(args) -> dict:

@@ -10,6 +10,7 @@ what users run.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +37,36 @@ def load_profile(name: str) -> dict:
         raise ProfileError(f"no profile {name!r} (profiles: {names})")
     with open(path, "rb") as f:
         return tomllib.load(f)
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ProfileError(f"cannot write {v!r} to TOML")
+
+
+def dump_toml(doc: dict) -> str:
+    """TOML text of a document of tables of scalars, arrays and nested tables."""
+    out = []
+
+    def table(prefix: str, tbl: dict):
+        scalars = {k: v for k, v in tbl.items() if not isinstance(v, dict)}
+        out.append(f"[{prefix}]")
+        out.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        out.append("")
+        for k, v in tbl.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}", v)
+
+    for name, tbl in doc.items():
+        table(name, tbl)
+    return "\n".join(out)
 
 
 def config_doc(profile: dict) -> dict:
