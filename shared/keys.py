@@ -73,6 +73,12 @@ def odometry(vid: str) -> str:
     return _key(vid, "odom")
 
 
+def inputs(vid: str) -> str:
+    """Every single-chunk key of a vehicle (``imu``, ``gps``, ``attitude``, ``heading``,
+    ``nav``, ``odom``): one subscription for an estimator's inputs."""
+    return _key(vid, "*")
+
+
 def all_keys(vid: str = "*") -> str:
     return f"{ROOT}/{vid}/**"
 

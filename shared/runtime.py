@@ -164,12 +164,15 @@ class Service:
         self.every(bus.status_period_s, self.publish_status)
 
     # ---- inputs -------------------------------------------------------
-    def subscribe(self, key: str, kind: str | None, handler: Callable, latest: bool = False):
+    def subscribe(self, key: str, kind: str | None, handler: Callable, latest: bool = False,
+                  accept: Callable[[str], bool] | None = None):
         """Call ``handler(msg)`` from the loop for each valid sample on ``key``.
 
         kind: message kind to validate against (see ``shared.messages``), or
             None to let the handler take the raw ``(key, payload)`` itself.
         latest: one-slot mailbox instead of FIFO (see module docstring).
+        accept: for a key expression with wildcards, which concrete keys to
+            take (tested in the callback: the others are not even queued).
         """
         item = (kind, handler)
         if latest:
@@ -182,6 +185,11 @@ class Service:
                     box.pending = True
                 if notify:
                     self._enqueue((item, box))
+        elif accept is not None:
+            def on_sample(sample):
+                key_s = str(sample.key_expr)
+                if accept(key_s):
+                    self._enqueue((item, (key_s, sample.payload.to_bytes())))
         else:
             def on_sample(sample):
                 self._enqueue((item, (str(sample.key_expr), sample.payload.to_bytes())))

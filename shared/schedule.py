@@ -34,8 +34,9 @@ paired (a stream derived per sample, e.g. ``attitude`` for heading and dr)
     samples go without waiting (a service that is down costs no latency).
 aiding (GPS, odometry, heading, nav, attitude for the smoother)
     Released in ``t`` order right before the first driving sample whose
-    ``t`` is at least ``t_aiding + hold``, or the next one after it arrived
-    if it came later than that.
+    ``t`` is at least ``t_aiding + hold`` and that arrived after it (a
+    driving sample that came first may be waiting for its partner: arrival
+    order is what a replay reproduces, not the order of release).
     A message derived by another service (heading, nav, attitude) is held
     ``hold_s`` of data time: how late it may arrive and still be applied at
     the same point whatever that service's latency.  One that comes later
@@ -55,6 +56,7 @@ the paired message (or nothing), the sample itself.
 from __future__ import annotations
 
 import heapq
+import math
 from collections import Counter, OrderedDict
 from dataclasses import dataclass
 
@@ -269,7 +271,11 @@ class InputSchedule:
             released = self._t_released
             if released is not None and t + hold <= released and kind not in SOURCE_AIDING:
                 self.counters["late"] += 1
-        heapq.heappush(self._aiding, (t + hold, t, self._aiding_rank[kind], self._n, kind, msg))
+        # Never before a driving sample that had arrived before it: those may be
+        # waiting for their partners, and arrival order, not release order, is
+        # what a replay reproduces.
+        due = t + hold if t_drive is None else max(t + hold, math.nextafter(t_drive, math.inf))
+        heapq.heappush(self._aiding, (due, t, self._aiding_rank[kind], self._n, kind, msg))
         self._n += 1
         if len(self._aiding) > s.max_pending:
             # the one due first goes

@@ -18,7 +18,7 @@ import argparse
 import time
 from typing import Callable
 
-from shared import keys
+from shared import keys, messages
 from shared.config import load_toml
 from shared.core import Core, Result
 from shared.navigator import Handover
@@ -60,9 +60,13 @@ class CoreShell:
             kind: service.publisher(keys.of_kind(vid, kind, name), kind,
                                     sensor_stream=kind not in LATEST_VALUE_KINDS)
             for kind in sorted(outputs)}
-        for kind in core.inputs.kinds:
-            service.subscribe(keys.of_kind(vid, kind), kind,
-                              lambda msg, kind=kind: self.handle(self.pipeline.push(kind, msg)))
+        # One subscription for every input: Zenoh keeps the order of one
+        # publisher's samples within a subscription, not across subscriptions,
+        # and a recording's order (IMU and GPS from acquisition or a replay) is
+        # what the input schedule relies on (shared.schedule, source aiding).
+        self._input_kind = {keys.of_kind(vid, kind): kind for kind in core.inputs.kinds}
+        service.subscribe(keys.inputs(vid), None, self._on_input,
+                          accept=self._input_kind.__contains__)
         service.add_status(lambda: {"counters": self.pipeline.counters()})
         if handover is not None:
             self._alive: set[str] = set()
@@ -72,6 +76,15 @@ class CoreShell:
             service.liveliness(keys.alive(vid, "*"), self._on_alive)
             service.every(1.0, self._republish_origin)
             service.add_status(lambda: {"navigator_role": handover.role})
+
+    def _on_input(self, key: str, payload: bytes):
+        kind = self._input_kind[key]
+        try:
+            msg = messages.decode(kind, payload)
+        except messages.MessageError as exc:
+            self.service.count_dropped(f"{key}: {exc}")
+            return
+        self.handle(self.pipeline.push(kind, msg))
 
     def after_publish(self, kind: str, fn: Callable[[dict], None]):
         """Call ``fn(msg)`` after each ``kind`` output is published (e.g. persist it)."""
