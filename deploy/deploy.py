@@ -1,4 +1,4 @@
-"""deploy/up, down, swap, status and systemd: the INS's processes under supervisord.
+"""deploy/up, down, swap, status, systemd and extras: the INS's processes under supervisord.
 
 Each service runs as its own process, supervised by supervisord (restarted
 when it dies, logs in ``<run dir>/logs``).  The run dir is ``.run`` in the
@@ -12,6 +12,10 @@ navigator stays silent until its core is ready, then claims the nav key
 (``shared.navigator``).  The profile's navigator is started by ``up``; the
 other one is defined but not started, and ``swap nav NAME`` starts it, waits
 until it publishes ``nav``, then stops the old one.
+
+``extras PROFILE`` prints the pyproject extras the profile's services need
+beyond the base install (``services.EXTRAS``), comma-separated, for
+``deploy/setup``; it runs on the system's Python before any install.
 """
 
 from __future__ import annotations
@@ -32,11 +36,11 @@ REPO = Path(__file__).resolve().parents[1]
 PROFILES = REPO / "deploy" / "profiles"
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
-KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
-                  "recorder", "hmi")
+KNOWN_SERVICES = ("router", "sim", "acquisition", "mavlink", "attitude", "heading", "dr",
+                  "smoother", "recorder", "hmi")
 # Lower starts first; supervisord stops in the reverse order.
-PRIORITY = {"router": 10, "sim": 20, "acquisition": 30, "attitude": 40, "heading": 50,
-            "dr": 60, "smoother": 60, "recorder": 70, "hmi": 80}
+PRIORITY = {"router": 10, "sim": 20, "acquisition": 30, "mavlink": 30, "attitude": 40,
+            "heading": 50, "dr": 60, "smoother": 60, "recorder": 70, "hmi": 80}
 
 
 class DeployError(RuntimeError):
@@ -108,6 +112,10 @@ def plan(args) -> dict:
         raise DeployError(f"profile {args.profile} needs --router ENDPOINT (the vehicle's router)")
     if args.vid:
         bus["vid"] = args.vid
+    if args.mavlink:
+        if "mavlink" not in services:
+            raise DeployError(f"profile {args.profile} runs no mavlink service (--mavlink)")
+        doc.setdefault("mavlink", {})["connection"] = args.mavlink
     if args.hmi:
         host, _, port = args.hmi.rpartition(":")
         if not host or not port.isdigit():
@@ -137,6 +145,15 @@ def plan(args) -> dict:
     return {"profile": args.profile, "services": services, "navigator": navigator,
             "standby": standby, "doc": doc, "router": bus["router"],
             "connect": local_endpoint(bus["router"]), "vid": bus["vid"], "links": links}
+
+
+def needed_extras(profile: dict) -> list[str]:
+    """The extras of the services a profile starts (a standby navigator that
+    ``deploy/swap`` would start needs its own: the vehicle's smoother is not
+    installed with it)."""
+    from services import EXTRAS
+    services = profile.get("profile", {}).get("services", [])
+    return sorted({EXTRAS[s][0] for s in services if s in EXTRAS})
 
 
 def command(p: dict, name: str) -> list[str]:
@@ -233,8 +250,19 @@ def wait_alive(connect: str, vid: str, names: set[str], timeout_s: float) -> set
                       f"(logs in {run_dir() / 'logs'})")
 
 
+def check_installed(services: list[str], profile: str):
+    """Each of ``services`` has its extra installed (``deploy/setup PROFILE``)."""
+    from services import EXTRAS, missing
+    lacking = {EXTRAS[s][0]: missing(s) for s in services if missing(s)}
+    if lacking:
+        what = "; ".join(f"'{extra}' ({', '.join(mods)})" for extra, mods in lacking.items())
+        raise DeployError(f"{' '.join(services)} of profile {profile} need(s) the extra(s) "
+                          f"{what}: run deploy/setup (everything) or pip install the extra")
+
+
 def cmd_up(args) -> int:
     p = plan(args)
+    check_installed(p["services"], p["profile"])
     rd = run_dir()
     if supervisord_pid():
         raise DeployError(f"already running (run dir {rd}); deploy/down first")
@@ -292,6 +320,7 @@ def cmd_swap(args) -> int:
     if old == args.to:
         print(f"{args.to} is already the navigator")
         return 0
+    check_installed([args.to], state.get("profile", "?"))
     from shared import keys, messages
     from shared.runtime import BusSettings, open_session
     session = open_session(BusSettings(router=state["connect"], vid=state["vid"]))
@@ -361,6 +390,11 @@ def cmd_systemd(args) -> int:
     return 0
 
 
+def cmd_extras(args) -> int:
+    print(",".join(needed_extras(load_profile(args.profile))))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="deploy")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -375,6 +409,9 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--router", help="router endpoint (default tcp/127.0.0.1:7447)")
         p.add_argument("--hmi", metavar="HOST:PORT",
                        help="where the HMI serves its page (default 127.0.0.1:8080)")
+        p.add_argument("--mavlink", metavar="CONNECTION",
+                       help="pymavlink connection string of the flight controller "
+                            "(udpin:0.0.0.0:14550, /dev/ttyACM0,57600, ...; mavlink profile)")
 
     up = sub.add_parser("up")
     profile_opts(up)
@@ -391,6 +428,9 @@ def main(argv: list[str] | None = None) -> int:
     profile_opts(sd)
     sd.add_argument("--out", required=True, help="folder for the unit files")
     sd.set_defaults(func=cmd_systemd)
+    ex = sub.add_parser("extras")
+    ex.add_argument("profile", nargs="?", default="default")
+    ex.set_defaults(func=cmd_extras)
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
     try:

@@ -199,3 +199,18 @@ class ClockMapper:
 def _turn(o, a, b) -> float:
     """> 0 when o, a, b turn left (counter-clockwise)."""
     return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+
+@dataclass(frozen=True)
+class GpsClockSettings(ClockSettings):
+    """``ClockSettings`` for a GNSS receiver's fix time (fixes come at 1-10
+    Hz): an envelope point per 8 s (the smallest of 8 delays at 1 Hz), 200 s
+    of history, a clock jump of more than 0.5 s found at once forwards and
+    within two blocks (16-24 s) backwards, and GPS time against the host's
+    crystal, which NTP slews by at most 500 ppm."""
+
+    block_s: float = 8.0
+    window_blocks: int = 25
+    reanchor_s: float = 0.5
+    reanchor_blocks: int = 2
+    max_skew: float = 5e-4

@@ -48,28 +48,13 @@ from services.acquisition.core_gps import GpsMerger
 from services.acquisition.core_split import GpsSplitter
 from services.acquisition.core_ubx import UbxMerger
 from shared import messages
-from shared.clock import ClockMapper, ClockSettings
+from shared.clock import ClockMapper, ClockSettings, GpsClockSettings
 from shared.limits import Limits, check
 
 PROTOCOLS = ("nmea", "ubx", "auto")
 BITS_PER_BYTE = 10  # 8N1: start, 8 data, stop
 _MIN_STEP_S = 1e-6
 CLOCK_JUMP = "gps clock jumped (receiver reset or leap second): time fit restarted"
-
-
-@dataclass(frozen=True)
-class GpsClockSettings(ClockSettings):
-    """``ClockSettings`` for a receiver's fix time (fixes come at 1-10 Hz):
-    an envelope point per 8 s (the smallest of 8 delays at 1 Hz), 200 s of
-    history, a clock jump of more than 0.5 s found at once forwards and
-    within two blocks (16-24 s) backwards, and GPS time against the host's
-    crystal, which NTP slews by at most 500 ppm."""
-
-    block_s: float = 8.0
-    window_blocks: int = 25
-    reanchor_s: float = 0.5
-    reanchor_blocks: int = 2
-    max_skew: float = 5e-4
 
 
 @dataclass(frozen=True)
@@ -99,12 +84,12 @@ class GpsPort:
     baud: the link's rate, 8N1.
     uart: bytes arrive no faster than ``baud`` (a UART, a USB-serial adapter).
     latency_s: the receiver's output latency, from its fix to its first byte.
-    clock: the fix-time mapping.
+    clock: the fix-time mapping (default: ``shared.clock.GpsClockSettings()``).
     limits: what a receiver can report (default: ``shared.limits.Limits()``).
     """
 
     def __init__(self, protocol: str = "nmea", baud: int = 4800, uart: bool = True,
-                 latency_s: float = 0.0, clock: ClockSettings = GpsClockSettings(),
+                 latency_s: float = 0.0, clock: ClockSettings | None = None,
                  limits: Limits | None = None):
         if protocol not in PROTOCOLS:
             raise ValueError(f"gps protocol must be one of {PROTOCOLS}, not {protocol!r}")
@@ -117,7 +102,7 @@ class GpsPort:
         self.splitter = GpsSplitter(ubx=protocol != "nmea")
         self.nmea = GpsMerger()
         self.ubx = UbxMerger()
-        self._clock_settings = clock
+        self._clock_settings = clock if clock is not None else GpsClockSettings()
         self._clocks: dict[str, ClockMapper] = {}  # by protocol: each has its own clock
         self.counts = PortCounts()
         self._ubx_speaks = False

@@ -17,7 +17,7 @@ Example::
     [acquisition.clock]
     block_s = 0.5
 
-    [acquisition.gps_clock]        # the fix-time mapping (core_port.GpsClockSettings)
+    [acquisition.gps_clock]        # the fix-time mapping (shared.clock.GpsClockSettings)
     block_s = 4.0
 
 ``--imu-port``, ``--gps-port``, ``--imu-baud``, ``--gps-baud`` and
@@ -28,9 +28,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from services.acquisition.core_port import PROTOCOLS, GpsClockSettings
+from services.acquisition.core_port import PROTOCOLS
 from shared.board import SensorScales
-from shared.clock import ClockSettings
+from shared.clock import ClockSettings, GpsClockSettings
 
 
 @dataclass(frozen=True)

@@ -4,3 +4,7 @@
 calibration (pure); ``web`` serves the page, Plotly and the WebSocket on its
 own thread; ``__main__`` is the service shell between them and the bus.
 """
+
+from services import require
+
+require("hmi")

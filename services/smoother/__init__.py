@@ -1,0 +1,5 @@
+"""GTSAM fixed-lag smoother (README.md)."""
+
+from services import require
+
+require("smoother")
