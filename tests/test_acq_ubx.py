@@ -163,7 +163,8 @@ def test_implausible_fixes_are_counted_and_never_published_given_impossible_valu
                                   pvt(ITOW0_MS + 3000)])
     assert [m["utc"][11:19] for m in out] == ["15:00:03"]
     assert sorted(port.counts.rejected) == [
-        "altitude 200000 m outside [-1000, 50000]", "gps speed 700 m/s beyond what receivers report",
+        "altitude 200000 m outside [-1000, 50000]",
+        "gps speed 700 m/s beyond what receivers report",
         "gps vel_ned beyond what receivers report"]
     assert len(errors) == 3
 
