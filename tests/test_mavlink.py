@@ -316,3 +316,135 @@ def test_service_maps_a_udp_stream_given_a_loopback_socket(router, tmp_path):
     finally:
         sock.close()
     check_stream(imu, gps, status, 400)
+
+
+# ---- the deployed system at 200 Hz -------------------------------------------
+
+def deployed_200hz(run_dir, seconds: float, rate_hz: float = 200.0) -> dict:
+    """``deploy/up mavlink`` on free ports in ``run_dir``; a stream of
+    HIGHRES_IMU at ``rate_hz`` (GPS_RAW_INT at 5 Hz) over UDP for
+    ``seconds``; what reached a tap in this process.  Returns the counts
+    sent and received per key, the imu seqs missing, the attitude outputs,
+    every service's dropped count, and the imu latency to the tap (ms)."""
+    from shared.runtime import BusSettings, open_session
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    port = free_tcp_port()
+    env = os.environ | {"INS_RUN_DIR": str(run_dir)}
+    deploy = [str(REPO / "deploy" / "up"), "mavlink", "--mavlink", f"udpin:127.0.0.1:{port}",
+              "--router", router, "--hmi", f"127.0.0.1:{free_tcp_port()}"]
+    up = subprocess.run(deploy, env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert up.returncode == 0, up.stdout + up.stderr
+    session = open_session(BusSettings(router=router))
+    got = {"imu": [], "attitude": [], "gps": []}
+    latency_ms = []
+
+    def on_imu(sample):
+        msg = messages.decode("imu", sample.payload.to_bytes())
+        latency_ms.append((time.monotonic_ns() - msg["src_ns"]) * 1e-6)
+        got["imu"].append(msg)
+
+    status = {}
+    subs = [session.declare_subscriber(keys.imu("uav0"), on_imu),
+            session.declare_subscriber(keys.attitude("uav0"), lambda s: got["attitude"].append(
+                messages.decode("attitude", s.payload.to_bytes()))),
+            session.declare_subscriber(keys.gps("uav0"), lambda s: got["gps"].append(
+                messages.decode("gps", s.payload.to_bytes()))),
+            session.declare_subscriber(keys.status("uav0", "*"), lambda s: status.__setitem__(
+                str(s.key_expr).rsplit("/", 1)[-1], messages.unpack(s.payload.to_bytes())))]
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        wait_for(lambda: {"mavlink", "attitude"} <= set(status), timeout_s=30,
+                 what="mavlink and attitude status")
+        w = Wire()
+        n = int(seconds * rate_hz)
+        gps_every = int(rate_hz / 5)
+        t0 = time.monotonic()
+        for k in range(n):
+            highres(w, k, dt_us=round(1e6 / rate_hz))
+            if k % gps_every == 0:
+                gps_raw(w, k)
+            time.sleep(max(0.0, t0 + k / rate_hz - time.monotonic()))
+            sock.sendto(w.take(), ("127.0.0.1", port))
+        sent = {"imu": n, "gps": len(range(0, n, gps_every))}
+        try:
+            wait_for(lambda: len(got["imu"]) >= n and len(got["attitude"]) >= n, timeout_s=30,
+                     what="every imu sample and its attitude")
+        except AssertionError:
+            pass  # the counts below say what is missing
+        time.sleep(2.5)  # a status after the last sample
+        seqs = {m["seq"] for m in got["imu"]}
+        att_seqs = {m["seq"] for m in got["attitude"]}
+        return {"rate_hz": rate_hz, "seconds": seconds, "sent": sent,
+                "received": {k: len(v) for k, v in got.items()},
+                "imu_seq_missing": len(set(range(n)) - seqs),
+                "attitude_seq_missing": len(seqs - att_seqs),
+                "dropped": {name: st["dropped"] for name, st in status.items()},
+                "mavlink_errors": status["mavlink"]["errors"],
+                "imu_latency_ms": {"p50": float(np.percentile(latency_ms, 50)),
+                                   "p99": float(np.percentile(latency_ms, 99)),
+                                   "max": float(np.max(latency_ms))}}
+    finally:
+        sock.close()
+        for sub in subs:
+            sub.undeclare()
+        session.close()
+        subprocess.run([str(REPO / "deploy" / "down")], env=env, cwd=REPO, capture_output=True,
+                       timeout=60)
+
+
+@pytest.mark.timeout(300)
+def test_deployed_system_drops_nothing_given_200_hz_highres_imu_over_udp(tmp_path):
+    r = deployed_200hz(tmp_path / "run", seconds=10.0)
+    assert r["received"]["imu"] == r["sent"]["imu"] == 2000, r
+    assert r["imu_seq_missing"] == 0 and r["attitude_seq_missing"] == 0, r
+    assert r["received"]["gps"] == r["sent"]["gps"], r
+    assert r["dropped"]["mavlink"] == 0 and r["dropped"]["attitude"] == 0, r
+    assert r["mavlink_errors"] == 0, r
+
+
+def test_service_asks_the_controller_for_its_streams_given_its_heartbeat(router, tmp_path):
+    """Over UDP the controller hears us once it has spoken: after its HEARTBEAT
+    the service sends its own and SET_MESSAGE_INTERVAL for HIGHRES_IMU at
+    200 Hz and GPS_RAW_INT at 5 Hz, then RAW_IMU too while no IMU comes."""
+    port = free_tcp_port()
+    config = tmp_path / "mav.toml"
+    config.write_text(f'[mavlink]\nconnection = "udpin:127.0.0.1:{port}"\n'
+                      "request_period_s = 1.0\n")
+    from shared.runtime import BusSettings, open_session
+    session = open_session(BusSettings(router=router))
+    status = Tap(session, keys.status("mavreq", "mavlink"), "status")
+    proc = subprocess.Popen([sys.executable, "-m", "services.mavlink", "--config", str(config),
+                             "--router", router, "--vid", "mavreq"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.settimeout(0.2)
+    heard = []
+    try:
+        wait_for(lambda: status.got, timeout_s=60, what="mavlink status")
+        fc = Wire()
+        parser = mavlink.MAVLink(None)
+        deadline = time.monotonic() + 10
+        while time.monotonic() < deadline and len(
+                {m.param1 for m in heard if m.get_type() == "COMMAND_LONG"}) < 3:
+            fc.mav.heartbeat_send(mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                                  0, 0, mavlink.MAV_STATE_ACTIVE)
+            sock.sendto(fc.take(), ("127.0.0.1", port))
+            try:
+                heard += parser.parse_buffer(sock.recv(4096)) or []
+            except TimeoutError:
+                pass
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=10)
+        sock.close()
+        status.sub.undeclare()
+        session.close()
+    assert proc.returncode == 0, out
+    kinds = {m.get_type() for m in heard}
+    assert "HEARTBEAT" in kinds
+    asked = {(int(m.param1), int(m.param2)) for m in heard if m.get_type() == "COMMAND_LONG"
+             and m.command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL
+             and (m.target_system, m.target_component) == (1, 1)}
+    assert asked == {(mavlink.MAVLINK_MSG_ID_HIGHRES_IMU, 5000),
+                     (mavlink.MAVLINK_MSG_ID_GPS_RAW_INT, 200_000),
+                     (mavlink.MAVLINK_MSG_ID_RAW_IMU, 5000)}, asked

@@ -14,7 +14,7 @@ loop; the thread never touches Zenoh).  It also writes, on the same thread:
 a HEARTBEAT every ``heartbeat_period_s`` (an onboard computer), and, when
 ``request_rates``, MAV_CMD_SET_MESSAGE_INTERVAL for the IMU and GPS
 messages at the first heartbeat of the controller and every
-``request_period_s`` until ``imu_flowing`` is set.  When the connection
+``request_period_s`` until ``imu_flowing`` is set (``_request``).  When the connection
 fails or cannot be opened it reports ``on_event(reason)`` once per outage,
 closes it and retries every ``reconnect_period_s``, then reports
 ``on_event(None)``.
@@ -91,7 +91,7 @@ class MavlinkLink:
         s = self.settings
         next_beat = time.monotonic()
         next_request = None  # due once the controller's heartbeat is seen
-        target = None
+        target, attempts = None, 0
         while not self._stop.is_set():
             msg = conn.recv_match(blocking=True, timeout=_RECV_TIMEOUT_S)
             now_s = time.monotonic()
@@ -115,14 +115,23 @@ class MavlinkLink:
                 next_beat = now_s + s.heartbeat_period_s
             if (s.request_rates and next_request is not None and now_s >= next_request
                     and not self.imu_flowing):
-                self._request(conn, target)
+                self._request(conn, target, attempts)
+                attempts += 1
                 next_request = now_s + s.request_period_s
 
-    def _request(self, conn, target: tuple[int, int]):
-        """Ask for the IMU and GPS messages at their rates (MAV_CMD_SET_MESSAGE_INTERVAL)."""
+    def _request(self, conn, target: tuple[int, int], attempts: int):
+        """Ask for the IMU and GPS messages at their rates (MAV_CMD_SET_MESSAGE_INTERVAL).
+
+        "auto" asks for HIGHRES_IMU, and from the second attempt on for RAW_IMU
+        too (ArduPilot before 4.6 has no HIGHRES_IMU); the core uses the best.
+        """
         s, mav = self.settings, mavutil.mavlink
-        imu = "HIGHRES_IMU" if s.imu_message == "auto" else s.imu_message
-        for name, rate_hz in ((imu, s.imu_rate_hz), (s.gps_message, s.gps_rate_hz)):
+        if s.imu_message != "auto":
+            imus = [s.imu_message]
+        else:
+            imus = ["HIGHRES_IMU"] + (["RAW_IMU"] if attempts else [])
+        wanted = [(imu, s.imu_rate_hz) for imu in imus] + [(s.gps_message, s.gps_rate_hz)]
+        for name, rate_hz in wanted:
             msg_id = getattr(mav, f"MAVLINK_MSG_ID_{name}")
             conn.mav.command_long_send(*target, mav.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
                                        round(1e6 / rate_hz), 0, 0, 0, 0, 0)
