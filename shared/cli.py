@@ -3,16 +3,19 @@
     ins tap KEYEXPR [--router EP] [--json] [--count N] [--duration S]
     ins status [--router EP] [--vid ID]
     ins record FILE [KEYEXPR ...] [--router EP] [--duration S]
-    ins replay FILE [--speed X] [--only KEYEXPR] [--router EP]
+    ins replay FILE [--speed X|max] [--only KEYEXPR] [--router EP]
+    ins replay --offline FILE [--profile P] [-o OUT.mcap]
+    ins convert OLD.insrec NEW.mcap
+    ins export FILE (--foxglove | --csv) [--only KEYEXPR] [-o OUT]
+    ins report FILE [-o OUT.html] [--vid ID]
 
 Connecting to the router endpoint is all any of them needs, so they work
 from a laptop on the ground as well as on the vehicle.  Zenoh callbacks only
 enqueue; the main thread decodes and prints.
 
-A recording is a file of msgpack records ``[key, recv_ns, payload]`` after a
-header map ``{"format": "ins-recording", "v": 1}``; ``recv_ns`` is the
-recorder's ``time.monotonic_ns()`` at receipt, ``payload`` the bytes exactly
-as they were on the bus, so a replay is bit for bit what the services saw.
+A recording is an MCAP file, one channel per key, the payloads exactly as
+they were on the bus (``shared.recording`` has the layout); ``ins convert``
+turns a recording of the old ``.insrec`` format into one.
 """
 
 from __future__ import annotations
@@ -20,21 +23,18 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import queue
 import signal
 import sys
 import threading
 import time
 from collections import deque
+from pathlib import Path
 
-import msgpack
 import zenoh
 
-from shared import keys, messages
+from shared import keys, messages, recording
 from shared.runtime import DEFAULT_ROUTER, BusSettings, open_session
-
-RECORDING_HEADER = {"format": "ins-recording", "v": 1}
 
 
 class RateMeter:
@@ -168,93 +168,66 @@ def cmd_status(args) -> int:
 
 
 def cmd_record(args) -> int:
-    if os.path.isdir(args.file):  # a folder: one new file per run, named by its start
-        args.file = os.path.join(args.file, time.strftime("%Y%m%d-%H%M%S.insrec"))
     stop = _stop_event()
-    inbox: queue.Queue = queue.Queue()
     session = _session(args.router)
-    subs = [session.declare_subscriber(
-        k, lambda s: inbox.put((str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
-        for k in args.keyexpr]
-    n = 0
-    deadline = None if args.duration is None else time.monotonic() + args.duration
-    with open(args.file, "wb") as f:
-        packer = msgpack.Packer(use_bin_type=True)
-        f.write(packer.pack(RECORDING_HEADER))
-        try:
-            while not stop.is_set() and (deadline is None or time.monotonic() < deadline):
-                try:
-                    record = inbox.get(timeout=0.1)
-                except queue.Empty:
-                    continue
-                f.write(packer.pack(list(record)))
-                n += 1
-        finally:
-            for s in subs:
-                s.undeclare()
-            session.close()
-            while not inbox.empty():
-                f.write(packer.pack(list(inbox.get_nowait())))
-                n += 1
-    print(f"recorded {n} samples to {args.file}", file=sys.stderr)
+    try:
+        path, n = recording.record(session, args.keyexpr, args.file, stop, args.duration)
+    finally:
+        session.close()
+    print(f"recorded {n} samples to {path}", file=sys.stderr)
     return 0
 
 
-def read_recording(path: str):
-    """Iterator of ``(key, recv_ns, payload)``; raises ValueError at once if not a recording."""
-    f = open(path, "rb")
-    unpacker = msgpack.Unpacker(f, raw=False)
-    try:
-        header = next(unpacker, None)
-    except (ValueError, msgpack.UnpackException):
-        header = None
-    if header != RECORDING_HEADER:
-        f.close()
-        raise ValueError(f"{path} is not an ins recording")
+def cmd_convert(args) -> int:
+    n = recording.convert_insrec(args.src, args.dst)
+    print(f"converted {n} samples from {args.src} to {args.dst}", file=sys.stderr)
+    return 0
 
-    def records():
-        with f:
-            for record in unpacker:
-                if (not isinstance(record, list) or len(record) != 3
-                        or not isinstance(record[0], str) or not isinstance(record[2], bytes)):
-                    raise ValueError(f"{path}: malformed record {record!r:.80}")
-                yield record[0], record[1], record[2]
 
-    return records()
+def cmd_export(args) -> int:
+    from shared import export
+    stem = Path(args.file).with_suffix("")
+    if args.foxglove:
+        out = args.output or f"{stem}.foxglove.mcap"
+        counts = export.export_foxglove(args.file, out, only=args.only or None)
+        print(f"wrote {sum(counts.values())} messages on {len(counts)} channels to {out}",
+              file=sys.stderr)
+    else:
+        out = args.output or f"{stem}_csv"
+        for key, (path, n, bad) in export.export_csv(args.file, out,
+                                                      only=args.only or None).items():
+            dropped = f" ({bad} undecodable left out)" if bad else ""
+            print(f"{path}: {n} rows of {key}{dropped}", file=sys.stderr)
+    return 0
+
+
+def cmd_report(args) -> int:
+    from shared import report
+    out = report.write_report(args.file, args.output or Path(args.file).with_suffix(".html"),
+                              vid=args.vid)
+    print(f"wrote {out}", file=sys.stderr)
+    return 0
 
 
 def cmd_replay(args) -> int:
-    if args.speed <= 0:
-        print("--speed must be > 0", file=sys.stderr)
+    from shared import replay
+    if args.offline:
+        out = args.output or Path(args.file).with_name(Path(args.file).stem + ".offline.mcap")
+        runs = replay.replay_offline(args.file, out, profile=args.profile, vid=args.vid,
+                                     heading_calib=args.heading_calib)
+        n = sum(len(v) for r in runs.values() for v in r.outputs.values())
+        print(f"wrote {n} estimates of {', '.join(runs)} to {out}", file=sys.stderr)
+        return 0
+    speed = None if args.speed == "max" else float(args.speed)
+    if speed is not None and not speed > 0:
+        print("--speed must be > 0 or max", file=sys.stderr)
         return 2
-    records = read_recording(args.file)
     stop = _stop_event()
-    only = [zenoh.KeyExpr(k) for k in args.only]
     session = _session(args.router)
-    pubs: dict[str, zenoh.Publisher] = {}
-    n = 0
     try:
-        t0_rec = t0_host = None
-        for key, recv_ns, payload in records:
-            if stop.is_set():
-                break
-            if only and not any(o.intersects(zenoh.KeyExpr(key)) for o in only):
-                continue
-            if t0_rec is None:
-                t0_rec, t0_host = recv_ns, time.monotonic_ns()
-            due_ns = t0_host + (recv_ns - t0_rec) / args.speed
-            wait_s = (due_ns - time.monotonic_ns()) * 1e-9
-            if wait_s > 0:
-                time.sleep(wait_s)
-            pub = pubs.get(key)
-            if pub is None:
-                pub = pubs[key] = session.declare_publisher(
-                    key, congestion_control=zenoh.CongestionControl.BLOCK)
-            pub.put(payload)
-            n += 1
+        n = replay.replay_live(session, args.file, speed, only=args.only or None,
+                               window_s=args.window, stop=stop, progress=sys.stderr.isatty())
     finally:
-        for p in pubs.values():
-            p.undeclare()
         session.close()
     print(f"replayed {n} samples from {args.file}", file=sys.stderr)
     return 0
@@ -280,16 +253,48 @@ def main(argv: list[str] | None = None) -> int:
     st.add_argument("--wait", type=float, default=1.5, help="seconds to collect status")
     st.set_defaults(func=cmd_status)
 
-    rec = common(sub.add_parser("record", help="record key expressions to a file"))
+    rec = common(sub.add_parser("record", help="record key expressions to an MCAP file"))
     rec.add_argument("file", help="file, or folder for a new timestamped file")
     rec.add_argument("keyexpr", nargs="*", default=["ins/**"])
     rec.add_argument("--duration", type=float, help="stop after S seconds")
     rec.set_defaults(func=cmd_record)
 
-    rep = common(sub.add_parser("replay", help="publish a recording again"))
+    conv = sub.add_parser("convert", help="convert an old .insrec recording to MCAP")
+    conv.add_argument("src", help="the .insrec file")
+    conv.add_argument("dst", help="the .mcap file to write")
+    conv.set_defaults(func=cmd_convert)
+
+    exp = sub.add_parser("export", help="a recording for Foxglove, or as CSV files")
+    exp.add_argument("file")
+    fmt = exp.add_mutually_exclusive_group(required=True)
+    fmt.add_argument("--foxglove", action="store_true",
+                     help="an MCAP file with Foxglove's own schemas beside the raw channels")
+    fmt.add_argument("--csv", action="store_true", help="one CSV file per key")
+    exp.add_argument("--only", action="append", default=[], help="export only these keys")
+    exp.add_argument("-o", "--output", help="file (--foxglove) or folder (--csv) to write")
+    exp.set_defaults(func=cmd_export)
+
+    rpt = sub.add_parser("report", help="a self-contained HTML page of plots of a recording")
+    rpt.add_argument("file")
+    rpt.add_argument("-o", "--output", help="the .html file (default: beside the recording)")
+    rpt.add_argument("--vid", help="vehicle id (default: the one with the most messages)")
+    rpt.set_defaults(func=cmd_report)
+
+    rep = common(sub.add_parser("replay", help="publish a recording again, or run it offline"))
     rep.add_argument("file")
-    rep.add_argument("--speed", type=float, default=1.0, help="time scale (2 = twice as fast)")
+    rep.add_argument("--speed", default="1", help="time scale (2 = twice as fast), or max: "
+                     "as fast as the services keep up")
     rep.add_argument("--only", action="append", default=[], help="replay only these keys")
+    rep.add_argument("--window", type=float, default=0.2,
+                     help="data seconds the replay may run ahead of the estimators' outputs")
+    rep.add_argument("--offline", action="store_true",
+                     help="no bus: run the recording's imu, gps and odom through the pure "
+                          "cores of a profile's estimators and write their outputs")
+    rep.add_argument("--profile", default="default", help="the profile (--offline)")
+    rep.add_argument("--vid", default=keys.DEFAULT_VID, help="vehicle id (--offline)")
+    rep.add_argument("--heading-calib", help="magnetometer calibration file to start from "
+                     "(--offline; the heading service's calib_path)")
+    rep.add_argument("-o", "--output", help="the MCAP file to write (--offline)")
     rep.set_defaults(func=cmd_replay)
 
     args = parser.parse_args(argv)

@@ -10,12 +10,14 @@ what users run.
 
 from __future__ import annotations
 
+import json
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from shared.config import section
 from shared.limits import Limits
+from shared.navigator import NavigatorSettings
 from shared.runtime import BusSettings
 from shared.schedule import ScheduleSettings
 
@@ -37,6 +39,36 @@ def load_profile(name: str) -> dict:
         return tomllib.load(f)
 
 
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, float)):
+        return repr(v)
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise ProfileError(f"cannot write {v!r} to TOML")
+
+
+def dump_toml(doc: dict) -> str:
+    """TOML text of a document of tables of scalars, arrays and nested tables."""
+    out = []
+
+    def table(prefix: str, tbl: dict):
+        scalars = {k: v for k, v in tbl.items() if not isinstance(v, dict)}
+        out.append(f"[{prefix}]")
+        out.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
+        out.append("")
+        for k, v in tbl.items():
+            if isinstance(v, dict):
+                table(f"{prefix}.{k}", v)
+
+    for name, tbl in doc.items():
+        table(name, tbl)
+    return "\n".join(out)
+
+
 def config_doc(profile: dict) -> dict:
     """The config the services of ``profile`` read: every table but ``[profile]``."""
     return {k: dict(v) for k, v in profile.items() if k != "profile"}
@@ -45,12 +77,14 @@ def config_doc(profile: dict) -> dict:
 @dataclass(frozen=True)
 class ServiceConfig:
     """Everything a service reads from its config: ``[bus]``, its own table,
-    and the tables every estimator shares (``[schedule]``, ``[limits]``)."""
+    and the tables every estimator shares (``[schedule]``, ``[limits]``,
+    ``[navigator]``)."""
 
     bus: BusSettings
     settings: object
     schedule: ScheduleSettings
     limits: Limits
+    navigator: NavigatorSettings
 
 
 def service_config(doc: dict, name: str, settings_cls, bus_overrides: dict | None = None
@@ -61,7 +95,8 @@ def service_config(doc: dict, name: str, settings_cls, bus_overrides: dict | Non
         bus=section({"bus": bus_table}, "bus", BusSettings),
         settings=section(doc, name, settings_cls) if settings_cls is not None else None,
         schedule=section(doc, "schedule", ScheduleSettings),
-        limits=section(doc, "limits", Limits))
+        limits=section(doc, "limits", Limits),
+        navigator=section(doc, "navigator", NavigatorSettings))
 
 
 def deployed(name: str, settings_cls, profile: str = DEFAULT_PROFILE,
