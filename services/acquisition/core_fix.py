@@ -17,6 +17,7 @@ WEEK_US = 7 * DAY_US
 EXTENSION_FIELDS = ("vel_ned", "h_acc_m", "v_acc_m", "speed_acc_m_s", "course_acc_rad",
                     "pdop", "vdop")
 
+
 @dataclass(frozen=True)
 class Fix:
     """One receiver fix before its time is mapped.

@@ -29,8 +29,9 @@ arrival time can show (datasheet, or measure it against PPS).  What the
 mapper then fits as its lower envelope is the transport delay alone; a fix
 arrives after its time, never before, so the mapped time is never later
 than the estimate of its first byte.  A jump of the receiver's clock
-(reset, a UTC leap second) restarts the fit once, counted; a day or week
-rollover is unwrapped and costs nothing.  A fix without a time (some
+(reset, cold start, a UTC leap second NMEA did not announce with 23:59:60)
+restarts the fit once, counted; a day or week rollover is unwrapped and
+costs nothing.  A fix without a time (some
 receivers before their first fix) gets the arrival estimate.  ``t`` is
 strictly increasing.
 
