@@ -1,4 +1,4 @@
-"""deploy/up, down, swap, status and systemd: the INS's processes under supervisord.
+"""deploy/up, down, swap, status, systemd and extras: the INS's processes under supervisord.
 
 Each service runs as its own process, supervised by supervisord (restarted
 when it dies, logs in ``<run dir>/logs``).  The run dir is ``.run`` in the
@@ -12,6 +12,9 @@ navigator stays silent until its core is ready, then claims the nav key
 (``shared.navigator``).  The profile's navigator is started by ``up``; the
 other one is defined but not started, and ``swap nav NAME`` starts it, waits
 until it publishes ``nav``, then stops the old one.
+
+``extras PROFILE`` prints the pyproject extras the profile's services need
+beyond the base install (``services.profile_extras``), comma-separated.
 """
 
 from __future__ import annotations
@@ -33,12 +36,13 @@ REPO = Path(__file__).resolve().parents[1]
 PROFILES = profile.PROFILES
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
-KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
-                  "recorder", "hmi", "foxglove_bridge")
+KNOWN_SERVICES = ("router", "sim", "acquisition", "mavlink", "attitude", "heading", "dr",
+                  "smoother", "recorder", "hmi", "foxglove_bridge")
 # Lower starts first; supervisord stops in the reverse order.  The recorder
 # starts right after the router and stops just before it: it sees everything.
-PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "attitude": 40,
-            "heading": 50, "dr": 60, "smoother": 60, "hmi": 80, "foxglove_bridge": 85}
+PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "mavlink": 30,
+            "attitude": 40, "heading": 50, "dr": 60, "smoother": 60, "hmi": 80,
+            "foxglove_bridge": 85}
 
 
 class DeployError(RuntimeError):
@@ -80,6 +84,10 @@ def plan(args) -> dict:
         raise DeployError(f"profile {args.profile} needs --router ENDPOINT (the vehicle's router)")
     if args.vid:
         bus["vid"] = args.vid
+    if args.mavlink:
+        if "mavlink" not in services:
+            raise DeployError(f"profile {args.profile} runs no mavlink service (--mavlink)")
+        doc.setdefault("mavlink", {})["connection"] = args.mavlink
     if args.hmi:
         host, _, port = args.hmi.rpartition(":")
         if not host or not port.isdigit():
@@ -204,8 +212,19 @@ def wait_alive(connect: str, vid: str, names: set[str], timeout_s: float) -> set
                       f"(logs in {run_dir() / 'logs'})")
 
 
+def check_installed(services: list[str], profile: str):
+    """Each of ``services`` has its extra installed (``deploy/setup PROFILE``)."""
+    from services import EXTRAS, missing
+    lacking = {EXTRAS[s][0]: missing(s) for s in services if missing(s)}
+    if lacking:
+        what = "; ".join(f"'{extra}' ({', '.join(mods)})" for extra, mods in lacking.items())
+        raise DeployError(f"{' '.join(services)} of profile {profile} need(s) the extra(s) "
+                          f"{what}: run deploy/setup (everything) or pip install the extra")
+
+
 def cmd_up(args) -> int:
     p = plan(args)
+    check_installed(p["services"], p["profile"])
     rd = run_dir()
     if supervisord_pid():
         raise DeployError(f"already running (run dir {rd}); deploy/down first")
@@ -262,6 +281,7 @@ def cmd_swap(args) -> int:
     if old == args.to:
         print(f"{args.to} is already the navigator")
         return 0
+    check_installed([args.to], state.get("profile", "?"))
     from shared import keys, messages
     from shared.runtime import BusSettings, open_session
     session = open_session(BusSettings(router=state["connect"], vid=state["vid"]))
@@ -331,6 +351,13 @@ def cmd_systemd(args) -> int:
     return 0
 
 
+def cmd_extras(args) -> int:
+    from services import profile_extras
+    load_profile(args.profile)  # an unknown profile is an error naming the profiles
+    print(",".join(profile_extras(args.profile)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="deploy")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -345,6 +372,9 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--router", help="router endpoint (default tcp/127.0.0.1:7447)")
         p.add_argument("--hmi", metavar="HOST:PORT",
                        help="where the HMI serves its page (default 127.0.0.1:8080)")
+        p.add_argument("--mavlink", metavar="CONNECTION",
+                       help="pymavlink connection string of the flight controller "
+                            "(udpin:0.0.0.0:14550, /dev/ttyACM0,57600, ...; mavlink profile)")
 
     up = sub.add_parser("up")
     profile_opts(up)
@@ -361,6 +391,9 @@ def main(argv: list[str] | None = None) -> int:
     profile_opts(sd)
     sd.add_argument("--out", required=True, help="folder for the unit files")
     sd.set_defaults(func=cmd_systemd)
+    ex = sub.add_parser("extras")
+    ex.add_argument("profile", nargs="?", default="default")
+    ex.set_defaults(func=cmd_extras)
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
     try:
