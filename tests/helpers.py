@@ -14,6 +14,16 @@ import numpy as np
 
 from shared import G0_M_S2, keys, messages
 from shared.offline import Run, merge_by_time, run_core
+from shared.pipeline import Pipeline
+from shared.profile import DEFAULT_PROFILE, config_doc, load_profile
+from shared.replay import pipelines
+
+SIM_GPS_ARRIVAL_S = 0.30
+"""How long after its fix time ``t`` the deployed acquisition publishes a fix of the
+simulated receiver (NMEA at 4800 baud: the receiver's 0.05 s, then GGA and RMC on
+the wire): 0.21-0.39 s, median 0.30 s, in the committed recordings of the deployed
+acquisition (``tests/data/*.mcap``).  Offline runs of simulated inputs deliver
+``gps`` this late (``sim_arrivals``)."""
 
 
 def imu_msg(t: float, seq: int | None = None, acc=(0.0, 0.0, -G0_M_S2), gyr=(0.0, 0.0, 0.0),
@@ -144,3 +154,20 @@ def replay_navigator(core, frame, imu, gps=(), heading=(), attitude=(), gps_dela
     after its fix), through the services' input path."""
     return nav_arrays(run_core(core, merge_by_time({"gps": gps_delay_s}, imu=imu, gps=gps,
                                                    heading=heading, attitude=attitude)), frame)
+
+
+def deployed_pipelines(services, navigator: str | None = None, profile: str = DEFAULT_PROFILE,
+                       overrides: dict[str, dict] | None = None) -> dict[str, Pipeline]:
+    """The pipelines of ``services`` as ``profile`` deploys them (``shared.replay.pipelines``:
+    settings, schedule, limits, the navigator in standby), each service's table
+    updated with ``overrides[name]`` first (a benchmark names what it changes)."""
+    doc = config_doc(load_profile(profile))
+    for name, table in (overrides or {}).items():
+        doc.setdefault(name, {}).update(table)
+    return pipelines(doc, list(services), navigator)
+
+
+def sim_arrivals(imu, gps=(), odom=()) -> list[tuple[str, dict]]:
+    """Simulated source messages in the order the deployed services receive them:
+    each at its own ``t``, ``gps`` ``SIM_GPS_ARRIVAL_S`` later."""
+    return merge_by_time({"gps": SIM_GPS_ARRIVAL_S}, imu=imu, gps=gps, odom=odom)

@@ -3,7 +3,13 @@
 Run: ``.venv/bin/python -m tests.bench.bench_acquisition [--seconds S]``.
 Prints the figures and writes ``tests/bench/results/acquisition.json``.
 
-1. Parsing, pinned to one core: frames per second of ``FrameParser`` on a
+The acquisition service runs with the ``default`` profile's config (as
+``deploy/up`` writes it, ``shared.profile``); only its ports and the router
+endpoint are the benchmark's own (a pty this process plays the board on, a
+free loopback port).
+
+1. Parsing, pinned to one core: frames per CPU second (``time.process_time``:
+   a loaded host does not inflate it) of ``FrameParser`` on a
    clean stream and on a damaged one (5 % of frames with a bit flip,
    truncated or behind garbage), fed in 4 KiB reads; side by side, the
    parser a user would write first: a per-byte state machine with a
@@ -46,6 +52,7 @@ import numpy as np
 from services.acquisition.core_imu import FrameParser
 from shared import keys, messages
 from shared.board import FRAME_LEN, SYNC, ImuFrame, crc16_ccitt_false, encode_frame
+from shared.profile import DEFAULT_PROFILE, config_doc, dump_toml, load_profile
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "tests" / "bench" / "results" / "acquisition.json"
@@ -131,12 +138,12 @@ def frames_per_s(parser_cls, stream: bytes, repeats: int = 3) -> tuple[float, in
     best, got = 0.0, 0
     for _ in range(repeats):
         parser = parser_cls()
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         n = 0
         for i in range(0, len(stream), 4096):
             result = parser.feed(stream[i:i + 4096])
             n += len(result if isinstance(result, list) else result.frames)
-        dt = time.perf_counter() - t0
+        dt = time.process_time() - t0
         best, got = max(best, n / dt), n
     return best, got
 
@@ -154,8 +161,8 @@ def bench_parsing(n_frames: int) -> dict:
     assert all(crc_table_loop(b) == crc16_ccitt_false(b) for b in bodies)
 
     def per_call_s(crc) -> float:
-        return min(timeit.repeat(lambda: [crc(b) for b in bodies], number=1, repeat=7)) / len(
-            bodies)
+        return min(timeit.repeat(lambda: [crc(b) for b in bodies], number=1, repeat=7,
+                                 timer=time.process_time)) / len(bodies)
 
     table_s, hqx_s = per_call_s(crc_table_loop), per_call_s(crc16_ccitt_false)
     out["crc_27_bytes_us"] = {"python_table_loop": round(table_s * 1e6, 3),
@@ -275,6 +282,9 @@ def run_latency(seconds: float) -> dict:
     tmp = tempfile.mkdtemp()
     link = os.path.join(tmp, "imu")
     os.symlink(os.ttyname(slave), link)
+    config = os.path.join(tmp, "config.toml")
+    with open(config, "w") as f:
+        f.write(dump_toml(config_doc(load_profile(DEFAULT_PROFILE))))
     session = None
     try:
         r = subprocess.Popen([sys.executable, "-m", "services.router", "--router", router],
@@ -282,8 +292,8 @@ def run_latency(seconds: float) -> dict:
         procs.append(r)
         assert "listening" in r.stdout.readline()
         procs.append(subprocess.Popen(
-            [sys.executable, "-m", "services.acquisition", "--imu-port", link, "--router",
-             router, "--vid", "benchacq"], cwd=REPO, env=env))
+            [sys.executable, "-m", "services.acquisition", "--config", config, "--imu-port",
+             link, "--router", router, "--vid", "benchacq"], cwd=REPO, env=env))
 
         def write_frame(seq, t_us):
             os.write(master, encode_frame(ImuFrame(t_us, seq & 0xFFFF, (1, 2, -256), (3, 4, 5),
@@ -322,6 +332,7 @@ def run_latency(seconds: float) -> dict:
         os.close(master)
         os.close(slave)
         os.unlink(link)
+        os.unlink(config)
         os.rmdir(tmp)
 
 
@@ -372,6 +383,10 @@ def main():
     latency["host_sleep_5ms_lateness"] = host_sleep_jitter(args.seconds)
     result = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
                           "processor": platform.processor() or platform.machine()},
+              "profile": DEFAULT_PROFILE,
+              "timing": "parsing and CRC: time.process_time (CPU) on one pinned core; latency: "
+                        "wall clock (monotonic_ns) on a loaded host (see host_cpu_idle_pct, "
+                        "load_avg_1min, host_sleep_5ms_lateness)",
               "parsing": parsing, "latency": latency, "gpsd_agreement": gpsd_agreement()}
     print(json.dumps(result, indent=2))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)

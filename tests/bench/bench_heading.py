@@ -1,70 +1,122 @@
-"""Heading benchmark: compass accuracy after calibration, fallbacks, real data.
+"""Heading benchmark: the deployed compass after calibration, its fallback, cost, and BROAD.
 
-Run: ``.venv/bin/python -m tests.bench.bench_heading [--seeds N] [--quick]``.
-Prints the figures and writes ``tests/bench/results/heading.json``.
+Run: ``.venv/bin/python -m tests.bench.bench_heading [--seeds N] [--quick] [--part sim|broad]``.
+Prints the figures and writes ``tests/bench/results/heading.json`` (simulated)
+and ``tests/bench/results/broad.json`` (BROAD).
+
+The path (what the deployed system runs)
+    Settings, input schedule and limits of the ``default`` profile
+    (``shared.profile``, ``tests.helpers.deployed_pipelines``); the heading
+    and attitude services run together through ``shared.offline.run_services``
+    as the bus routes them: heading takes the attitude service's own output
+    (roll, pitch, gyro bias) and the attitude service fuses heading's
+    (``heading_aiding = true`` in the profile).  Simulated ``imu`` and
+    ``gps`` arrive as the deployed acquisition publishes them
+    (``tests.helpers.sim_arrivals``: a fix 0.30 s after its time).  Nothing
+    feeds a core directly.
 
 Simulated (services.sim, default sensor errors: hard iron up to +-15 uT per
 axis, soft iron 1 +- 0.10 diagonal, +-0.05 off-diagonal, 0.3 uT noise,
-75 Hz fresh mag), several seeds, heading RMS error (deg) of the service's
-output against the true magnetic heading (ZYX yaw minus the simulated
-declination):
+75 Hz fresh mag; the profile's declination is the simulator's, -5 deg),
+several seeds; RMS error (deg) of the service's ``heading_true`` against the
+true yaw over the scored window:
 
 * bench (tilts and turns, the pattern twice: the first pass calibrates, the
-  second is scored): uncalibrated; the online auto-calibration as the
-  service runs it; the 3D ellipsoid fit with the down direction; what a user
-  would pick otherwise (plain least-squares sphere fit: hard iron only;
-  per-axis min-max: hard iron only); the thesis's planar fit.
-* rover (flat turns only, three loops: the first 60 % calibrates, the rest is
-  scored): the same, where the ellipsoid fit is the level-turns case, with
-  and without the down direction, and the planar fit is the thesis's own
-  method for such vehicles.
-* rover with no magnetometer at all: the GPS-course fallback (1 Hz fixes,
-  gyro carrying the heading in between), scored while moving faster than
-  the fallback's speed threshold and over the whole scored window.
+  second is scored); rover (flat turns only, three loops: the first 60 %
+  calibrates, the rest is scored);
+* ``deployed``: the default profile as is (online automatic calibration);
+* changed settings, named in ``VARIANTS`` (and in the JSON, ``deviations``)
+  with why: ``uncalibrated`` (``auto_calibrate = false``, no calibration:
+  what the compass gives raw); the offline fits held fixed
+  (``auto_calibrate = false`` and the fit put in force from the start):
+  ``ellipsoid_down`` (our fit, with the attitude's down direction),
+  ``ellipsoid_no_down``, and what a user would pick instead: a plain
+  least-squares ``sphere`` fit and per-axis ``minmax`` (hard iron only), and
+  the thesis's ``planar`` fit.  The fits use the samples the service keeps
+  (its ``calib_sample_period_s`` and ``calib_min_step_rad``) before the
+  scored window, roll and pitch from the attitude service's output of the
+  deployed run;
+* rover with no magnetometer at all (``mag`` nil in every ``imu``): the
+  GPS-course fallback of the deployed settings, scored while moving faster
+  than ``gps_min_speed_m_s`` and over the whole scored window.
 
-Roll and pitch come from the truth and from the attitude service's core
-(services.attitude, run over the same IMU stream); both are reported.
+Cost: CPU time of this process (``time.process_time``) per IMU sample pushed
+through the heading service's pipeline (``shared.offline.run_core`` isolates
+it, fed the attitude service's messages of the deployed run), beside the
+plain tilt-compensated compass formula of the same messages (what a user
+writes first), timed the same way; mean and p99.
 
-The "offline" fits use the samples the service itself would keep (every
-0.1 s once the field has turned 3 deg) during the calibration window; the
-calibration is then held fixed and the service's core runs over the scored
-window (from 10 s before it, to settle).
+BROAD (the ten trials in ``../shared/data/broad``, ``tests.broad``: frames
+converted once at the edge, BROAD's own error metrics): the deployed
+attitude and heading services run together over each trial's ``imu``;
+inclination, heading and total RMSE of the attitude service's ``q`` (the
+system's orientation, its yaw aided by the heading service) and the heading
+RMSE of the heading service's ``heading``, beside the published Madgwick
+(BROAD's one parameter set for all trials, ``tests.broad.published``) and
+``ahrs`` Madgwick MARG (defaults, raw data, started from the first sample's
+accelerometer and compass) fed the same messages.  Two configurations:
 
-Real data (BROAD, two trials): the sensor frame is converted once at the
-edge, sensor (z up) to FRD with diag(1, -1, -1) and ENU to NED.  The
-compass auto-calibrates online; roll and pitch from the optical truth and
-from the attitude core.  The error is BROAD's heading error (rotation about
-the vertical of ``q_est * conj(q_opt)``, RMSE over the movement samples).
-BROAD's optical frame is aligned with magnetic north by the dataset's
-authors, and the published Madgwick runs start from their own first
-acc/mag sample without any further alignment; we report the same
-(unaligned) and, beside it, with the constant heading offset between
-magnetic north and the mocap frame removed (circular mean of the error over
-the first 10 s of movement).
+* ``deployed``: the default profile as is (its declination -5 deg is the
+  simulator's Quito, and ``acc_level_at_rest`` takes the start pose as
+  level);
+* ``rig``: the default profile with the two settings that describe BROAD's
+  rig, not tuned to it: ``[heading] declination_rad = 0`` (BROAD's truth
+  is referenced to magnetic north, so true and magnetic heading are one) and
+  ``[attitude] acc_level_at_rest = false`` (its trials do not start level:
+  the setting's documented use).
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import os
 import time
 from pathlib import Path
 
 import numpy as np
+from ahrs.filters import Madgwick
 
-from services.attitude.core import make_core
-from services.attitude.settings import AttitudeSettings
+from services import heading
 from services.heading.calib import fit_ellipsoid, fit_minmax, fit_planar, fit_sphere
-from services.heading.core import HeadingCore, SampleDropped, down_b
-from services.heading.settings import HeadingSettings
+from services.heading.core import HeadingCore, down_b, tilt_compensated_heading
 from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
-from shared import frames, messages
+from shared import frames
+from shared.offline import merge_by_time, run_core, run_services
+from shared.pipeline import Pipeline
+from shared.profile import DEFAULT_PROFILE, deployed
+from tests import broad
+from tests.conftest import DATA
+from tests.helpers import SIM_GPS_ARRIVAL_S, deployed_pipelines, sim_arrivals
 
+REPO = Path(__file__).resolve().parents[2]
 RESULTS = Path(__file__).resolve().parent / "results" / "heading.json"
-DATA = Path(__file__).resolve().parents[3] / "shared" / "data" / "broad"
-BROAD_TRIALS = ("02_undisturbed_slow_rotation_B", "07_undisturbed_fast_rotation_B")
+RESULTS_BROAD = RESULTS.parent / "broad.json"
+BROAD = DATA / "broad"
+DEPLOYED = deployed("heading", heading.SETTINGS)
+FLU = np.diag([1.0, -1.0, -1.0])
+
+FITS = ("ellipsoid_down", "ellipsoid_no_down", "sphere", "minmax", "planar")
+VARIANTS = {
+    "uncalibrated": ({"auto_calibrate": False},
+                     "no calibration at all: what the compass gives raw"),
+    **{name: ({"auto_calibrate": False},
+              f"the offline {name} fit of the samples the service keeps, held fixed from the "
+              "start: " + ("our fit" if name.startswith("ellipsoid")
+                           else "the thesis's planar fit" if name == "planar"
+                           else "what a user would pick instead"))
+       for name in FITS},
+}
+BROAD_CONFIGS = {
+    "deployed": ({}, "the default profile as is"),
+    "rig": ({"heading": {"declination_rad": 0.0}, "attitude": {"acc_level_at_rest": False}},
+            "BROAD's truth is referenced to magnetic north (declination 0; the profile's -5 deg "
+            "is the simulator's Quito), and its trials do not start level "
+            "(acc_level_at_rest false, the setting's documented use)"),
+}
 
 
 # ---- helpers ------------------------------------------------------------------
@@ -74,72 +126,34 @@ def rms_deg(err_rad) -> float:
     return float(np.degrees(np.sqrt(np.mean(err * err)))) if err.size else float("nan")
 
 
-def truth_attitudes(truth, gyro_bias):
-    eul = truth.euler_rad
-    return [messages.make("attitude", t=float(t), src_ns=0, seq=i, roll=float(e[0]),
-                          pitch=float(e[1]), yaw=float(e[2]), q=truth.q_nb[i].tolist(),
-                          std=[0.001] * 3, gyro_bias=list(gyro_bias))
-            for i, (t, e) in enumerate(zip(truth.t_s, eul))]
-
-
-def core_attitudes(imu_msgs):
-    """The attitude service's core over the stream; None where it has no output."""
-    core = make_core(AttitudeSettings())
-    out = []
-    for m in imu_msgs:
-        try:
-            att, _ = core.on_imu(m)
-        except ValueError:
-            att = None
-        out.append(att if att is None or att.get("aligned", True) else None)
-    return out
-
-
-def run_core(settings, imu_msgs, attitudes, cal=None, gps=(), t_from=-math.inf):
-    """Heading messages of a core fed from t_from on; also the core."""
-    core = HeadingCore(settings, cal)
-    gps = [g for g in gps if g["t"] >= t_from]
-    out = []
-    for m, att in zip(imu_msgs, attitudes):
-        if m["t"] < t_from:
-            continue
-        while gps and gps[0]["t"] <= m["t"]:
-            try:
-                core.on_gps(gps.pop(0))
-            except SampleDropped:
-                pass
-        if att is not None:
-            core.on_attitude(att)
-        for kind, o in core.on_imu(m):
-            if kind == "heading":
-                out.append(o)
-    return out, core
-
-
-def heading_errors(headings, yaw_mag_rad, t_s, t_from, select=None):
-    idx = {round(float(t), 6): i for i, t in enumerate(t_s)}
+def heading_errors(headings, truth, t_from, select=None):
+    """heading_true minus the true yaw (rad) of the messages from t_from on."""
     err = []
     for h in headings:
         if h["t"] < t_from:
             continue
-        i = idx[round(h["t"], 6)]
+        i = int(round((h["t"] - truth.t_s[0]) * truth.imu_rate_hz))
         if select is None or select[i]:
-            err.append(frames.wrap_pi(h["heading"] - yaw_mag_rad[i]))
+            err.append(frames.wrap_pi(h["heading_true"] - truth.euler_rad[i, 2]))
     return np.array(err)
 
 
-def kept_samples(imu_msgs, attitudes, t_end, period_s=0.1, step_deg=3.0):
-    """The service's sample decimation (settings defaults) over t < t_end."""
+def kept_samples(arrivals, attitudes, t_end, s):
+    """The service's sample decimation (its settings) over t < t_end: raw field, down."""
+    att_of = {a["seq"]: a for a in attitudes}
     mag, down, last_t, last_u = [], [], -math.inf, None
-    for m, att in zip(imu_msgs, attitudes):
+    for kind, m in arrivals:
+        if kind != "imu" or m["mag"] is None:
+            continue
         if m["t"] >= t_end:
             break
-        if m["mag"] is None or att is None:
+        att = att_of.get(m["seq"])
+        if att is None or not att["aligned"]:
             continue
         raw = np.array(m["mag"])
         u = raw / np.linalg.norm(raw)
-        if m["t"] - last_t < period_s or (
-                last_u is not None and u @ last_u > math.cos(math.radians(step_deg))):
+        if m["t"] - last_t < s.calib_sample_period_s or (
+                last_u is not None and u @ last_u > math.cos(s.calib_min_step_rad)):
             continue
         mag.append(raw)
         down.append(down_b(att["roll"], att["pitch"]))
@@ -157,124 +171,158 @@ def offline_fit(name, mag, down, field_uT):
     return {"sphere": fit_sphere, "minmax": fit_minmax}[name](mag, field_uT)
 
 
+def run_pair(arrivals, overrides=None, calibration=None):
+    """Attitude and heading as deployed (heading's table updated with ``overrides``,
+    ``calibration`` in force from the start); their runs."""
+    pipes = deployed_pipelines(("attitude", "heading"), overrides={"heading": overrides or {}})
+    if calibration is not None:
+        cfg = deployed("heading", heading.SETTINGS, **(overrides or {}))
+        pipes["heading"] = Pipeline(HeadingCore(cfg.settings, calibration), cfg.schedule,
+                                    cfg.limits)
+    return run_services(pipes, arrivals)
+
+
 # ---- simulated scenarios ----------------------------------------------------------
 
-def sim_case(scenario, seed, duration_s, calib_fraction, methods, gps_fallback=False):
+def sim_case(scenario, seed, duration_s, calib_fraction, gps_fallback=False):
     truth = make_truth(scenario, seed=seed, duration_s=duration_s)
     errors = SensorErrors()
     imu = simulate_imu(truth, errors, seed=seed)
     msgs = imu_messages(imu, truth)
-    decl = math.atan2(truth.mag_n_uT[1], truth.mag_n_uT[0])
-    field = float(np.linalg.norm(truth.mag_n_uT))
-    yaw_mag = truth.euler_rad[:, 2] - decl
+    gps = simulate_gps(truth, errors, seed=seed)
+    arrivals = sim_arrivals(msgs, gps)
     t_eval = float(truth.t_s[-1]) * calib_fraction
-    settings = HeadingSettings(declination_deg=math.degrees(decl), expected_field_uT=field)
-    fixed = HeadingSettings(declination_deg=math.degrees(decl), expected_field_uT=field,
-                            auto_calibrate=False)
     res = {"iron": {"hard_iron_uT": imu.mag_hard_iron_b_uT.tolist(),
                     "soft_iron": imu.mag_soft_iron.ravel().tolist()}, "t_eval_s": t_eval}
-    sources = {"truth": truth_attitudes(truth, imu.gyr_bias_b_rad_s),
-               "attitude_core": core_attitudes(msgs)}
-    for src, atts in sources.items():
-        r = {}
-        heads, _ = run_core(fixed, msgs, atts, t_from=t_eval - 10.0)
-        r["uncalibrated"] = rms_deg(heading_errors(heads, yaw_mag, truth.t_s, t_eval))
-        heads, core = run_core(settings, msgs, atts)
-        cal_t = next((h["t"] for h in heads if h["calibrated"]), None)
-        r["auto"] = rms_deg(heading_errors(heads, yaw_mag, truth.t_s, t_eval))
-        r["auto_calibrated_at_s"] = cal_t
-        r["auto_method"] = None if core.calibration is None else core.calibration.method
-        mag, down = kept_samples(msgs, atts, t_eval)
-        for name in methods:
-            cal = offline_fit(name, mag, down, field)
-            heads, _ = run_core(fixed, msgs, atts, cal=cal, t_from=t_eval - 10.0)
-            r[name] = rms_deg(heading_errors(heads, yaw_mag, truth.t_s, t_eval))
-            if name.startswith("ellipsoid"):
-                r[name + "_quality"] = {"coverage": cal.quality.coverage,
-                                        "heading_coverage": cal.quality.heading_coverage,
-                                        "residual_rms_uT": cal.quality.residual_rms_uT,
-                                        "cond": cal.quality.cond}
-        if gps_fallback:
-            gps = simulate_gps(truth, errors, seed=seed)
-            no_mag = [m | {"mag": None} for m in msgs]
-            heads, _ = run_core(settings, no_mag, atts, gps=gps, t_from=t_eval - 30.0)
-            speed = np.linalg.norm(truth.vel_n_m_s[:, :2], axis=1)
-            r["gps_course_moving"] = rms_deg(heading_errors(
-                heads, yaw_mag, truth.t_s, t_eval, select=speed > settings.gps_min_speed_m_s))
-            r["gps_course_all"] = rms_deg(heading_errors(heads, yaw_mag, truth.t_s, t_eval))
-            r["gps_course_sources"] = sorted({h["heading_source"] for h in heads})
-        res[src] = r
+    runs = run_pair(arrivals)
+    heads = runs["heading"].of("heading")
+    res["deployed"] = rms_deg(heading_errors(heads, truth, t_eval))
+    res["deployed_calibrated_at_s"] = next((h["t"] - truth.t_s[0] for h in heads
+                                            if h["calibrated"]), None)
+    res["deployed_calibrations"] = [{"t_s": c["t"] - truth.t_s[0], "method": c["method"]}
+                                    for c in runs["heading"].of("calib_mag")]
+    attitudes = runs["attitude"].of("attitude")
+    res["cost_us_per_sample"] = cost(msgs, gps, attitudes)
+    res["uncalibrated"] = rms_deg(heading_errors(
+        run_pair(arrivals, VARIANTS["uncalibrated"][0])["heading"].of("heading"), truth, t_eval))
+    mag, down = kept_samples(arrivals, attitudes, t_eval, DEPLOYED.settings)
+    res["kept_samples"] = len(mag)
+    for name in FITS:
+        cal = offline_fit(name, mag, down, DEPLOYED.settings.expected_field_uT)
+        run = run_pair(arrivals, VARIANTS[name][0], cal)
+        res[name] = rms_deg(heading_errors(run["heading"].of("heading"), truth, t_eval))
+        if name.startswith("ellipsoid"):
+            res[name + "_quality"] = {"coverage": cal.quality.coverage,
+                                      "heading_coverage": cal.quality.heading_coverage,
+                                      "residual_rms_uT": cal.quality.residual_rms_uT,
+                                      "cond": cal.quality.cond}
+    if gps_fallback:
+        no_mag = sim_arrivals([m | {"mag": None} for m in msgs], gps)
+        heads = run_pair(no_mag)["heading"].of("heading")
+        speed = np.linalg.norm(truth.vel_n_m_s[:, :2], axis=1)
+        res["gps_course_moving"] = rms_deg(heading_errors(
+            heads, truth, t_eval, select=speed > DEPLOYED.settings.gps_min_speed_m_s))
+        res["gps_course_all"] = rms_deg(heading_errors(heads, truth, t_eval))
+        res["gps_course_sources"] = sorted({h["heading_source"] for h in heads})
     return res
+
+
+def cost(imu, gps, attitudes) -> dict:
+    """CPU us per IMU sample: the heading pipeline alone, and the plain compass formula."""
+    arrivals = merge_by_time({"gps": SIM_GPS_ARRIVAL_S}, imu=imu, attitude=attitudes, gps=gps)
+    cpu_s = []
+    run_core(heading.make_core(DEPLOYED.settings), arrivals, DEPLOYED.schedule, DEPLOYED.limits,
+             cpu_s=cpu_s)
+    att_of = {a["seq"]: a for a in attitudes}
+    plain_s = []
+    for m in imu:
+        a = att_of.get(m["seq"])
+        if m["mag"] is None or a is None:
+            continue
+        start = time.process_time()
+        tilt_compensated_heading(m["mag"], a["roll"], a["pitch"])
+        plain_s.append(time.process_time() - start)
+    ours, plain = 1e6 * np.array(cpu_s), 1e6 * np.array(plain_s)
+    return {"heading_service_mean": float(ours.mean()),
+            "heading_service_p99": float(np.percentile(ours, 99)),
+            "plain_compass_mean": float(plain.mean()),
+            "ratio_service_over_plain": float(ours.mean() / plain.mean())}
 
 
 # ---- BROAD --------------------------------------------------------------------
 
-D_BS = np.diag([1.0, -1.0, -1.0])                              # sensor (z up) -> FRD
-C_NE = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # ENU -> NED
+def ahrs_madgwick_marg(trial) -> list[dict]:
+    """ahrs Madgwick MARG (defaults) on the trial's imu messages, started from the
+    first sample's accelerometer and compass; attitude-like dicts with ``t`` and
+    ``q`` (body FRD to NED, magnetic north)."""
+    first = trial.imu[0]
+    roll, pitch = frames.level_from_specific_force(first["acc"])
+    yaw = tilt_compensated_heading(first["mag"], roll, pitch)
+    q = frames.dcm_to_quat(FLU @ frames.euler_to_dcm(roll, pitch, yaw) @ FLU)
+    flt = Madgwick(frequency=trial.fs_hz)
+    out = [{"t": first["t"], "q": frames.dcm_to_quat(FLU @ frames.quat_to_dcm(q) @ FLU)}]
+    for prev, m in zip(trial.imu, trial.imu[1:]):
+        q = flt.updateMARG(q, FLU @ np.array(m["gyr"]), FLU @ np.array(m["acc"]),
+                           FLU @ np.array(m["mag"]), dt=m["t"] - prev["t"])
+        out.append({"t": m["t"], "q": frames.dcm_to_quat(FLU @ frames.quat_to_dcm(q) @ FLU)})
+    return out
 
 
-def broad_trial(name):
-    d = np.load(DATA / f"{name}.npz")
-    fs = float(d["sampling_rate"].ravel()[0])
-    acc, gyr, mag = (d[k] @ D_BS.T for k in ("imu_acc", "imu_gyr", "imu_mag"))
-    q_opt = d["opt_quat"]
-    move = d["movement"].ravel().astype(bool)
-    n = len(acc)
-    t = np.arange(n) / fs
-    msgs = [messages.make("imu", t=float(t[i]), src_ns=i, seq=i, acc=acc[i].tolist(),
-                          gyr=gyr[i].tolist(), mag=mag[i].tolist()) for i in range(n)]
-    C_nb = np.full((n, 3, 3), np.nan)
-    ok = np.all(np.isfinite(q_opt), axis=1)
-    for i in np.flatnonzero(ok):
-        C_nb[i] = C_NE @ frames.quat_to_dcm(q_opt[i]) @ D_BS.T
-    eul = np.array([frames.quat_to_euler(frames.dcm_to_quat(C)) if ok[i] else (np.nan,) * 3
-                    for i, C in enumerate(C_nb)])
-    # truth attitude messages carry the last valid optical roll/pitch over dropouts
-    truth_att, last = [], None
-    for i in range(n):
-        if ok[i]:
-            last = messages.make("attitude", t=float(t[i]), src_ns=i, seq=i,
-                                 roll=float(eul[i, 0]), pitch=float(eul[i, 1]),
-                                 yaw=float(eul[i, 2]), q=[1.0, 0.0, 0.0, 0.0],
-                                 std=[0.001] * 3, gyro_bias=[0.0] * 3)
-        truth_att.append(None if last is None else last | {"t": float(t[i])})
-    res = {"samples": n, "rate_hz": fs}
-    published = json.loads((DATA / "results_madgwick_average_rmse.json").read_text())
-    res["madgwick_published"] = published["trials"][name]
-    for src, atts in (("truth", truth_att), ("attitude_core", core_attitudes(msgs))):
-        settings = HeadingSettings(dt_max_s=0.1)
-        heads, core = run_core(settings, msgs, atts)
-        by_t = {round(h["t"], 9): h for h in heads}
-        err, err_t = [], []
-        for i in range(n):
-            h = by_t.get(round(float(t[i]), 9))
-            a = atts[i]
-            if h is None or a is None or not ok[i]:
-                continue
-            C_est = frames.euler_to_dcm(a["roll"], a["pitch"], h["heading"])
-            # BROAD's error: heading part of q_est * conj(q_opt), both sensor -> ENU
-            C_es_est = C_NE.T @ C_est @ D_BS
-            q_err = frames.quat_mult(frames.dcm_to_quat(C_es_est), frames.quat_conj(
-                frames.quat_normalize(q_opt[i])))
-            e = 2.0 * math.atan2(q_err[3], q_err[0])  # signed rotation about the vertical
-            err.append(frames.wrap_pi(e))
-            err_t.append(i)
-        err, err_t = np.array(err), np.array(err_t)
-        moving = move[err_t]
-        first = err_t[moving][0]
-        early = moving & (err_t < first + int(10 * fs))
-        offset = math.atan2(np.mean(np.sin(err[early])), np.mean(np.cos(err[early])))
-        res[src] = {
-            "heading_rmse_deg": rms_deg(err[moving]),
-            "heading_rmse_offset_removed_deg": rms_deg(frames.wrap_pi(err[moving] - offset)),
-            "offset_deg": math.degrees(offset),
-            "calibrated_at_s": next((h["t"] for h in heads if h["calibrated"]), None),
-            "calibration": None if core.calibration is None else {
-                "method": core.calibration.method,
-                "hard_iron_uT": core.calibration.hard_iron_b_uT.tolist(),
-                "field_uT": core.calibration.field_uT,
-                "residual_rms_uT": core.calibration.quality.residual_rms_uT}}
+def broad_trial(name, configs):
+    trial = broad.load(BROAD, name)
+    arrivals = [("imu", m) for m in trial.imu]
+    res = {"samples": len(trial.imu), "scored": int(trial.scored.sum()), "rate_hz": trial.fs_hz,
+           "madgwick_published": broad.published(BROAD)[name]}
+    for label in configs:
+        start = time.process_time()
+        runs = run_services(deployed_pipelines(("attitude", "heading"),
+                                               overrides=BROAD_CONFIGS[label][0]), arrivals)
+        cpu = time.process_time() - start
+        heads = runs["heading"].of("heading")
+        res[label] = (broad.errors_deg(trial, runs["attitude"].of("attitude"))
+                      | broad.heading_errors_deg(trial, heads))
+        res[label]["calibrated_at_s"] = next((h["t"] - broad.T0_S for h in heads
+                                              if h["calibrated"]), None)
+        res[label]["calibrations"] = len(runs["heading"].of("calib_mag"))
+        res[label]["cpu_us_per_sample"] = 1e6 * cpu / len(trial.imu)
+    res["ahrs_madgwick_marg"] = broad.errors_deg(trial, ahrs_madgwick_marg(trial))
     return res
+
+
+def broad_table(results, configs):
+    lines = [f"{'trial':46s} " + "  ".join(f"{c + ' incl/head/hsvc':>24s}" for c in configs)
+             + f"  {'ahrs MARG incl/head':>20s}  {'published incl/head':>20s}"]
+    for name, r in results.items():
+        pub = r["madgwick_published"]
+        cols = [f"{r[c]['inclination_deg']:7.2f} {r[c]['heading_deg']:7.2f} "
+                f"{r[c]['heading_service_deg']:7.2f}" for c in configs]
+        a = r["ahrs_madgwick_marg"]
+        lines.append(f"{name:46s} " + "  ".join(f"{c:>24s}" for c in cols)
+                     + f"  {a['inclination_deg']:9.2f} {a['heading_deg']:9.2f}"
+                     + f"  {pub['inclination_rmse_deg']:9.2f} {pub['heading_rmse_deg']:9.2f}")
+    return "\n".join(lines)
+
+
+def broad_summary(results, configs):
+    out = {}
+    for c in configs:
+        rows = list(results.values())
+        out[c] = {
+            "inclination_no_worse_than_published": sum(
+                r[c]["inclination_deg"] <= r["madgwick_published"]["inclination_rmse_deg"]
+                for r in rows),
+            "heading_no_worse_than_published": sum(
+                r[c]["heading_deg"] <= r["madgwick_published"]["heading_rmse_deg"]
+                for r in rows),
+            "trials": len(rows),
+            "inclination_ratio_to_published": {
+                n: r[c]["inclination_deg"] / r["madgwick_published"]["inclination_rmse_deg"]
+                for n, r in results.items()},
+            "heading_ratio_to_published": {
+                n: r[c]["heading_deg"] / r["madgwick_published"]["heading_rmse_deg"]
+                for n, r in results.items()},
+        }
+    return out
 
 
 # ---- main ---------------------------------------------------------------------------
@@ -284,59 +332,100 @@ def summarise(cases, keys_):
                 "max": float(np.max([c[k] for c in cases]))} for k in keys_}
 
 
+def header() -> dict:
+    return {"profile": DEFAULT_PROFILE,
+            "timing": "cost: time.process_time (CPU of this process) per IMU sample; host "
+                      f"loaded (1-min load average {os.getloadavg()[0]:.1f} at start on "
+                      f"{os.cpu_count()} CPUs)",
+            "deployed_settings": dataclasses.asdict(DEPLOYED.settings)}
+
+
+def write(path: Path, out: dict, t0: float, cpu0: float):
+    out["wall_s"] = time.perf_counter() - t0
+    out["cpu_s"] = time.process_time() - cpu0
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {path.relative_to(REPO)} ({out['wall_s']:.0f} s, {out['cpu_s']:.0f} s CPU)")
+
+
+def main_sim(seeds):
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    out = header() | {
+        "seeds": list(seeds),
+        "path": "shared.offline.run_services over the default profile's attitude and heading "
+                "pipelines (tests.helpers.deployed_pipelines); simulated imu and gps in "
+                f"arrival order (tests.helpers.sim_arrivals: gps {SIM_GPS_ARRIVAL_S} s after "
+                "its fix)",
+        "deviations": {k: {"heading": ov, "why": why} for k, (ov, why) in VARIANTS.items()},
+        "sim": {}}
+    plans = {
+        "bench": dict(duration_s=280.0, calib_fraction=0.5),
+        "rover": dict(duration_s=570.0, calib_fraction=0.6, gps_fallback=True),
+    }
+    for scenario, plan in plans.items():
+        per_seed = [sim_case(scenario, s, **plan) for s in seeds]
+        names = ["deployed", "uncalibrated", *FITS]
+        if plan.get("gps_fallback"):
+            names += ["gps_course_moving", "gps_course_all"]
+        summ = summarise(per_seed, names)
+        summ["ratio_to_deployed"] = {k: summ[k]["mean"] / summ["deployed"]["mean"]
+                                     for k in ("uncalibrated", *FITS)}
+        summ["cost_us_per_sample"] = {k: float(np.mean([c["cost_us_per_sample"][k]
+                                                        for c in per_seed]))
+                                      for k in per_seed[0]["cost_us_per_sample"]}
+        out["sim"][scenario] = {"per_seed": per_seed, "summary": summ}
+        line = ", ".join(f"{k} {summ[k]['mean']:.2f} ({summ[k]['max']:.2f})" for k in names)
+        print(f"{scenario}: heading RMS deg, mean (worst) over seeds {list(seeds)}: {line}")
+        print("  ratio to deployed: " + ", ".join(
+            f"{k} x{v:.1f}" for k, v in summ["ratio_to_deployed"].items()))
+        c = summ["cost_us_per_sample"]
+        print(f"  CPU us/sample: heading service {c['heading_service_mean']:.0f} (p99 "
+              f"{c['heading_service_p99']:.0f}), plain compass {c['plain_compass_mean']:.1f}",
+              flush=True)
+    write(RESULTS, out, t0, cpu0)
+
+
+def main_broad():
+    if not BROAD.is_dir():
+        print("BROAD data not present beside this checkout: skipped")
+        return
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    configs = tuple(BROAD_CONFIGS)
+    out = header() | {
+        "path": "shared.offline.run_services over the default profile's attitude and heading "
+                "pipelines (tests.helpers.deployed_pipelines), each trial's imu in its order; "
+                "metrics tests.broad (BROAD's own)",
+        "deviations": {k: {"settings": ov, "why": why}
+                       for k, (ov, why) in BROAD_CONFIGS.items() if ov},
+        "trials": {}}
+    for name in broad.TRIALS:
+        out["trials"][name] = r = broad_trial(name, configs)
+        print(f"BROAD {name}: " + "; ".join(
+            f"{c} incl {r[c]['inclination_deg']:.2f} head {r[c]['heading_deg']:.2f} "
+            f"heading svc {r[c]['heading_service_deg']:.2f}" for c in configs)
+            + f"; ahrs MARG {r['ahrs_madgwick_marg']['inclination_deg']:.2f} / "
+            f"{r['ahrs_madgwick_marg']['heading_deg']:.2f}; published "
+            f"{r['madgwick_published']['inclination_rmse_deg']:.2f} / "
+            f"{r['madgwick_published']['heading_rmse_deg']:.2f}", flush=True)
+    out["summary"] = broad_summary(out["trials"], configs)
+    print(broad_table(out["trials"], configs))
+    for c, s in out["summary"].items():
+        print(f"{c}: no worse than published on {s['inclination_no_worse_than_published']}/"
+              f"{s['trials']} (inclination), {s['heading_no_worse_than_published']}/"
+              f"{s['trials']} (heading)")
+    write(RESULTS_BROAD, out, t0, cpu0)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--quick", action="store_true", help="one seed, no BROAD")
+    ap.add_argument("--part", choices=("sim", "broad", "all"), default="all")
     args = ap.parse_args()
-    seeds = range(1 if args.quick else args.seeds)
-    t0 = time.perf_counter()
-    out = {"seeds": list(seeds), "sim": {}, "broad": {}}
-    plans = {
-        "bench": dict(duration_s=280.0, calib_fraction=0.5,
-                      methods=("ellipsoid_down", "sphere", "minmax", "planar")),
-        "rover": dict(duration_s=570.0, calib_fraction=0.6,
-                      methods=("ellipsoid_down", "ellipsoid_no_down", "planar", "sphere",
-                               "minmax"), gps_fallback=True),
-    }
-    for scenario, plan in plans.items():
-        per_seed = [sim_case(scenario, s, **plan) for s in seeds]
-        block = {"per_seed": per_seed}
-        for src in ("truth", "attitude_core"):
-            names = ["uncalibrated", "auto", *plan["methods"]]
-            if plan.get("gps_fallback"):
-                names += ["gps_course_moving", "gps_course_all"]
-            summ = summarise([c[src] for c in per_seed], names)
-            ours = summ["ellipsoid_down"]["mean"]
-            summ["ratio_vs_ellipsoid_down"] = {
-                k: summ[k]["mean"] / ours for k in ("sphere", "minmax", "planar", "uncalibrated")}
-            block[src] = summ
-        out["sim"][scenario] = block
-        for src in ("truth", "attitude_core"):
-            s = block[src]
-            line = ", ".join(f"{k} {v['mean']:.2f}" for k, v in s.items()
-                             if isinstance(v, dict) and "mean" in v)
-            print(f"{scenario:6s} roll/pitch from {src:13s} heading RMS deg (mean over seeds): "
-                  f"{line}")
-            print(f"{'':6s} ratio to ours (ellipsoid with down): "
-                  + ", ".join(f"{k} x{v:.1f}" for k, v in s["ratio_vs_ellipsoid_down"].items()))
-    if not args.quick and DATA.is_dir():
-        for name in BROAD_TRIALS:
-            r = broad_trial(name)
-            out["broad"][name] = r
-            mw = r["madgwick_published"]["tagp_parameters"]["heading_rmse_deg"]
-            for src in ("truth", "attitude_core"):
-                print(f"BROAD {name} roll/pitch from {src}: heading RMSE "
-                      f"{r[src]['heading_rmse_deg']:.2f} deg unaligned, "
-                      f"{r[src]['heading_rmse_offset_removed_deg']:.2f} deg offset removed "
-                      f"(offset {r[src]['offset_deg']:.2f} deg); published Madgwick {mw:.2f} deg "
-                      f"(ratio x{r[src]['heading_rmse_deg'] / mw:.2f})")
-    elif not DATA.is_dir():
-        print("BROAD data not present beside this checkout: skipped")
-    out["wall_s"] = time.perf_counter() - t0
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {RESULTS} ({out['wall_s']:.0f} s)")
+    if args.part in ("sim", "all"):
+        main_sim(range(1 if args.quick else args.seeds))
+    if args.part in ("broad", "all") and not args.quick:
+        main_broad()
 
 
 if __name__ == "__main__":

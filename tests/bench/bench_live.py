@@ -5,11 +5,21 @@ Run: ``.venv/bin/python -m tests.bench.bench_live [--seconds S] [--navigator dr|
 Prints the figures and writes ``tests/bench/results/live_{scenario}_{navigator}.json``.
 
 ``deploy/up`` starts the default profile (every service, simulated board and
-GPS) on free loopback ports in a temporary run dir, with the scenario and
-seed set in a copy of the profile and, for ``--navigator smoother``, the
-smoother as the navigator; ``ins record`` records the bus for ``--seconds``
-(default 150) from the moment ``deploy/up`` returns; ``deploy/down`` stops it.
-The recording is then scored offline (``--keep`` saves it):
+GPS, the recorder) on free loopback ports in a temporary run dir, with the
+scenario and seed set in a copy of the profile and, for ``--navigator
+smoother``, the smoother as the navigator: those are the only settings
+changed from the default profile (the JSON says so, ``deviations``).  After
+``--seconds`` (default 150) ``deploy/down`` stops it, and the profile's own
+recorder's file (it records every key from its start, right after the
+router's) is scored (``--keep`` saves it).  The same recording's source
+messages (``imu``, ``gps``) are then run offline through the same profile's
+estimators (``shared.replay``: each service's own pipeline, routed as on
+the bus) and scored the same way, beside the live figures; the live and
+offline outputs are also compared message by message (``live_vs_offline``:
+largest attitude and heading difference, largest ``nav`` position
+difference, of the messages both published for the same ``t``).
+
+Figures:
 
 * navigator (``nav``): horizontal and 3-D error against ``truth/nav``
   (interpolated to the nav ``t``), its position converted through the
@@ -28,59 +38,65 @@ The recording is then scored offline (``--keep`` saves it):
 * the navigator's own yaw (its ``yaw`` extension field), overall and from
   that time on.
 
-The latest ``status`` of each service is kept too (its counters say whether
-anything was dropped), with what it dropped after the first 10 s (at start-up
-dead reckoning drops the few IMU samples whose attitude was published before
-its subscription matched).
+The latest ``status`` of each live service is kept too (its counters say
+whether anything was dropped), with what it dropped after the first 10 s.
+Times are wall-clock seconds of a live run on the (loaded) host; the
+figures are estimates, which do not depend on it as long as every service
+keeps up (its ``status`` counters say whether one fell behind).
 """
 
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import json
 import math
 import os
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import msgpack
 import numpy as np
 
 from services.sim.scenarios import QUITO_ORIGIN_DEG_M
+from shared import frames
 from shared.earth import LocalFrame
 from shared.frames import wrap_pi
+from shared.offline import run_services
+from shared.profile import dump_toml, load_profile
 from shared.recording import read_recording
+from shared.replay import profile_pipelines, source_messages
 from tests.conftest import free_tcp_port
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "tests" / "bench" / "results"
 
 
-def _deploy_module():
-    spec = importlib.util.spec_from_file_location("deploy_py", REPO / "deploy" / "deploy.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def deviations(scenario: str, seed: int, navigator: str) -> dict:
+    """What the run changes in the default profile."""
+    return {"sim": {"scenario": scenario, "seed": seed},
+            "profile": {"navigator": navigator},
+            "why": "the scenario and seed to score, and the navigator to measure"}
 
 
 def profile_toml(scenario: str, seed: int, navigator: str) -> str:
     """The default profile with the simulator's scenario and seed, and the navigator, set."""
-    deploy = _deploy_module()
-    prof = deploy.load_profile("default")
+    prof = load_profile("default")
     meta = prof["profile"]
     meta["navigator"] = navigator
     if navigator not in meta["services"]:
         meta["services"].append(navigator)
     prof.setdefault("sim", {}).update(scenario=scenario, seed=seed)
-    return deploy.dump_toml(prof)
+    return dump_toml(prof)
 
 
 def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: Path,
-                run_dir: Path | None = None):
-    """deploy/up the profile in ``run_dir`` (default: a new temporary dir), record, deploy/down."""
+                run_dir: Path | None = None) -> Path:
+    """deploy/up the profile in ``run_dir`` (default: a new temporary dir), wait
+    ``seconds``, deploy/down; the recorder's file is moved to ``out``.  Returns the
+    profile's path."""
     run_dir = Path(tempfile.mkdtemp(prefix="ins-live-")) if run_dir is None else run_dir
     profile = run_dir / "live.toml"
     profile.write_text(profile_toml(scenario, seed, navigator))
@@ -92,12 +108,58 @@ def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: P
     if up.returncode != 0:
         raise RuntimeError(f"deploy/up failed:\n{up.stdout}\n{up.stderr}")
     try:
-        subprocess.run([sys.executable, "-m", "shared.cli", "record", str(out), "ins/**",
-                        "--router", router, "--duration", str(seconds)],
-                       env=env, cwd=REPO, check=True, timeout=seconds + 60)
+        time.sleep(seconds)
     finally:
         subprocess.run([str(REPO / "deploy" / "down")], env=env, cwd=REPO,
                        capture_output=True, timeout=120)
+    files = sorted((run_dir / "run" / "recordings").glob("*.mcap"))
+    if len(files) != 1:
+        raise RuntimeError(f"expected one recording, the recorder wrote {len(files)}")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    files[0].replace(out)
+    return profile
+
+
+def offline(path: Path, profile: Path) -> dict[str, list[dict]]:
+    """The recording's sources through the profile's estimators offline (``shared.replay``),
+    as ``load`` gives a recording: messages by key suffix, the truth from the recording."""
+    msgs = [(kind, msg) for kind, msg, _ in source_messages(path)]
+    runs = run_services(profile_pipelines(str(profile)), msgs)
+    rec = {k: v for k, v in load(path).items() if k.startswith("truth/") or k == "gps"}
+    for run in runs.values():
+        for kind, items in run.outputs.items():
+            key = {"nav_origin": "nav/origin"}.get(kind, kind)
+            if kind == "diag":
+                continue
+            rec.setdefault(key, []).extend(items)
+    return rec
+
+
+def live_vs_offline(live: dict, off: dict) -> dict:
+    """Largest differences between the messages both paths published for the same ``t``."""
+    out = {}
+    for key, field in (("attitude", "q"), ("heading", "heading"), ("nav", "pos_ned")):
+        by_t = {round(m["t"], 6): m for m in off.get(key, [])}
+        pairs = [(m, by_t[round(m["t"], 6)]) for m in live.get(key, [])
+                 if round(m["t"], 6) in by_t]
+        if not pairs:
+            out[key] = {"matched": 0, "live": len(live.get(key, [])),
+                        "offline": len(off.get(key, []))}
+            continue
+        if field == "q":
+            diff = [math.degrees(frames.angle_between(a["q"], b["q"])) for a, b in pairs]
+            unit = "deg"
+        elif field == "heading":
+            diff = [abs(math.degrees(wrap_pi(a["heading"] - b["heading"]))) for a, b in pairs]
+            unit = "deg"
+        else:
+            diff = [float(np.linalg.norm(np.subtract(a["pos_ned"], b["pos_ned"])))
+                    for a, b in pairs]
+            unit = "m"
+        out[key] = {"matched": len(pairs), "live": len(live[key]), "offline": len(off[key]),
+                    f"max_diff_{unit}": float(max(diff)),
+                    f"median_diff_{unit}": float(np.median(diff))}
+    return out
 
 
 def load(path: Path) -> dict[str, list[dict]]:
@@ -255,15 +317,31 @@ def main(argv=None) -> int:
     p.add_argument("--keep", type=Path, help="save the recording here")
     p.add_argument("--score", type=Path, help="score this recording instead of running")
     args = p.parse_args(argv)
+    run_dir = Path(tempfile.mkdtemp(prefix="ins-live-"))
     if args.score:
         path = args.score
+        profile = run_dir / "live.toml"
+        profile.write_text(profile_toml(args.scenario, args.seed, args.navigator))
     else:
-        path = args.keep or Path(tempfile.mkdtemp(prefix="ins-live-rec-")) / "live.mcap"
-        record_live(args.seconds, args.scenario, args.seed, args.navigator, path)
-    result = score(load(path))
+        path = args.keep or run_dir / "live.mcap"
+        profile = record_live(args.seconds, args.scenario, args.seed, args.navigator, path,
+                              run_dir)
+    live = load(path)
+    result = score(live)
     series = result.pop("_series", None)
+    start = time.process_time()
+    off = offline(path, profile)
+    offline_cpu_s = time.process_time() - start
+    result_off = score(off)
+    result_off.pop("_series", None)
+    result_off.pop("status", None)
     result = {"scenario": args.scenario, "seed": args.seed, "navigator": args.navigator,
-              "seconds": args.seconds} | result
+              "seconds": args.seconds, "profile": "default",
+              "deviations": deviations(args.scenario, args.seed, args.navigator),
+              "timing": "live: wall clock on a loaded host (1-min load average "
+                        f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs); offline: "
+                        f"{offline_cpu_s:.0f} s CPU (time.process_time)"} | result | {
+        "offline": result_off, "live_vs_offline": live_vs_offline(live, off)}
     print(json.dumps(result, indent=1))
     if series is not None and args.keep:
         args.keep.with_suffix(".series.json").write_text(json.dumps(series))

@@ -3,16 +3,23 @@
 Run: ``.venv/bin/python -m tests.bench.bench_sim``; prints the figures and
 writes ``tests/bench/results/sim.json``.
 
-1. Generation: wall time of truth + IMU + GPS per scenario, as a multiple of
-   real time.
+The simulator runs with the ``default`` profile's ``[sim]`` settings
+(``shared.profile.deployed``: the board errors, rates and truth messages of
+what ``deploy/up`` starts); nothing is changed from them but the scenario
+where each is measured.
+
+1. Generation: CPU time (``time.process_time``, this process: a loaded host
+   does not inflate it) and wall time of truth + IMU + GPS per scenario, as
+   a multiple of real time.
 2. Interval means versus point samples (what a simple simulator gives): an
    ideal 100 Hz strapdown run over the vibrating heli flight from (a) our
    interval-mean rate and specific force and (b) the rate and specific
    force sampled at each instant (taken from the same scenario generated at
    2 kHz, where the 0.5 ms mean equals the instantaneous value to 1e-4).
    The errors against the truth are reported side by side, as a ratio.
-3. Pacing: frames written by ``Player`` onto a pty for 5 s and read back by
-   a reader thread, against the naive ``time.sleep(dt)`` loop: achieved
+3. Pacing: frames written by ``Player`` (the profile's settings, its truth
+   messages built and handed on as the service does) onto a pty for 5 s and
+   read back by a reader thread, against the naive ``time.sleep(dt)`` loop: achieved
    rate, lateness of each arrival relative to its schedule, and drift.  The
    lateness tail measures the host's scheduling as much as the board: run
    it on a quiet machine and give the load average with the figures.
@@ -20,6 +27,7 @@ writes ``tests/bench/results/sim.json``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import tempfile
@@ -35,27 +43,31 @@ from services.sim.sensors import simulate_gps, simulate_imu
 from services.sim.truth import G_N_M_S2, quat_mult, quat_to_dcm, rotate, rotvec_to_quat
 from shared.board import FRAME_LEN, decode_frame, encode_frame
 from shared.frames import angle_between
+from shared.profile import DEFAULT_PROFILE, deployed
 
 RESULTS = Path(__file__).parent / "results" / "sim.json"
+SIM = deployed("sim", PlayerSettings).settings
 
 
 def generation() -> dict:
     out = {}
     for name in SCENARIOS:
-        t0 = time.perf_counter()
-        truth = make_truth(name)
-        t1 = time.perf_counter()
-        simulate_imu(truth)
-        t2 = time.perf_counter()
-        simulate_gps(truth)
-        t3 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
+        truth = make_truth(name, seed=SIM.seed, imu_rate_hz=SIM.imu_rate_hz)
+        c1 = time.process_time()
+        simulate_imu(truth, SIM.errors, seed=SIM.seed)
+        c2 = time.process_time()
+        simulate_gps(truth, SIM.errors, seed=SIM.seed, rate_hz=SIM.gps_rate_hz)
+        c3, t3 = time.process_time(), time.perf_counter()
         out[name] = {"samples": len(truth), "duration_s": float(truth.t_s[-1]),
-                     "truth_s": t1 - t0, "imu_s": t2 - t1, "gps_s": t3 - t2,
-                     "x_real_time": float(truth.t_s[-1]) / (t3 - t0)}
-    t0 = time.perf_counter()
-    long = make_truth("heli", duration_s=1800.0)
-    simulate_imu(long)
-    out["heli_1800_s"] = {"samples": len(long), "total_s": time.perf_counter() - t0}
+                     "truth_cpu_s": c1 - c0, "imu_cpu_s": c2 - c1, "gps_cpu_s": c3 - c2,
+                     "x_real_time_cpu": float(truth.t_s[-1]) / (c3 - c0),
+                     "x_real_time_wall": float(truth.t_s[-1]) / (t3 - t0)}
+    t0, c0 = time.perf_counter(), time.process_time()
+    long = make_truth("heli", duration_s=1800.0, imu_rate_hz=SIM.imu_rate_hz)
+    simulate_imu(long, SIM.errors, seed=SIM.seed)
+    out["heli_1800_s"] = {"samples": len(long), "total_cpu_s": time.process_time() - c0,
+                          "total_wall_s": time.perf_counter() - t0}
     return out
 
 
@@ -124,7 +136,8 @@ def _lateness(arrivals, start_s, rate_hz) -> dict:
 
 def pacing(seconds: float = 5.0) -> dict:
     out = {}
-    truth = make_truth("rover")
+    truth = make_truth(SIM.scenario, seed=SIM.seed, imu_rate_hz=SIM.imu_rate_hz)
+    truth_msgs: list = []
     for method in ("player", "naive_sleep"):
         scratch = tempfile.mkdtemp()
         link = PtyLink(os.path.join(scratch, "imu"))
@@ -134,7 +147,8 @@ def pacing(seconds: float = 5.0) -> dict:
         reader = threading.Thread(target=_reader, args=(fd, stop, arrivals))
         reader.start()
         if method == "player":
-            player = Player(truth, PlayerSettings(truth=False), link, gps)
+            player = Player(truth, SIM, link, gps,
+                            on_truth=lambda kind, msg: truth_msgs.append(kind))
             writer = threading.Thread(target=player.run)
             writer.start()
             wait_until = time.monotonic() + 10.0
@@ -145,7 +159,7 @@ def pacing(seconds: float = 5.0) -> dict:
             player.stop()
             writer.join()
         else:
-            samples = simulate_imu(truth)
+            samples = simulate_imu(truth, SIM.errors, seed=SIM.seed)
             start_s = time.monotonic()
             for k in range(int(seconds * truth.imu_rate_hz)):
                 link.write(encode_frame(samples.frame(k)))
@@ -158,13 +172,19 @@ def pacing(seconds: float = 5.0) -> dict:
         gps.close()
         os.rmdir(scratch)
         out[method] = _lateness(arrivals, start_s, truth.imu_rate_hz)
+    out["player"]["truth_messages"] = len(truth_msgs)
     out["drift_ratio_naive_over_player"] = (abs(out["naive_sleep"]["drift_ppm"])
                                             / max(abs(out["player"]["drift_ppm"]), 1e-3))
     return out
 
 
 def main():
-    results = {"generation": generation(), "point_versus_mean": point_versus_mean(),
+    results = {"profile": DEFAULT_PROFILE, "settings": dataclasses.asdict(SIM),
+               "deviations": {"scenario": "each of bench, rover, heli in generation and the "
+                                          "heli in point_versus_mean (the profile plays rover)"},
+               "timing": "generation: time.process_time (CPU) and wall; pacing: wall clock "
+                         "lateness, which a loaded host inflates",
+               "generation": generation(), "point_versus_mean": point_versus_mean(),
                "pacing": pacing(), "load_average_1_min": os.getloadavg()[0],
                "cpus": os.cpu_count()}
     print(json.dumps(results, indent=2))
