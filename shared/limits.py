@@ -56,7 +56,11 @@ GEOID_SEP_MAX_M = 200.0  # the geoid stays within about 110 m of the WGS-84 elli
 
 
 def _vec_over(values, limit: float) -> bool:
-    return any(abs(v) > limit for v in values)
+    """Any component beyond +-limit (plain comparisons: this runs for every sample)."""
+    for v in values:
+        if v > limit or v < -limit:
+            return True
+    return False
 
 
 def check(kind: str, msg: dict, limits: Limits) -> str | None:
@@ -76,10 +80,11 @@ def check(kind: str, msg: dict, limits: Limits) -> str | None:
             return f"odom speed {msg['speed']:.4g} m/s beyond any vehicle's"
         return None
     if kind == "attitude":
-        q = msg["q"]
-        if abs(math.fsum(x * x for x in q) - 1.0) > 1e-3:
+        w, x, y, z = msg["q"]
+        if abs(w * w + x * x + y * y + z * z - 1.0) > 1e-3:
             return "attitude q is not a unit quaternion"
-        if any(s < 0.0 for s in msg["std"]) or _vec_over(msg["gyro_bias"], limits.gyr_max_rad_s):
+        s0, s1, s2 = msg["std"]
+        if s0 < 0.0 or s1 < 0.0 or s2 < 0.0 or _vec_over(msg["gyro_bias"], limits.gyr_max_rad_s):
             return "attitude std negative or gyro_bias beyond the sensor's range"
         if _vec_over((msg["roll"], msg["pitch"], msg["yaw"]), math.pi + 1e-9):
             return "attitude angle outside [-pi, pi]"

@@ -122,6 +122,17 @@ class Calibration:
             raise CalibrationError(f"source must be one of {SOURCES}, got {self.source!r}")
         object.__setattr__(self, "hard_iron_b_uT", b)
         object.__setattr__(self, "soft_iron", A)
+        # plain floats for apply_one, the per-sample path
+        object.__setattr__(self, "_b", tuple(float(v) for v in b))
+        object.__setattr__(self, "_A", tuple(float(v) for v in A.ravel()))
+
+    def apply_one(self, mag_raw_uT) -> tuple[float, float, float]:
+        """``apply`` for one sample (3,), in plain floats (the per-sample path)."""
+        b0, b1, b2 = self._b
+        a = self._A
+        x, y, z = mag_raw_uT[0] - b0, mag_raw_uT[1] - b1, mag_raw_uT[2] - b2
+        return (a[0] * x + a[1] * y + a[2] * z, a[3] * x + a[4] * y + a[5] * z,
+                a[6] * x + a[7] * y + a[8] * z)
 
     def apply(self, mag_raw_uT: np.ndarray) -> np.ndarray:
         """Calibrated field; mag_raw_uT (3,) or (N, 3) uT body -> same shape."""

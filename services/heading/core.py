@@ -44,12 +44,12 @@ from services.heading.calib import (
     fit_ellipsoid,
     fit_planar,
     heading_coverage,
-    level_field,
     planar_calibration,
     sphere_coverage,
 )
 from services.heading.settings import HeadingSettings
 from shared import messages
+from shared.aiding import RejectionTimer, diag_record
 from shared.core import Core, Result
 from shared.frames import level_from_specific_force, wrap_2pi, wrap_pi
 from shared.schedule import Inputs
@@ -64,19 +64,26 @@ class SampleDropped(ValueError):
 
 # ---- tilt -------------------------------------------------------------------
 
-def down_b(roll_rad: float, pitch_rad: float) -> np.ndarray:
+def down_b(roll_rad: float, pitch_rad: float) -> tuple[float, float, float]:
     """Unit down direction (3,) in the body frame: third row of C_nb."""
-    return np.array([-math.sin(pitch_rad), math.sin(roll_rad) * math.cos(pitch_rad),
-                     math.cos(roll_rad) * math.cos(pitch_rad)])
+    cp = math.cos(pitch_rad)
+    return (-math.sin(pitch_rad), math.sin(roll_rad) * cp, math.cos(roll_rad) * cp)
+
+
+def level_field_of(m_b_uT, roll_rad: float, pitch_rad: float) -> tuple[float, float, float]:
+    """The field (3,) in the level frame ``Ry(pitch) Rx(roll)`` (yaw-free ZYX: x
+    north-ish, y east-ish, z down), for one sample; ``calib.level_field`` is the
+    array form."""
+    mx, my, mz = m_b_uT
+    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
+    sp, cp = math.sin(pitch_rad), math.cos(pitch_rad)
+    v = my * sr + mz * cr
+    return mx * cp + v * sp, my * cr - mz * sr, -mx * sp + v * cp
 
 
 def tilt_compensated_heading(mag_b_uT, roll_rad: float, pitch_rad: float) -> float:
     """Magnetic heading in [0, 2 pi) of body field mag_b_uT (3,) (module docstring)."""
-    mx, my, mz = mag_b_uT
-    sr, cr = math.sin(roll_rad), math.cos(roll_rad)
-    sp, cp = math.sin(pitch_rad), math.cos(pitch_rad)
-    m_hx = mx * cp + (my * sr + mz * cr) * sp
-    m_hy = my * cr - mz * sr
+    m_hx, m_hy, _ = level_field_of(mag_b_uT, roll_rad, pitch_rad)
     return wrap_2pi(math.atan2(-m_hy, m_hx))
 
 
@@ -153,10 +160,17 @@ def calibration_from_fields(update: dict, current: Calibration | None, source: s
 
 @dataclass
 class FilterState:
-    """x = [heading rad, vertical gyro bias rad/s]; P (2, 2)."""
+    """x = [heading rad, vertical gyro bias rad/s] as (h, b); P (2, 2) as p00, p01, p11.
 
-    x: np.ndarray = field(default_factory=lambda: np.zeros(2))
-    P: np.ndarray = field(default_factory=lambda: np.eye(2))
+    Plain floats: this runs for every IMU sample (hundreds a second), where
+    numpy's per-call cost on 2-vectors is most of the time spent.
+    """
+
+    h: float = 0.0
+    b: float = 0.0
+    p00: float = 1.0
+    p01: float = 0.0
+    p11: float = 1.0
     initialised: bool = False
 
 
@@ -168,13 +182,13 @@ class HeadingState:
     gps_t: float | None = None
     last_mag_fused_t: float = -math.inf
     last_gps_fused_t: float = -math.inf
-    mag_rejected_since_t: float | None = None
-    gps_rejected_since_t: float | None = None
+    mag_timer: RejectionTimer = field(default_factory=lambda: RejectionTimer(math.inf))
+    gps_timer: RejectionTimer = field(default_factory=lambda: RejectionTimer(math.inf))
     reset_pending: str | None = None
     field_uT: float = 0.0
     disturbed_count: int = 0
     last_kept_t: float = -math.inf
-    last_kept_dir: np.ndarray | None = None
+    last_kept_dir: tuple | None = None
     last_fit_t: float = -math.inf
     samples: deque = field(default_factory=deque)  # (mag_raw (3,), down (3,), heading)
     turned_rad: float = 0.0  # heading turned by the gyro since the start (unwrapped)
@@ -198,7 +212,9 @@ class HeadingCore(Core):
     def __init__(self, settings: HeadingSettings, calibration: Calibration | None = None):
         self.settings = settings
         self.calibration = calibration
-        self.state = HeadingState(samples=deque(maxlen=settings.calib_max_samples))
+        self.state = HeadingState(samples=deque(maxlen=settings.calib_max_samples),
+                                  mag_timer=RejectionTimer(settings.mag_reset_s),
+                                  gps_timer=RejectionTimer(settings.gps_reset_s))
 
     # ---- calibration ------------------------------------------------------
     def set_calibration(self, cal: Calibration | None, keep_samples: bool = False):
@@ -237,9 +253,10 @@ class HeadingCore(Core):
         st.attitude = None
         st.turned_hist.clear()
         st.last_mag_fused_t = st.last_gps_fused_t = st.last_kept_t = st.last_fit_t = -math.inf
-        st.mag_rejected_since_t = st.gps_rejected_since_t = None
+        st.mag_timer.clear()
+        st.gps_timer.clear()
         if st.filt.initialised:
-            st.filt.P[0, 0] += self.settings.uncal_heading_std_rad ** 2
+            st.filt.p00 += self.settings.uncal_heading_std_rad ** 2
 
     @staticmethod
     def _fill(res: Result, step, msg: dict):
@@ -272,12 +289,14 @@ class HeadingCore(Core):
         if st.t_imu is not None and t <= st.t_imu:
             raise SampleDropped("imu t not increasing")
         roll, pitch, gyro_bias = self._tilt(msg)
-        gyr = np.subtract(msg["gyr"], gyro_bias)
-        gyr_norm = float(np.linalg.norm(gyr))
-        self._predict(t, yaw_rate_rad_s(gyr, roll, pitch), gyr_norm, pitch)
+        gx, gy, gz = msg["gyr"]
+        bx, by, bz = gyro_bias
+        gx, gy, gz = gx - bx, gy - by, gz - bz
+        gyr_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
+        self._predict(t, yaw_rate_rad_s((gx, gy, gz), roll, pitch), gyr_norm, pitch)
         out = []
         if msg["mag"] is not None:
-            out += self._on_mag(msg, np.array(msg["mag"]), roll, pitch, gyr_norm)
+            out += self._on_mag(msg, msg["mag"], roll, pitch, gyr_norm)
         if st.filt.initialised:
             out.append(("heading", self._heading_message(msg)))
         return out
@@ -288,7 +307,7 @@ class HeadingCore(Core):
         if att is not None and abs(imu["t"] - att["t"]) <= self.settings.attitude_max_age_s:
             return att["roll"], att["pitch"], att["gyro_bias"]
         roll, pitch = level_from_specific_force(imu["acc"])
-        return roll, pitch, [0.0, 0.0, 0.0]
+        return roll, pitch, (0.0, 0.0, 0.0)
 
     def _turned_since(self, t: float) -> float:
         """Heading turned by the gyro from time t to the latest IMU sample (rad)."""
@@ -298,7 +317,7 @@ class HeadingCore(Core):
         return self.state.turned_rad - then
 
     def _predict(self, t: float, rate_rad_s: float, gyr_norm_rad_s: float, pitch_rad: float):
-        """Propagate with the Euler yaw rate.
+        """Propagate with the Euler yaw rate: ``F = [[1, -dt], [0, 1]]``.
 
         Its error grows as 1/cos(pitch) (thesis eq. 2.14 is singular at +-90
         deg): gyro noise, and roll/pitch errors times the body rate, both
@@ -311,35 +330,40 @@ class HeadingCore(Core):
         if not f.initialised or dt is None:
             return
         if dt > s.dt_max_s:  # a gap: no prediction across it, trust the heading less
-            f.P[0, 0] += s.uncal_heading_std_rad ** 2
+            f.p00 += s.uncal_heading_std_rad ** 2
             return
-        st.turned_rad += (rate_rad_s - f.x[1]) * dt
-        st.turned_hist.append((t, st.turned_rad))
-        while t - st.turned_hist[0][0] > s.gps_max_age_s:
-            st.turned_hist.popleft()
-        F = np.array([[1.0, -dt], [0.0, 1.0]])
+        rate = rate_rad_s - f.b
+        st.turned_rad += rate * dt
+        hist = st.turned_hist
+        hist.append((t, st.turned_rad))
+        while t - hist[0][0] > s.gps_max_age_s:
+            hist.popleft()
         sec = 1.0 / max(abs(math.cos(pitch_rad)), 0.05)
         tilt_rate_err = gyr_norm_rad_s * s.tilt_std_rad * sec
-        Q = np.diag([(s.gyr_arw_rad_rt_s * sec) ** 2 * dt + (tilt_rate_err * dt) ** 2,
-                     s.gyr_bias_rw_rad_s_rt_s ** 2 * dt])
-        f.x[0] = wrap_2pi(f.x[0] + (rate_rad_s - f.x[1]) * dt)
-        f.P = F @ f.P @ F.T + Q
+        q0 = (s.gyr_arw_rad_rt_s * sec) ** 2 * dt + (tilt_rate_err * dt) ** 2
+        q1 = s.gyr_bias_rw_rad_s_rt_s ** 2 * dt
+        f.h = wrap_2pi(f.h + rate * dt)
+        p00, p01, p11 = f.p00, f.p01, f.p11
+        f.p00 = p00 - 2.0 * dt * p01 + dt * dt * p11 + q0
+        f.p01 = p01 - dt * p11
+        f.p11 = p11 + q1
 
-    def _on_mag(self, imu: dict, mag_raw: np.ndarray, roll: float, pitch: float,
+    def _on_mag(self, imu: dict, mag_raw, roll: float, pitch: float,
                 gyr_norm_rad_s: float) -> list:
         s, st, cal = self.settings, self.state, self.calibration
-        d = down_b(roll, pitch)
-        m = mag_raw if cal is None else cal.apply(mag_raw)
-        st.field_uT = float(np.linalg.norm(m))
-        z = tilt_compensated_heading(m, roll, pitch)
-        disturbed = None if cal is None else self._disturbance(cal, m, d)
+        m = mag_raw if cal is None else cal.apply_one(mag_raw)
+        hx, hy, hz = level_field_of(m, roll, pitch)
+        horiz = math.hypot(hx, hy)
+        st.field_uT = math.sqrt(horiz * horiz + hz * hz)
+        z = wrap_2pi(math.atan2(-hy, hx))
+        disturbed = None if cal is None else self._disturbance(cal, horiz, hz)
         out = []
         std = math.hypot(s.mag_heading_std_rad if cal is not None else s.uncal_heading_std_rad,
-                         self._tilt_heading_std_rad(m, d, gyr_norm_rad_s))
+                         self._tilt_heading_std_rad(horiz, hz, gyr_norm_rad_s))
         if disturbed is None:
-            self._collect(mag_raw, d)
+            self._collect(mag_raw, roll, pitch)
             if (cal is None and st.last_gps_fused_t > -math.inf
-                    and st.filt.P[0, 0] < std * std):
+                    and st.filt.p00 < std * std):
                 # An uncalibrated compass is off by tens of degrees, and by
                 # the same amount sample after sample: fused at the IMU rate
                 # as if its errors were independent it would drag a heading
@@ -347,20 +371,21 @@ class HeadingCore(Core):
                 # Once GPS course has been had, it serves only while the
                 # heading is known worse than it; before, it is all there is.
                 out.append(("diag", self._diag(imu, "mag", self._innov(z),
-                                               st.filt.P[0, 0] + std * std, False,
+                                               st.filt.p00 + std * std, False,
                                                "uncalibrated: heading known better")))
             else:
                 out.append(self._correct(imu, "mag", z, std * std))
         else:
             st.disturbed_count += 1
-            out.append(("diag", self._diag(imu, "mag", self._innov(z),
-                                           st.filt.P[0, 0] + std * std, False, disturbed)))
+            out.append(("diag", self._diag(imu, "mag", self._innov(z), st.filt.p00 + std * std,
+                                           False, disturbed)))
         fitted = self._maybe_fit(imu["t"])
         if fitted is not None:
             out.append(("calib_mag", calib_message(fitted, imu["t"], imu["src_ns"])))
         return out
 
-    def _tilt_heading_std_rad(self, m: np.ndarray, d: np.ndarray, gyr_norm_rad_s: float) -> float:
+    def _tilt_heading_std_rad(self, horiz_uT: float, down_uT: float,
+                              gyr_norm_rad_s: float) -> float:
         """Compass heading error from roll/pitch errors.
 
         A tilt error e turns the vertical field into the horizontal plane
@@ -370,66 +395,59 @@ class HeadingCore(Core):
         attitude it is compensated with (``|w| mag_timing_std_s``).
         """
         s = self.settings
-        h = level_field(m[None, :], d[None, :])[0]
-        tan_dip = abs(h[2]) / max(math.hypot(h[0], h[1]), 1e-6)
+        tan_dip = abs(down_uT) / max(horiz_uT, 1e-6)
         e = math.hypot(s.tilt_std_rad, gyr_norm_rad_s * s.mag_timing_std_s)
         return e * min(tan_dip, 10.0)
 
-    def _disturbance(self, cal: Calibration, m_cal: np.ndarray, d: np.ndarray) -> str | None:
-        """Reason the calibrated sample m_cal (3,) is disturbed, or None."""
+    def _disturbance(self, cal: Calibration, horiz_uT: float, down_uT: float) -> str | None:
+        """Reason the calibrated sample (its level-frame horizontal and down
+        components, uT) is disturbed, or None."""
         s = self.settings
-        h = level_field(m_cal[None, :], d[None, :])[0]
-        strength = math.hypot(h[0], h[1]) if cal.method == "planar" else float(np.linalg.norm(h))
+        strength = horiz_uT if cal.method == "planar" else math.hypot(horiz_uT, down_uT)
         if abs(strength - cal.field_uT) > s.field_gate_frac * cal.field_uT:
             return f"disturbed: field {strength:.1f} uT, expected {cal.field_uT:.1f}"
         if cal.inclination_rad is not None:
-            dip = math.atan2(h[2], math.hypot(h[0], h[1]))
+            dip = math.atan2(down_uT, horiz_uT)
             if abs(dip - cal.inclination_rad) > s.dip_gate_rad:
                 return (f"disturbed: dip {math.degrees(dip):.1f} deg, expected "
                         f"{math.degrees(cal.inclination_rad):.1f}")
         return None
 
     def _innov(self, z: float) -> float:
-        return wrap_pi(self.state.filt.x[0] - z) if self.state.filt.initialised else 0.0
+        return wrap_pi(self.state.filt.h - z) if self.state.filt.initialised else 0.0
 
     def _correct(self, msg: dict, source: str, z: float, R: float) -> tuple:
-        """One scalar heading correction (or initialisation, or reset)."""
+        """One scalar heading correction (or initialisation, or reset); H = [1, 0]."""
         s, st, f = self.settings, self.state, self.state.filt
         t = msg["t"]
-        reset_s = s.mag_reset_s if source == "mag" else s.gps_reset_s
-        since_attr = "mag_rejected_since_t" if source == "mag" else "gps_rejected_since_t"
+        timer = st.mag_timer if source == "mag" else st.gps_timer
         if not f.initialised or (source == "mag" and st.reset_pending):
             reason = "init" if not f.initialised else f"reset: {st.reset_pending}"
             innov = self._innov(z)
-            f.x = np.array([z, f.x[1] if f.initialised else 0.0])
-            f.P = np.diag([R, f.P[1, 1] if f.initialised else s.gyr_bias_init_std_rad_s ** 2])
+            if not f.initialised:
+                f.b, f.p11 = 0.0, s.gyr_bias_init_std_rad_s ** 2
+            f.h, f.p00, f.p01 = z, R, 0.0
             f.initialised = True
             st.reset_pending = None
-            setattr(st, since_attr, None)
+            timer.clear()
             self._fused(source, t)
-            return ("diag", self._diag(msg, source, innov, R, True, reason))
-        innov = wrap_pi(f.x[0] - z)
-        S = f.P[0, 0] + R
+            return ("diag", self._diag(msg, source, innov, R, True, reason, attempt=False))
+        innov = wrap_pi(f.h - z)
+        S = f.p00 + R
         ratio = innov * innov / (s.gate_sigma ** 2 * S)
-        if ratio > 1.0:
-            since = getattr(st, since_attr)
-            if since is None:
-                setattr(st, since_attr, t)
-            elif t - since >= reset_s:
-                f.x[0] = z
-                f.P[0, :] = f.P[:, 0] = 0.0
-                f.P[0, 0] = R
-                setattr(st, since_attr, None)
+        if not 0.0 <= ratio <= 1.0:
+            if timer.rejected(t):
+                f.h, f.p00, f.p01 = z, R, 0.0
                 self._fused(source, t)
                 return ("diag", self._diag(msg, source, innov, S, True,
-                                           f"reset: rejected for {reset_s:g} s", ratio))
+                                           f"reset: rejected for {timer.timeout_s:g} s", ratio))
             return ("diag", self._diag(msg, source, innov, S, False, "gate", ratio))
-        setattr(st, since_attr, None)
-        K = f.P[:, 0] / S  # H = [1, 0]
-        f.x = f.x - K * innov  # innov is predicted - measured
-        f.x[0] = wrap_2pi(f.x[0])
-        f.P = f.P - np.outer(K, f.P[0, :])
-        f.P = 0.5 * (f.P + f.P.T)
+        timer.fused(t)
+        k0, k1 = f.p00 / S, f.p01 / S
+        f.h = wrap_2pi(f.h - k0 * innov)  # innov is predicted - measured
+        f.b -= k1 * innov
+        p00, p01, p11 = f.p00, f.p01, f.p11
+        f.p00, f.p01, f.p11 = p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01
         self._fused(source, t)
         return ("diag", self._diag(msg, source, innov, S, True, None, ratio))
 
@@ -440,17 +458,20 @@ class HeadingCore(Core):
             self.state.last_gps_fused_t = t
 
     # ---- auto-calibration -------------------------------------------------
-    def _collect(self, mag_raw: np.ndarray, d: np.ndarray):
+    def _collect(self, mag_raw, roll: float, pitch: float):
         s, st = self.settings, self.state
         if not s.auto_calibrate or not st.filt.initialised or st.t_imu is None:
             return
-        u = mag_raw / np.linalg.norm(mag_raw)
         if st.t_imu - st.last_kept_t < s.calib_sample_period_s:
             return
-        if st.last_kept_dir is not None and (
-                float(u @ st.last_kept_dir) > math.cos(s.calib_min_step_rad)):
+        mx, my, mz = mag_raw
+        n = math.sqrt(mx * mx + my * my + mz * mz)
+        u = (mx / n, my / n, mz / n)
+        last = st.last_kept_dir
+        if last is not None and (
+                u[0] * last[0] + u[1] * last[1] + u[2] * last[2] > math.cos(s.calib_min_step_rad)):
             return
-        st.samples.append((mag_raw, d, float(st.filt.x[0])))
+        st.samples.append((tuple(mag_raw), down_b(roll, pitch), st.filt.h))
         st.last_kept_t, st.last_kept_dir = st.t_imu, u
 
     def _maybe_fit(self, t: float) -> Calibration | None:
@@ -514,18 +535,14 @@ class HeadingCore(Core):
 
     def _heading_message(self, imu: dict) -> dict:
         s, f = self.settings, self.state.filt
-        heading = float(f.x[0])
-        true = None if s.declination_rad is None else wrap_2pi(heading + s.declination_rad)
-        return messages.make(
-            "heading", t=imu["t"], src_ns=imu["src_ns"], heading=heading, heading_true=true,
-            calibrated=self.calibration is not None, field=self.state.field_uT,
-            heading_source=self.heading_source(imu["t"]),
-            heading_std=math.sqrt(max(f.P[0, 0], 0.0)))
+        true = None if s.declination_rad is None else wrap_2pi(f.h + s.declination_rad)
+        # A plain dict on the hot path: the shell's publisher validates on encode.
+        return {"v": messages.VERSION, "t": imu["t"], "src_ns": imu["src_ns"], "heading": f.h,
+                "heading_true": true, "calibrated": self.calibration is not None,
+                "field": self.state.field_uT, "heading_source": self.heading_source(imu["t"]),
+                "heading_std": math.sqrt(max(f.p00, 0.0))}
 
     def _diag(self, msg: dict, source: str, innov: float, innov_var: float, fused: bool,
-              reason: str | None, test_ratio: float = 0.0) -> dict:
-        return messages.make(
-            "diag", t=msg["t"], src_ns=msg["src_ns"], source=source, innov=[float(innov)],
-            innov_var=[float(innov_var)], test_ratio=float(test_ratio), fused=fused, reason=reason,
-            disturbed=self.state.disturbed_count)
-
+              reason: str | None, test_ratio: float = 0.0, attempt: bool = True) -> dict:
+        return diag_record(msg["t"], msg["src_ns"], source, (innov,), (innov_var,), test_ratio,
+                           fused, reason, attempt=attempt, disturbed=self.state.disturbed_count)
