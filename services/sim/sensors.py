@@ -10,18 +10,24 @@ accelerometer (ADXL345, +-2 g full resolution, 256 counts/g)
     ``acc_bias_limit_m_s2`` accepts), since parts sit well inside their
     worst case; white noise 1 count rms per axis; quantised to counts and
     clipped to the 10-bit range [-512, 511] (+-2 g), which sets the saturated
-    flag.
+    flag; optional scale error per axis (default off; the datasheet's
+    sensitivity is 232-286 counts/g).
 gyroscope (ITG-3200, 14.375 counts/(deg/s))
     zero-rate offset, default limit +-2 deg/s (the datasheet allows +-40
     deg/s, set ``gyr_bias_limit_rad_s`` for that); angle random walk
     0.03 deg/s/rt(Hz) (0.3 deg/s rms per sample at 100 Hz); optional bias
-    random walk (default off); quantised, clipped to int16.
+    random walk and scale error per axis (default off; the datasheet's
+    tolerance is +-6 %); quantised, clipped to int16.
 magnetometer (LSM303DLM at +-1.3 gauss: 1055 counts/gauss x, y, 950 z)
-    ``m = S @ m_true + h + noise`` in body axes: hard iron h up to +-15 uT
-    per axis, soft iron S symmetric, diagonal 1 +- 0.10, off-diagonal
-    +-0.05; 0.3 uT rms noise; quantised, clipped to its 12-bit range
-    [-2048, 2047].  A fresh reading arrives at 75 Hz (an LSM303 output
-    rate); frames in between repeat the last one with flag bit 0 clear.
+    ``m = S @ (m_earth + m_near) + h + m_attached + noise`` in body axes:
+    hard iron h up to +-15 uT per axis, soft iron S symmetric, diagonal
+    1 +- 0.10, off-diagonal +-0.05; ``m_near`` the field of magnets standing
+    near the path and ``m_attached`` that of magnets fixed to the vehicle
+    (``Truth.magnets``, ``Truth.mag_attached``); from a ``Truth.mag_boards``
+    swap on, h and S are another board's draw; 0.3 uT rms noise; quantised,
+    clipped to its 12-bit range [-2048, 2047].  A fresh reading arrives at
+    75 Hz (an LSM303 output rate); frames in between repeat the last one
+    with flag bit 0 clear.
 MCU clock
     ``t_us`` uint32 with a start offset drawn uniformly over the whole range
     (or set ``clock_start_us``, e.g. ``2**32 - 10_000_000`` to wrap after
@@ -32,7 +38,9 @@ GPS (LS20031 class, 1 Hz default)
     0.6 m); no fix (fix 0, nil position) in ``Truth.gps_outages``, the offset
     added in ``Truth.gps_glitches``; speed and course from the true
     horizontal velocity plus 0.1 m/s white noise per axis, course nil below
-    0.3 m/s; 6-11 satellites changing now and then, HDOP from their count;
+    0.3 m/s; 6-11 satellites (8 at first) changing by one now and then,
+    HDOP = 0.9 (8 / sats)^0.5; optionally (``gps_error_scales_with_hdop``)
+    the position error grows with HDOP / 0.9 (its value at 8 satellites);
     alt above mean sea level (the datum of the origin's alt0) and a constant
     geoid separation (26 m by default: a rough figure for Quito, not taken
     from a geoid model).
@@ -44,6 +52,12 @@ scales of ``shared.board.SensorScales`` (seed map diag(1, -1, 1)).
 equal what acquisition publishes bit for bit.  ``SensorErrors.ideal()`` turns
 every error off, quantisation and saturation included: its SI outputs are
 the truth itself (the counts are then the nearest counts, for frames only).
+
+``SensorErrors()`` is one typical board; ``SensorErrors.draw(seed)`` is a
+board and receiver anywhere in the datasheets' range (``DATASHEET_RANGE``):
+the error limits at the datasheet's extremes (so the biases, drawn uniformly
+within them, span the whole range over seeds) and the noise levels and the
+receiver's quality drawn per seed.
 """
 
 from __future__ import annotations
@@ -98,11 +112,20 @@ class SensorErrors:
     gps_vel_std_m_s: float = 0.1
     gps_course_min_speed_m_s: float = 0.3
     gps_geoid_sep_m: float = 26.0
+    acc_scale_error_limit: float = 0.0
+    gyr_scale_error_limit: float = 0.0
+    gps_sats_range: tuple[int, int] = (6, 11)
+    gps_sats_start: int = 8
+    gps_sats_change_per_s: float = 0.02
+    gps_hdop_exponent: float = 0.5
+    gps_error_scales_with_hdop: bool = False
 
     def __post_init__(self):
         for name in ("acc_noise_std_counts", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                      "mag_soft_iron_diag_limit", "mag_soft_iron_cross_limit", "mag_noise_std_uT",
-                     "clock_drift_limit_ppm", "gps_vel_std_m_s", "gps_course_min_speed_m_s"):
+                     "clock_drift_limit_ppm", "gps_vel_std_m_s", "gps_course_min_speed_m_s",
+                     "acc_scale_error_limit", "gyr_scale_error_limit", "gps_sats_change_per_s",
+                     "gps_hdop_exponent"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
         for name in ("acc_bias_limit_m_s2", "gyr_bias_limit_rad_s", "mag_hard_iron_limit_uT",
@@ -113,6 +136,49 @@ class SensorErrors:
             raise ValueError("mag_rate_hz and gps_gm_tau_s must be > 0")
         if self.clock_start_us is not None and not 0 <= self.clock_start_us < 2 ** 32:
             raise ValueError("clock_start_us must be in [0, 2**32)")
+        lo, hi = self.gps_sats_range
+        if not 4 <= lo <= self.gps_sats_start <= hi <= 12:
+            raise ValueError("gps_sats_range (lo, hi) needs 4 <= lo <= gps_sats_start <= hi <= 12")
+
+    @classmethod
+    def draw(cls, seed: int, **overrides) -> "SensorErrors":
+        """A board and receiver drawn from ``seed`` across ``DATASHEET_RANGE``.
+
+        Bias, hard-iron and scale limits are the range's extremes (the values
+        themselves are drawn within them by ``simulate_imu``); noise levels,
+        soft iron limits and the receiver's error sizes, time constant and
+        satellite counts are drawn uniformly in their ranges here.  The same
+        seed gives the same errors; ``overrides`` replace any of them.
+        """
+        rng = np.random.default_rng([int(seed), 7])
+        r = DATASHEET_RANGE
+
+        def u(name):
+            lo, hi = r[name]
+            return float(rng.uniform(lo, hi))
+
+        gps_h_m, gps_white_h_m = u("gps_gm_std_m"), u("gps_white_std_m")
+        sats_lo = int(rng.integers(r["gps_sats_min"][0], r["gps_sats_min"][1] + 1))
+        sats_hi = int(rng.integers(r["gps_sats_max"][0], r["gps_sats_max"][1] + 1))
+        drawn = dict(
+            acc_bias_limit_m_s2=tuple(mg * MG_M_S2 for mg in r["acc_bias_mg"]),
+            acc_noise_std_counts=u("acc_noise_std_counts"),
+            gyr_bias_limit_rad_s=(math.radians(r["gyr_bias_deg_s"]),) * 3,
+            gyr_arw_rad_rt_s=math.radians(u("gyr_arw_deg_rt_s")),
+            gyr_bias_rw_rad_s_rt_s=math.radians(u("gyr_bias_rw_deg_s_rt_s")),
+            gyr_scale_error_limit=r["gyr_scale_error"],
+            mag_hard_iron_limit_uT=(r["mag_hard_iron_uT"],) * 3,
+            mag_soft_iron_diag_limit=u("mag_soft_iron_diag"),
+            mag_soft_iron_cross_limit=u("mag_soft_iron_cross"),
+            mag_noise_std_uT=u("mag_noise_std_uT"),
+            gps_gm_std_m=(gps_h_m, gps_h_m, 2.0 * gps_h_m),
+            gps_gm_tau_s=u("gps_gm_tau_s"),
+            gps_white_std_m=(gps_white_h_m, gps_white_h_m, 2.0 * gps_white_h_m),
+            gps_vel_std_m_s=u("gps_vel_std_m_s"),
+            gps_sats_range=(sats_lo, sats_hi), gps_sats_start=min(max(8, sats_lo), sats_hi),
+            gps_sats_change_per_s=u("gps_sats_change_per_s"),
+            gps_hdop_exponent=r["gps_hdop_exponent"], gps_error_scales_with_hdop=True)
+        return cls(**(drawn | overrides))
 
     @classmethod
     def ideal(cls, **overrides) -> "SensorErrors":
@@ -124,6 +190,54 @@ class SensorErrors:
             mag_soft_iron_cross_limit=0.0, mag_noise_std_uT=0.0, quantise=False, saturate=False,
             clock_drift_limit_ppm=0.0, gps_gm_std_m=zero3, gps_white_std_m=zero3,
             gps_vel_std_m_s=0.0), **overrides)
+
+
+DATASHEET_RANGE = {
+    # ADXL345 (thesis annex B): 0 g output +-150 mg x, y, +-250 mg z; noise
+    # < 1.0 count rms x, y and < 1.5 z at 100 Hz.
+    "acc_bias_mg": (150.0, 150.0, 250.0),
+    "acc_noise_std_counts": (0.5, 1.5),
+    # ITG-3200: initial zero-rate offset +-40 deg/s; rate noise 0.03
+    # deg/s/rt(Hz) typical (0.38 deg/s rms total at 100 Hz is 0.038);
+    # sensitivity tolerance +-6 %; the bias wanders with temperature (+-40
+    # deg/s over -40..85 C): a slow random walk over a few minutes.
+    "gyr_bias_deg_s": 40.0,
+    "gyr_arw_deg_rt_s": (0.02, 0.045),
+    "gyr_bias_rw_deg_s_rt_s": (0.0, 0.005),
+    "gyr_scale_error": 0.06,
+    # LSM303DLM on a vehicle: hard iron of the installation up to +-30 uT
+    # per axis, soft iron up to 15 % on the diagonal and 8 % across, 1-5
+    # counts (0.1-0.5 uT) of noise.
+    "mag_hard_iron_uT": 30.0,
+    "mag_soft_iron_diag": (0.02, 0.15),
+    "mag_soft_iron_cross": (0.01, 0.08),
+    "mag_noise_std_uT": (0.15, 0.5),
+    # LS20031: 2.5 m with 8 satellites, up to 15 m with few (thesis 1.3.4.2):
+    # the slow wander (1-sigma per horizontal axis, vertical twice) and the
+    # white part at 8 satellites, scaled by HDOP / 0.9 with HDOP = 0.9 (8 /
+    # sats)^2.5 (4 satellites: 5.7 times the error at 8).
+    "gps_gm_std_m": (0.8, 2.2),
+    "gps_gm_tau_s": (30.0, 300.0),
+    "gps_white_std_m": (0.2, 1.0),
+    "gps_vel_std_m_s": (0.05, 0.3),
+    "gps_sats_min": (4, 7),
+    "gps_sats_max": (9, 12),
+    "gps_sats_change_per_s": (0.01, 0.05),
+    "gps_hdop_exponent": 2.5,
+}
+"""The ranges ``SensorErrors.draw`` spans (a pair: drawn uniformly in it; a
+number: the limit values are drawn within by ``simulate_imu``)."""
+
+
+def _mag_iron(draw: np.random.Generator, errors: SensorErrors) -> tuple[np.ndarray, np.ndarray]:
+    """(hard iron (3,) uT, soft iron (3, 3)) of one board."""
+    hard = draw.uniform(-1, 1, 3) * np.asarray(errors.mag_hard_iron_limit_uT)
+    cross = draw.uniform(-1, 1, 3) * errors.mag_soft_iron_cross_limit
+    soft = np.diag(1.0 + draw.uniform(-1, 1, 3) * errors.mag_soft_iron_diag_limit)
+    soft[0, 1] = soft[1, 0] = cross[0]
+    soft[0, 2] = soft[2, 0] = cross[1]
+    soft[1, 2] = soft[2, 1] = cross[2]
+    return hard, soft
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,6 +268,15 @@ class ImuSamples:
     clock_drift_ppm : float
         True MCU clock rate error (+ runs fast).
     scales : SensorScales
+    acc_scale_error, gyr_scale_error : (3,)
+        True scale errors per body axis (measured = (1 + e) true + ...).
+    mag_irons : dict board -> (hard (3,) uT, soft (3, 3))
+        Hard and soft iron of each board fitted during the run (board 0 is
+        ``mag_hard_iron_b_uT``, ``mag_soft_iron``).
+    mag_board : (N,) int
+        Board fitted at each sample (``Truth.mag_board``).
+    mag_attached_b_uT : (N, 3) uT
+        Field of the magnets attached to the vehicle (``Truth.mag_attached_b_uT``).
     """
 
     seq: np.ndarray
@@ -173,9 +296,23 @@ class ImuSamples:
     mag_soft_iron: np.ndarray
     clock_drift_ppm: float
     scales: SensorScales
+    acc_scale_error: np.ndarray
+    gyr_scale_error: np.ndarray
+    mag_irons: dict
+    mag_board: np.ndarray
+    mag_attached_b_uT: np.ndarray
 
     def __len__(self) -> int:
         return len(self.seq)
+
+    def mag_hard_iron_at(self, k: int) -> np.ndarray:
+        """(3,) uT: the hard iron in force at sample k (the board's plus what
+        is attached): what a calibration should find then."""
+        return self.mag_irons[int(self.mag_board[k])][0] + self.mag_attached_b_uT[k]
+
+    def mag_soft_iron_at(self, k: int) -> np.ndarray:
+        """(3, 3): the soft iron in force at sample k."""
+        return self.mag_irons[int(self.mag_board[k])][1]
 
     def frame(self, k: int) -> ImuFrame:
         """Frame k, ready for ``shared.board.encode_frame``."""
@@ -234,28 +371,40 @@ def simulate_imu(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
     draw = _rng(seed, 1)
     acc_bias = draw.uniform(-1, 1, 3) * np.asarray(errors.acc_bias_limit_m_s2)
     gyr_bias = draw.uniform(-1, 1, 3) * np.asarray(errors.gyr_bias_limit_rad_s)
-    hard = draw.uniform(-1, 1, 3) * np.asarray(errors.mag_hard_iron_limit_uT)
-    cross = draw.uniform(-1, 1, 3) * errors.mag_soft_iron_cross_limit
-    soft = np.diag(1.0 + draw.uniform(-1, 1, 3) * errors.mag_soft_iron_diag_limit)
-    soft[0, 1] = soft[1, 0] = cross[0]
-    soft[0, 2] = soft[2, 0] = cross[1]
-    soft[1, 2] = soft[2, 1] = cross[2]
+    irons = {0: _mag_iron(draw, errors)}
+    hard, soft = irons[0]
     start_us = (int(draw.integers(0, 2 ** 32)) if errors.clock_start_us is None
                 else errors.clock_start_us)
     drift_ppm = float(draw.uniform(-1, 1) * errors.clock_drift_limit_ppm)
     mag_phase = float(draw.uniform(0.0, 1.0))
+    # Draws added later come from streams of their own, so the ones above
+    # (and so every board made before they existed) stay what they were.
+    scale_draw = _rng(seed, 5)
+    acc_scale = scale_draw.uniform(-1, 1, 3) * errors.acc_scale_error_limit
+    gyr_scale = scale_draw.uniform(-1, 1, 3) * errors.gyr_scale_error_limit
+    for board in sorted(set(truth.mag_board.tolist()) - {0}):
+        irons[board] = _mag_iron(_rng(seed, 6, board), errors)
 
     noise = _rng(seed, 2, int(round(truth.t_s[0] * truth.imu_rate_hz)))
     dt = truth.dt_s
     walk = np.cumsum(noise.normal(0.0, errors.gyr_bias_rw_rad_s_rt_s * math.sqrt(dt), (n, 3)),
                      axis=0)
-    gyr_meas = (truth.gyr_b_rad_s + gyr_bias + walk
+    gyr_meas = (truth.gyr_b_rad_s * (1.0 + gyr_scale) + gyr_bias + walk
                 + noise.normal(0.0, errors.gyr_arw_rad_rt_s / math.sqrt(dt), (n, 3)))
     acc_noise_counts = noise.normal(0.0, errors.acc_noise_std_counts, (n, 3))
-    mag_meas = truth.mag_b_uT @ soft.T + hard + noise.normal(0.0, errors.mag_noise_std_uT, (n, 3))
+    # Soft iron bends every outside field (earth and magnets standing near);
+    # an attached magnet is a field fixed in body, as hard iron is.
+    outside_b = truth.mag_b_uT + truth.mag_near_b_uT
+    mag_ironed = np.empty((n, 3))
+    for board, (h_b, s_b) in irons.items():
+        rows = truth.mag_board == board
+        mag_ironed[rows] = outside_b[rows] @ s_b.T + h_b
+    mag_meas = (mag_ironed + truth.mag_attached_b_uT
+                + noise.normal(0.0, errors.mag_noise_std_uT, (n, 3)))
     no_noise = np.zeros((n, 3))
 
-    acc_counts, acc_b, acc_sat = _measure(truth.f_b_m_s2 + acc_bias, scales.acc_m_s2_per_count,
+    acc_counts, acc_b, acc_sat = _measure(truth.f_b_m_s2 * (1.0 + acc_scale) + acc_bias,
+                                          scales.acc_m_s2_per_count,
                                           scales.acc_axis_map, acc_noise_counts,
                                           ACC_COUNTS_RANGE, errors)
     gyr_counts, gyr_b, gyr_sat = _measure(gyr_meas, scales.gyr_rad_s_per_count,
@@ -279,7 +428,9 @@ def simulate_imu(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
         gyr_counts=gyr_counts, mag_counts=mag_counts, flags=flags.astype(np.int64),
         acc_b_m_s2=acc_b, gyr_b_rad_s=gyr_b, mag_b_uT=mag_b, mag_fresh=fresh,
         acc_bias_b_m_s2=acc_bias, gyr_bias_b_rad_s=gyr_bias, gyr_bias_walk_b_rad_s=walk,
-        mag_hard_iron_b_uT=hard, mag_soft_iron=soft, clock_drift_ppm=drift_ppm, scales=scales)
+        mag_hard_iron_b_uT=hard, mag_soft_iron=soft, clock_drift_ppm=drift_ppm, scales=scales,
+        acc_scale_error=acc_scale, gyr_scale_error=gyr_scale, mag_irons=irons,
+        mag_board=truth.mag_board, mag_attached_b_uT=truth.mag_attached_b_uT)
 
 
 def imu_messages(samples: ImuSamples, truth: Truth) -> list[dict]:
@@ -345,14 +496,18 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
         gm[n] = a * gm[n - 1] + drive[n]
     white = _rng(seed, 32).normal(0.0, 1.0, (total, 3)) * np.asarray(errors.gps_white_std_m)
     vel_noise = _rng(seed, 33).normal(0.0, errors.gps_vel_std_m_s, (total, 2))
-    # satellites in use: 8 at first, a step of one now and then, within 6..11
-    change = _rng(seed, 34).uniform(0.0, 1.0, total) < 0.02 * dt
+    # satellites in use: a step of one now and then, within their range
+    change = _rng(seed, 34).uniform(0.0, 1.0, total) < errors.gps_sats_change_per_s * dt
     step = _rng(seed, 35).choice([-1, 1], total)
+    sats_lo, sats_hi = errors.gps_sats_range
     sats = np.empty(total, dtype=np.int64)
-    sats[0] = 8
+    sats[0] = errors.gps_sats_start
     for n in range(1, total):
-        sats[n] = min(11, max(6, sats[n - 1] + (step[n] if change[n] else 0)))
-    hdop = np.round(0.9 * np.sqrt(8.0 / sats) + _rng(seed, 36).uniform(-0.03, 0.03, total), 2)
+        sats[n] = min(sats_hi, max(sats_lo, sats[n - 1] + (step[n] if change[n] else 0)))
+    hdop_clean = 0.9 * (8.0 / sats) ** errors.gps_hdop_exponent
+    hdop = np.round(hdop_clean + _rng(seed, 36).uniform(-0.03, 0.03, total), 2)
+    if errors.gps_error_scales_with_hdop:  # position error = UERE x HDOP
+        gm, white = gm * (hdop_clean / 0.9)[:, None], white * (hdop_clean / 0.9)[:, None]
 
     pos = truth.pos_n_m[idx] + gm[epoch] + white[epoch]
     vel_h = truth.vel_n_m_s[idx, :2] + vel_noise[epoch]

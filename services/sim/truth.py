@@ -3,8 +3,15 @@
 World model (the project's): flat earth, local NED about a fixed geodetic
 origin, gravity a constant ``G0_M_S2`` straight down (``g_n = [0, 0, g]``),
 no earth rate, no transport rate.  The earth magnetic field is a constant
-NED vector (default: an approximate field at the seed's Quito origin, see
-``QUITO_FIELD_N_UT``).
+NED vector (``shared.geomag`` at the origin; the named scenarios keep the
+seed's Quito field ``QUITO_FIELD_N_UT``, which is WMM2025 there, rounded).
+
+Magnetic disturbances are part of the world too (``Truth.magnets``: magnets
+standing near the path, whose dipole field falls as 1/r^3;
+``Truth.mag_attached``: magnets fixed to the vehicle, a body-frame field from
+some time on; ``Truth.mag_boards``: which magnetometer board, and so which
+hard and soft iron, is fitted from when).  ``mag_b_uT`` stays the earth
+field alone, what a perfect calibration gives.
 
 Sample k describes the interval (t[k-1], t[k]] the way the real sensors do:
 behind their digital low-pass they AVERAGE, they do not point-sample (a
@@ -37,6 +44,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Callable
 
 import numpy as np
@@ -61,8 +69,64 @@ def field_n_uT(horizontal_uT: float, declination_deg: float, inclination_deg: fl
 QUITO_FIELD_N_UT = field_n_uT(26.5, -5.0, 19.9)
 """Earth field at Quito (the seed's origin, 2800 m), NED uT: horizontal
 26.5 uT, declination -5.0 deg, inclination +19.9 deg (about [26.40, -2.31,
-9.59]): the IGRF-14 main field for March 2026, rounded.  Pass your own
-``mag_n_uT`` (see ``field_n_uT``) for another place or epoch."""
+9.59]): the main field for March 2026, rounded (``shared.geomag`` gives
+[26.41, -2.30, 9.60]; tests/test_geomag.py holds them within 0.05 uT).  The
+named scenarios keep it so their outputs stay what they were; every other
+place takes ``shared.geomag.earth_field``."""
+
+MU0_OVER_4PI_T_M_A = 1e-7
+"""mu_0 / (4 pi), T m / A."""
+
+
+@dataclass(frozen=True, eq=False)
+class Magnet:
+    """A magnetic dipole standing still: a magnet, a parked car, a steel post.
+
+    pos_n_m : (3,) m
+        Where it is, NED about the scenario's origin.
+    moment_n_A_m2 : (3,) A m^2
+        Its dipole moment in NED.
+    """
+
+    pos_n_m: np.ndarray
+    moment_n_A_m2: np.ndarray
+
+    def field_n_uT(self, pos_n_m: np.ndarray) -> np.ndarray:
+        """Dipole field (M, 3) uT NED at positions (M, 3) m:
+        B = mu0 / (4 pi) (3 r_hat (m . r_hat) - m) / |r|^3, r from the magnet."""
+        r = np.asarray(pos_n_m, float) - self.pos_n_m
+        dist = np.linalg.norm(r, axis=-1, keepdims=True)
+        r_hat = r / dist
+        m = self.moment_n_A_m2
+        b_T = MU0_OVER_4PI_T_M_A * (3.0 * r_hat * (r_hat @ m)[..., None] - m) / dist ** 3
+        return 1e6 * b_T
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One piece of a composed scenario, for reports: what, when, with what.
+
+    kind : str
+        e.g. "stand", "turn_in_place", "drive", "brake", "circuit",
+        "gps_outage", "magnet_near" (see ``services.sim.scenarios``).
+    t0_s, t1_s : float
+        Truth time span (an instant for events such as a board swap).
+    params : dict
+        Its parameters, plain numbers and strings, units in the names.
+    """
+
+    kind: str
+    t0_s: float
+    t1_s: float
+    params: dict = field(default_factory=dict)
+
+    def shifted(self, dt_s: float) -> "Segment":
+        return replace(self, t0_s=self.t0_s + dt_s, t1_s=self.t1_s + dt_s)
+
+    def describe(self) -> str:
+        args = ", ".join(f"{k}={v:.3g}" if isinstance(v, float) else f"{k}={v}"
+                         for k, v in self.params.items())
+        return f"{self.t0_s:7.1f}-{self.t1_s:7.1f} s  {self.kind}({args})"
 
 
 # ---- vectorised rotations (conventions and reference: shared.frames) -------
@@ -177,6 +241,19 @@ class Truth:
         Reported positions are off by ``offset_n_m`` (3,) m for t0 <= t < t1.
     scenario : str
         Name of the scenario that made it.
+    magnets : list of Magnet
+        Magnets standing near the path (their field: ``mag_near_b_uT``).
+    mag_attached : list of (t0_s, field_b_uT)
+        A magnet fixed to the vehicle from t0 on: its field (3,) uT in body
+        adds to what the magnetometer reads, as hard iron does (cumulative).
+    mag_boards : list of (t0_s, board)
+        From t0 on the magnetometer is that of board ``board`` (int; 0, the
+        default before any entry, is the seed's own board): its hard and
+        soft iron are drawn for that board (``services.sim.sensors``).
+    segments : list of Segment
+        What the scenario does when (composed scenarios; empty otherwise).
+    vehicle : str
+        "ground", "air" or "" (the named scenarios say it by their name).
     """
 
     imu_rate_hz: float
@@ -193,10 +270,60 @@ class Truth:
     gps_outages: list = field(default_factory=list)
     gps_glitches: list = field(default_factory=list)
     scenario: str = ""
+    magnets: list = field(default_factory=list)
+    mag_attached: list = field(default_factory=list)
+    mag_boards: list = field(default_factory=list)
+    segments: list = field(default_factory=list)
+    vehicle: str = ""
 
     @property
     def dt_s(self) -> float:
         return 1.0 / self.imu_rate_hz
+
+    @property
+    def mag_declination_rad(self) -> float:
+        """True declination of the earth field, east of true north positive."""
+        return math.atan2(self.mag_n_uT[1], self.mag_n_uT[0])
+
+    @property
+    def mag_inclination_rad(self) -> float:
+        """True inclination (dip) of the earth field, down positive."""
+        return math.atan2(self.mag_n_uT[2], math.hypot(self.mag_n_uT[0], self.mag_n_uT[1]))
+
+    @property
+    def mag_total_uT(self) -> float:
+        return float(np.linalg.norm(self.mag_n_uT))
+
+    @cached_property
+    def mag_near_n_uT(self) -> np.ndarray:
+        """(N, 3) uT NED: the field of ``magnets`` at the vehicle (earth field excluded)."""
+        out = np.zeros((len(self), 3))
+        for magnet in self.magnets:
+            out += magnet.field_n_uT(self.pos_n_m)
+        return out
+
+    @cached_property
+    def mag_near_b_uT(self) -> np.ndarray:
+        """(N, 3) uT: ``mag_near_n_uT`` in body axes."""
+        if not self.magnets:
+            return np.zeros((len(self), 3))
+        return rotate(np.swapaxes(quat_to_dcm(self.q_nb), -1, -2), self.mag_near_n_uT)
+
+    @cached_property
+    def mag_attached_b_uT(self) -> np.ndarray:
+        """(N, 3) uT body: the field of the magnets attached so far."""
+        out = np.zeros((len(self), 3))
+        for t0, field_b in self.mag_attached:
+            out[self.t_s >= t0] += field_b
+        return out
+
+    @cached_property
+    def mag_board(self) -> np.ndarray:
+        """(N,) int: the magnetometer board fitted at each sample (see ``mag_boards``)."""
+        out = np.zeros(len(self), dtype=np.int64)
+        for t0, board in sorted(self.mag_boards, key=lambda e: e[0]):
+            out[self.t_s >= t0] = board
+        return out
 
     @property
     def euler_rad(self) -> np.ndarray:
@@ -214,7 +341,7 @@ def build_truth(scenario: str, imu_rate_hz: float, n_samples: int, *,
                 vel_smooth: Motion, q_nb: Motion,
                 vibration: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
                 mag_n_uT, origin_deg_m, gps_outages=(), gps_glitches=(),
-                substeps: int = 4) -> Truth:
+                substeps: int = 4, **events) -> Truth:
     """Sample analytic motion into a ``Truth`` (see the module docstring).
 
     Parameters
@@ -227,6 +354,9 @@ def build_truth(scenario: str, imu_rate_hz: float, n_samples: int, *,
         Analytic displacement and velocity added on top.
     substeps : int
         Even number of Simpson sub-intervals per sample interval.
+    events
+        ``magnets``, ``mag_attached``, ``mag_boards``, ``segments``,
+        ``vehicle``: passed on to the ``Truth`` (see there).
     """
     dt = 1.0 / imu_rate_hz
     # Sample -1 (one interval before the start) defines the first interval.
@@ -265,7 +395,7 @@ def build_truth(scenario: str, imu_rate_hz: float, n_samples: int, *,
         origin_deg_m=tuple(float(x) for x in origin_deg_m), stationary=still,
         gps_outages=[tuple(map(float, o)) for o in gps_outages],
         gps_glitches=[(float(a), float(b), np.asarray(off, float)) for a, b, off in gps_glitches],
-        scenario=scenario)
+        scenario=scenario, **{k: list(v) if k != "vehicle" else v for k, v in events.items()})
 
 
 def continued(truth: Truth, after: Truth) -> Truth:
@@ -285,21 +415,34 @@ def continued(truth: Truth, after: Truth) -> Truth:
         q = -q
     pos = rotate(C_turn, truth.pos_n_m - truth.pos_n_m[0]) + after.pos_n_m[-1]
     t0 = after.t_s[-1] + after.dt_s - truth.t_s[0]
+    # Magnets standing near the path turn and move with it (so their field in
+    # body is unchanged); events keep their place in the run.
+    magnets = [Magnet(rotate(C_turn, m.pos_n_m - truth.pos_n_m[0]) + after.pos_n_m[-1],
+                      rotate(C_turn, m.moment_n_A_m2)) for m in truth.magnets]
     return replace(
         truth, t_s=truth.t_s + t0, pos_n_m=pos, vel_n_m_s=rotate(C_turn, truth.vel_n_m_s),
         q_nb=q, mag_b_uT=rotate(np.swapaxes(quat_to_dcm(q), -1, -2), truth.mag_n_uT),
         gps_outages=[(a + t0, b + t0) for a, b in truth.gps_outages],
-        gps_glitches=[(a + t0, b + t0, off) for a, b, off in truth.gps_glitches])
+        gps_glitches=[(a + t0, b + t0, off) for a, b, off in truth.gps_glitches],
+        magnets=magnets, mag_attached=[(a + t0, f) for a, f in truth.mag_attached],
+        mag_boards=[(a + t0, b) for a, b in truth.mag_boards],
+        segments=[seg.shifted(t0) for seg in truth.segments])
 
 
 def at_rest(after: Truth, duration_s: float) -> Truth:
     """The final state of ``after`` held still for ``duration_s``, continuing
-    its times (what the board sends once a scenario ends without looping)."""
+    its times (what the board sends once a scenario ends without looping):
+    the magnets near it stay, as do those attached and the board fitted."""
     q_end = after.q_nb[-1]
     zero3 = lambda t: np.zeros((len(t), 3))  # noqa: E731
+    p_end = after.pos_n_m[-1]
+    attached = after.mag_attached_b_uT[-1]
     rest = build_truth(
         after.scenario, after.imu_rate_hz, max(1, int(round(duration_s * after.imu_rate_hz))),
         vel_smooth=zero3, q_nb=lambda t: np.broadcast_to(q_end, (len(t), 4)).copy(),
         vibration=lambda t: (zero3(t), zero3(t)), mag_n_uT=after.mag_n_uT,
-        origin_deg_m=after.origin_deg_m)
+        origin_deg_m=after.origin_deg_m, vehicle=after.vehicle,
+        magnets=[Magnet(m.pos_n_m - p_end, m.moment_n_A_m2) for m in after.magnets],
+        mag_attached=[(0.0, attached)] if np.any(attached) else [],
+        mag_boards=[(0.0, int(after.mag_board[-1]))] if after.mag_board[-1] else [])
     return continued(rest, after)
