@@ -3,8 +3,9 @@
 ::
 
     python -m services.sim --imu-link PATH --gps-link PATH
-        [--scenario bench|rover|heli] [--seed N] [--imu-rate-hz HZ] [--gps-rate-hz HZ]
-        [--duration-s S] [--loop | --no-loop] [--truth | --no-truth]
+        [--scenario bench|rover|heli|random|spin|brake|magnets] [--seed N]
+        [--imu-rate-hz HZ] [--gps-rate-hz HZ] [--duration-s S] [--loop | --no-loop]
+        [--truth | --no-truth] [--draw-errors | --no-draw-errors]
         [--config FILE] [--router EP] [--vid ID]
 
 Opens two pty pairs and symlinks ``--imu-link`` and ``--gps-link`` to their
@@ -18,11 +19,17 @@ after its fix and each next one when the one before has been transmitted at
 
 It is the ``sim`` service: status, liveliness and, unless ``--no-truth``,
 the truth on ``ins/{vid}/truth/nav`` (kind truth_nav, 20 Hz:
-pos_ned, vel_ned, q, roll, pitch, yaw, plus stationary and scenario) and
-``ins/{vid}/truth/imu`` (kind truth_imu, 20 Hz: true acc, gyr, mag in
-body, plus the board's true acc_bias, gyr_bias, mag_hard_iron,
-mag_soft_iron).  Truth ``t`` is the host monotonic time the sample was
-scheduled for writing, so estimates can be scored live.
+pos_ned, vel_ned, q, roll, pitch, yaw, plus stationary, scenario and the
+NED origin lat0, lon0, alt0) and ``ins/{vid}/truth/imu`` (kind truth_imu,
+20 Hz: true acc, gyr, mag in body, plus the board's true acc_bias,
+gyr_bias, mag_hard_iron, mag_soft_iron in force, mag_near, mag_earth_ned,
+declination, inclination).  Truth ``t`` is the host monotonic time the
+sample was scheduled for writing, so estimates can be scored live.
+
+``--scenario random --seed N`` plays the seed's random scenario (vehicle,
+place on Earth, motion and events: ``services.sim.compose``); with
+``--draw-errors`` the board and receiver errors are drawn from the seed
+across the datasheets' range too (``SensorErrors.draw``).
 
 When the scenario ends the default is ``--loop``: it runs again from where
 it ended (rotated about the vertical and moved, so nothing jumps);
@@ -30,8 +37,8 @@ it ended (rotated about the vertical and moved, so nothing jumps);
 
 Config: table ``[sim]`` (``PlayerSettings``: scenario, seed, imu_rate_hz,
 gps_rate_hz, duration_s, loop, truth, truth_rate_hz, gps_latency_s,
-gps_baud) with a sub-table ``[sim.errors]`` overriding any ``SensorErrors``
-setting, e.g.::
+gps_baud, draw_errors) with a sub-table ``[sim.errors]`` overriding any
+``SensorErrors`` setting (ignored with ``draw_errors``), e.g.::
 
     [sim]
     scenario = "heli"
@@ -51,7 +58,7 @@ import threading
 import traceback
 
 from services.sim.player import Player, PlayerSettings, PtyLink
-from services.sim.scenarios import SCENARIOS, make_truth
+from services.sim.scenarios import ALL_SCENARIOS, make_truth
 from shared import keys
 from shared.config import ConfigError
 from shared.runtime import Service, load_service_config, service_args
@@ -61,13 +68,14 @@ def parse_args(argv=None) -> argparse.Namespace:
     p = service_args("Simulated sensor board and GPS receiver on two ptys")
     p.add_argument("--imu-link", required=True, help="symlink to create for the IMU serial link")
     p.add_argument("--gps-link", required=True, help="symlink to create for the GPS serial link")
-    p.add_argument("--scenario", choices=SCENARIOS)
+    p.add_argument("--scenario", choices=ALL_SCENARIOS)
     p.add_argument("--seed", type=int)
     p.add_argument("--imu-rate-hz", type=float)
     p.add_argument("--gps-rate-hz", type=float)
     p.add_argument("--duration-s", type=float)
     p.add_argument("--loop", action=argparse.BooleanOptionalAction, default=None)
     p.add_argument("--truth", action=argparse.BooleanOptionalAction, default=None)
+    p.add_argument("--draw-errors", action=argparse.BooleanOptionalAction, default=None)
     return p.parse_args(argv)
 
 
@@ -77,7 +85,7 @@ def main(argv=None):
         bus, settings = load_service_config(args, "sim", PlayerSettings)
         overrides = {name: getattr(args, name) for name in
                      ("scenario", "seed", "imu_rate_hz", "gps_rate_hz", "duration_s", "loop",
-                      "truth") if getattr(args, name) is not None}
+                      "truth", "draw_errors") if getattr(args, name) is not None}
         settings = dataclasses.replace(settings, **overrides)
         truth = make_truth(settings.scenario, settings.seed, settings.imu_rate_hz,
                            settings.duration_s)

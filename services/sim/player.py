@@ -101,6 +101,9 @@ class PlayerSettings:
     gps_baud: the GPS link's rate; each sentence goes out when the one
         before it has been transmitted at this rate (10 bits a character),
         on the next IMU tick.  An epoch must fit into one GPS period.
+    draw_errors: take the board's and the receiver's errors from
+        ``SensorErrors.draw(seed)`` (anywhere in the datasheets' range)
+        instead of ``errors``.
     """
 
     scenario: str = "rover"
@@ -114,8 +117,11 @@ class PlayerSettings:
     gps_latency_s: float = 0.05
     gps_baud: int = 4800
     errors: SensorErrors = SensorErrors()
+    draw_errors: bool = False
 
     def __post_init__(self):
+        if self.draw_errors:
+            object.__setattr__(self, "errors", SensorErrors.draw(self.seed))
         if not 0 < self.truth_rate_hz <= self.imu_rate_hz:
             raise ValueError("truth_rate_hz must be in (0, imu_rate_hz]")
         epoch_s = self.gps_latency_s + EPOCH_CHARS_MAX * 10.0 / self.gps_baud
@@ -126,25 +132,33 @@ class PlayerSettings:
 
 
 def truth_nav_message(truth: Truth, k: int, t: float) -> dict:
+    """Sample k's pose, with ``lat0``, ``lon0``, ``alt0``: the geodetic origin
+    of the simulator's NED frame (``pos_ned`` is about it)."""
     roll, pitch, yaw = quat_to_euler(truth.q_nb[k])
+    lat0, lon0, alt0 = truth.origin_deg_m
     return messages.make(
         "truth_nav", t=t, src_ns=int(round(t * 1e9)), pos_ned=truth.pos_n_m[k].tolist(),
         vel_ned=truth.vel_n_m_s[k].tolist(), q=truth.q_nb[k].tolist(), roll=float(roll),
         pitch=float(pitch), yaw=float(yaw), stationary=bool(truth.stationary[k]),
-        scenario=truth.scenario)
+        scenario=truth.scenario, lat0=lat0, lon0=lon0, alt0=alt0)
 
 
 def truth_imu_message(truth: Truth, samples, k: int, t: float) -> dict:
-    """True body rate, specific force and field of sample k, and the board's
-    true errors (``acc_bias``, ``gyr_bias`` body, ``mag_hard_iron`` uT,
-    ``mag_soft_iron`` row-major 3x3)."""
+    """True body rate, specific force and earth field of sample k, and the
+    board's true errors (``acc_bias``, ``gyr_bias`` body, ``mag_hard_iron``
+    uT and ``mag_soft_iron`` row-major 3x3 in force then: what a calibration
+    should find, attached magnets included); ``mag_near`` uT body, the field
+    of magnets standing near; ``mag_earth_ned`` uT, ``declination`` and
+    ``inclination`` rad of the true earth field."""
     return messages.make(
         "truth_imu", t=t, src_ns=int(round(t * 1e9)), seq=int(samples.seq[k]),
         acc=truth.f_b_m_s2[k].tolist(), gyr=truth.gyr_b_rad_s[k].tolist(),
         mag=truth.mag_b_uT[k].tolist(), acc_bias=samples.acc_bias_b_m_s2.tolist(),
         gyr_bias=(samples.gyr_bias_b_rad_s + samples.gyr_bias_walk_b_rad_s[k]).tolist(),
-        mag_hard_iron=samples.mag_hard_iron_b_uT.tolist(),
-        mag_soft_iron=samples.mag_soft_iron.ravel().tolist())
+        mag_hard_iron=samples.mag_hard_iron_at(k).tolist(),
+        mag_soft_iron=samples.mag_soft_iron_at(k).ravel().tolist(),
+        mag_near=truth.mag_near_b_uT[k].tolist(), mag_earth_ned=truth.mag_n_uT.tolist(),
+        declination=truth.mag_declination_rad, inclination=truth.mag_inclination_rad)
 
 
 class Player:

@@ -51,6 +51,7 @@ import math
 
 import numpy as np
 
+from services.sim import compose
 from services.sim.motion import Plan, Vibration, coordinated_roll_pitch, duration_samples
 from services.sim.truth import (
     QUITO_FIELD_N_UT,
@@ -64,6 +65,10 @@ from services.sim.truth import (
 from shared import G0_M_S2
 
 SCENARIOS = ("bench", "rover", "heli")
+"""The named scenarios (at Quito, 10 s at rest first; tests and goldens rely on them)."""
+COMPOSED = ("random", "spin", "brake", "magnets")
+"""Composed scenarios (``services.sim.compose``), anywhere on Earth."""
+ALL_SCENARIOS = SCENARIOS + COMPOSED
 MAX_DURATION_S = 1800.0
 
 
@@ -258,29 +263,51 @@ _BUILDERS = {"bench": _bench, "rover": _rover, "heli": _heli}
 
 
 def make_truth(name: str, seed: int = 0, imu_rate_hz: float = 100.0,
-               duration_s: float | None = None, mag_n_uT=QUITO_FIELD_N_UT,
-               origin_deg_m=QUITO_ORIGIN_DEG_M) -> Truth:
+               duration_s: float | None = None, mag_n_uT=None, origin_deg_m=None) -> Truth:
     """Ground truth of scenario ``name`` (see the module docstring).
 
     Parameters
     ----------
-    name : one of SCENARIOS
+    name : one of ALL_SCENARIOS
     seed : int
-        Draws the initial heading and vibration phases.
+        Named scenarios: draws the initial heading and vibration phases.
+        Composed ones: draws everything (see ``services.sim.compose``).
     imu_rate_hz : float
         Sample rate of the truth (and of the IMU made from it).
     duration_s : float or None
         None: the scenario's own length.  Longer: the pattern repeats
         (heli: more circuits), at most ``MAX_DURATION_S``.  Shorter: bench
-        and rover are cut off; heli flies fewer circuits.
-    mag_n_uT : (3,) uT
-        Earth field in NED.
-    origin_deg_m : (lat0_deg, lon0_deg, alt0_m MSL)
+        and rover are cut off; heli flies fewer circuits.  ``random``: about
+        how long it runs; the other composed scenarios have their own length.
+    mag_n_uT : (3,) uT or None
+        Earth field in NED; None: ``QUITO_FIELD_N_UT`` for the named
+        scenarios, ``shared.geomag`` at the origin for the composed ones.
+    origin_deg_m : (lat0_deg, lon0_deg, alt0_m MSL) or None
+        None: ``QUITO_ORIGIN_DEG_M`` for the named scenarios, drawn from the
+        seed for the composed ones.
     """
-    if name not in _BUILDERS:
-        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}")
+    if name not in ALL_SCENARIOS:
+        raise ValueError(f"unknown scenario {name!r}; choose one of {', '.join(ALL_SCENARIOS)}")
     if not 10.0 <= imu_rate_hz <= 2000.0:
         raise ValueError(f"imu_rate_hz must be in [10, 2000], not {imu_rate_hz}")
     if duration_s is not None and not 0 < duration_s <= MAX_DURATION_S:
         raise ValueError(f"duration_s must be in (0, {MAX_DURATION_S}], not {duration_s}")
-    return _BUILDERS[name](seed, float(imu_rate_hz), duration_s, mag_n_uT, origin_deg_m)
+    if name in COMPOSED:
+        return _composed(name, seed, float(imu_rate_hz), duration_s, mag_n_uT, origin_deg_m)
+    return _BUILDERS[name](seed, float(imu_rate_hz), duration_s,
+                           QUITO_FIELD_N_UT if mag_n_uT is None else mag_n_uT,
+                           QUITO_ORIGIN_DEG_M if origin_deg_m is None else origin_deg_m)
+
+
+def _composed(name, seed, imu_rate_hz, duration_s, mag_n_uT, origin_deg_m) -> Truth:
+    if mag_n_uT is not None:
+        raise ValueError("composed scenarios take their field from shared.geomag at the origin")
+    if name == "random":
+        truth = compose.make_random_truth(seed, imu_rate_hz, duration_s, origin_deg_m=origin_deg_m)
+    elif duration_s is not None:
+        raise ValueError(f"the {name} scenario has its own length: give no duration_s")
+    else:
+        build = {"spin": compose.spin_truth, "brake": compose.brake_truth,
+                 "magnets": compose.magnets_truth}[name]
+        truth = build(seed, imu_rate_hz, origin_deg_m)
+    return truth
