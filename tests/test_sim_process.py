@@ -242,3 +242,49 @@ def test_board_process_streams_frames_nmea_and_truth_given_a_router(router, sess
         out = proc.communicate(timeout=10)[0]
     assert proc.returncode == 0, out
     assert not imu_path.exists() and not gps_path.exists()
+
+
+def test_board_process_plays_a_random_scenario_given_a_seed_and_drawn_errors(router, session,
+                                                                            tmp_path):
+    vid, seed = "simrandom", 5
+    truth = make_truth("random", seed)
+    samples = simulate_imu(truth, SensorErrors.draw(seed), seed)
+    nav, imu_truth = [], []
+    session.declare_subscriber(keys.truth(vid, "nav"), lambda s: nav.append(
+        messages.decode("truth_nav", s.payload.to_bytes())))
+    session.declare_subscriber(keys.truth(vid, "imu"), lambda s: imu_truth.append(
+        messages.decode("truth_imu", s.payload.to_bytes())))
+    imu_path, gps_path = tmp_path / "imu", tmp_path / "gps"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "services.sim", "--scenario", "random", "--seed", str(seed),
+         "--draw-errors", "--router", router, "--vid", vid, "--imu-link", str(imu_path),
+         "--gps-link", str(gps_path)],
+        cwd=REPO, env=os.environ | {"PYTHONUNBUFFERED": "1"},
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        wait_for(lambda: imu_path.is_symlink() and gps_path.is_symlink(), what="links")
+        port = serial.Serial(str(imu_path), 57600, timeout=0.05)
+        gps = serial.Serial(str(gps_path), 4800, timeout=0.05)
+        data = bytearray()
+        wait_for(lambda: data.extend(port.read(4096)) or len(data) > 100 * FRAME_LEN,
+                 what="100 frames")
+        nmea = bytearray()
+        wait_for(lambda: nmea.extend(gps.read(4096)) or b"RMC" in nmea, timeout_s=3, what="NMEA")
+        port.close()
+        gps.close()
+        frames = frames_in(bytes(data))
+        assert len(frames) > 50 and all(f == samples.frame(f.seq) for f in frames)
+        wait_for(lambda: nav and imu_truth, what="truth")
+        assert (nav[-1]["lat0"], nav[-1]["lon0"], nav[-1]["alt0"]) == truth.origin_deg_m
+        assert nav[-1]["scenario"] == "random"
+        k = imu_truth[-1]["seq"]
+        assert imu_truth[-1]["gyr_bias"] == pytest.approx(
+            (samples.gyr_bias_b_rad_s + samples.gyr_bias_walk_b_rad_s[k]).tolist())
+        assert imu_truth[-1]["declination"] == pytest.approx(truth.mag_declination_rad)
+        gga = next(line for line in nmea.decode("ascii").split("\r\n") if "GGA" in line)
+        fix = pynmea2.parse(gga, check=True)
+        assert fix.latitude == pytest.approx(truth.origin_deg_m[0], abs=1e-3)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out = proc.communicate(timeout=10)[0]
+    assert proc.returncode == 0, out

@@ -49,7 +49,7 @@ from pathlib import Path
 import msgpack
 import numpy as np
 
-from services.sim.scenarios import QUITO_ORIGIN_DEG_M
+from services.sim.scenarios import ALL_SCENARIOS, QUITO_ORIGIN_DEG_M
 from shared.cli import read_recording
 from shared.earth import LocalFrame
 from shared.frames import wrap_pi
@@ -123,7 +123,9 @@ def score(rec: dict[str, list[dict]]) -> dict:
     troll = np.array([truth[i]["roll"] for i in order])
     tpitch = np.array([truth[i]["pitch"] for i in order])
     tstill = np.array([bool(truth[i].get("stationary")) for i in order])
-    sim = LocalFrame(*QUITO_ORIGIN_DEG_M)
+    first = truth[order[0]]  # the simulator's NED origin (older recordings: Quito)
+    sim = LocalFrame(*((first["lat0"], first["lon0"], first["alt0"]) if "lat0" in first
+                       else QUITO_ORIGIN_DEG_M))
 
     def at(t, values):
         t = np.asarray(t)
@@ -249,7 +251,7 @@ def score(rec: dict[str, list[dict]]) -> dict:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--seconds", type=float, default=150.0)
-    p.add_argument("--scenario", default="rover", choices=["bench", "rover", "heli"])
+    p.add_argument("--scenario", default="rover", choices=ALL_SCENARIOS)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--navigator", default="dr", choices=["dr", "smoother"])
     p.add_argument("--keep", type=Path, help="save the recording here")
