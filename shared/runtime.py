@@ -155,9 +155,10 @@ class Service:
         self._stop = threading.Event()
         self._timers: list[list] = []  # [period_s, next_s, fn]
         self._declared: list = []
+        self._status_extras: list[Callable[[], dict]] = []
         self._owns_session = session is None
         self.session = session if session is not None else open_session(bus, stop=self._stop)
-        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, name))
+        self._token = None  # declared when the loop starts: alive means subscribed and running
         self._status_pub = Publisher(self, keys.status(self.vid, name), "status",
                                      sensor_stream=False)
         self.every(bus.status_period_s, self.publish_status)
@@ -195,6 +196,16 @@ class Service:
         self._declared.append(q)
         return q
 
+    def liveliness(self, keyexpr: str, handler: Callable[[str, bool], None]):
+        """Call ``handler(name, alive)`` from the loop as liveliness tokens under ``keyexpr``
+        appear and vanish (``name``: the token key's last part), those already held included."""
+        def on_sample(sample):
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            self._enqueue(("call", handler, (name, sample.kind == zenoh.SampleKind.PUT)))
+        sub = self.session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
+        self._declared.append(sub)
+        return sub
+
     def post(self, handler: Callable, *args):
         """Run ``handler(*args)`` on the loop (for I/O threads such as a serial reader)."""
         self._enqueue(("call", handler, args))
@@ -224,13 +235,20 @@ class Service:
         self.dropped += n
         self.last_error = reason
 
+    def add_status(self, fn: Callable[[], dict]):
+        """Merge the fields ``fn()`` returns into every status message (extensions)."""
+        self._status_extras.append(fn)
+
     def status_message(self) -> dict:
         now_s = time.monotonic()
+        extras: dict = {}
+        for fn in self._status_extras:
+            extras |= fn()
         return messages.make(
             "status", t=now_s, src_ns=time.monotonic_ns(), service=self.name,
             host=socket.gethostname(), pid=os.getpid(),
             uptime_s=now_s - self.started_monotonic_s, rx=self.rx, tx=self.tx,
-            dropped=self.dropped, errors=self.errors, last_error=self.last_error)
+            dropped=self.dropped, errors=self.errors, last_error=self.last_error, **extras)
 
     def publish_status(self):
         self._status_pub.put(self.status_message())
@@ -293,6 +311,7 @@ class Service:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, lambda *_: self._stop.set())
+        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, self.name))
         try:
             while not self._stop.is_set():
                 self.run_once(0.1)
@@ -306,10 +325,12 @@ class Service:
             except zenoh.ZError:
                 pass
         self._declared.clear()
-        try:
-            self._token.undeclare()
-        except zenoh.ZError:
-            pass
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except zenoh.ZError:
+                pass
+            self._token = None
         if self._owns_session:
             self.session.close()
 
