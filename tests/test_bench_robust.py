@@ -43,8 +43,7 @@ def test_recording_holds_imu_and_gps_as_acquisition_publishes_them_given_a_scena
 
 def test_estimators_publish_and_score_given_the_recording_of_a_short_drive(short_run):
     truth, samples, _, rec = short_run
-    settings = B.deployed_settings("dr")
-    est = B.run_estimators(rec, settings)
+    est = B.run_estimators(rec, navigator="dr")
     assert len(est["attitude"]) == len(truth) and est["heading"] and est["nav/dr"]
     assert est["nav/smoother"] == []  # no smoother in the dr profile
     sc = B.Scenario(2, truth, SensorErrors(), samples, rec)

@@ -16,24 +16,21 @@ receive_ns, payload)`` in receive order, the truth keys at 20 Hz included;
 replay``), and ``run_estimators`` runs the estimators on it.
 
 ``run_estimators`` is the one place that decides how the estimators see
-the messages, so it can be swapped for the project's single offline path
-(the pure cores fed exactly as the live services feed them) once that
-exists.  Until then it wires the cores as the service shells do: the
-deployed default profile's settings (``deploy/profiles/default.toml``:
-attitude with heading aiding, the profile's declination), ``shared.ordering``
-for every aiding input (``AidingQueue`` with its default hold, ``SeqPairer``
-for attitude), the attitude taking the smoother's ``nav`` velocity and the
-heading service's heading as the services do, and dead reckoning running
-beside the smoother (``--navigator smoother``: the smoother navigates and dead
-reckoning stands by, its core running; ``--navigator dr``: no smoother, so
-the attitude has no nav aiding).  The GPS messages come out of
-acquisition's own NMEA merger, fed the receiver's sentences at 4800 baud.
+the messages: the project's offline path (``shared.offline.run_services``,
+the services' own pipelines built from the deployed default profile, so
+attitude with heading aiding and the profile's declination), with dead
+reckoning and the smoother both running as navigators on their own
+(``--navigator dr``: no smoother, so the attitude has no nav aiding).  The
+GPS messages come out of acquisition's own NMEA merger, fed the receiver's
+sentences at 4800 baud.
 
 Figures per seed, then their median and worst over the seeds:
 
 * ``heading_true_rms_deg``: the heading service's true heading against the
   true yaw once it reports calibrated (the deployed profile's declination
-  included: it is Quito's, the scenarios are anywhere);
+  included: it is Quito's, the scenarios are anywhere;
+  ``heading_true_rms_all_deg`` over the whole run, whatever the heading
+  rests on; ``heading_calibrated_after_s``: when it first says calibrated);
   ``heading_mag_rms_deg``: its magnetic heading against the true yaw less
   the true declination (the calibration alone);
 * ``roll_pitch_rms_deg``: attitude's roll and pitch once aligned;
@@ -72,11 +69,11 @@ import msgpack
 import numpy as np
 
 from services.acquisition.core_gps import GpsMerger
-from services.attitude.core import SampleRejected, make_core
+from services.attitude import make_core as make_attitude_core
 from services.attitude.settings import AttitudeSettings
-from services.dr.core import DrCore
+from services.dr import make_core as make_dr_core
 from services.dr.settings import DrSettings
-from services.heading.core import HeadingCore, SampleDropped
+from services.heading.core import HeadingCore
 from services.heading.settings import HeadingSettings
 from services.sim.nmea import nmea_sentences
 from services.sim.player import truth_imu_message, truth_nav_message
@@ -93,14 +90,15 @@ from services.smoother.core import SmootherCore
 from services.smoother.settings import SmootherSettings
 from shared import keys, messages
 from shared.cli import RECORDING_HEADER
-from shared.config import load_toml, section
 from shared.earth import LocalFrame
 from shared.frames import wrap_pi
-from shared.ordering import AidingQueue, SeqPairer
+from shared.navigator import Handover
+from shared.offline import run_services
+from shared.pipeline import Pipeline
+from shared.profile import deployed
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "tests" / "bench" / "results"
-PROFILE = REPO / "deploy" / "profiles" / "default.toml"
 VID = "uav0"
 GPS_LATENCY_S = 0.05
 GPS_BAUD = 4800
@@ -182,115 +180,56 @@ def write_recording(path: Path, records: list):
 
 # ---- the estimators on the messages ---------------------------------------------
 
-def deployed_settings(navigator: str) -> dict:
-    """Each estimator's settings from the deployed default profile."""
-    doc = load_toml(PROFILE)
-    return {"attitude": section(doc, "attitude", AttitudeSettings),
-            "heading": section(doc, "heading", HeadingSettings),
-            "dr": section(doc, "dr", DrSettings),
-            "smoother": section(doc, "smoother", SmootherSettings) if navigator == "smoother"
-            else None}
+SERVICES = {"attitude": AttitudeSettings, "heading": HeadingSettings, "dr": DrSettings,
+            "smoother": SmootherSettings}
 
 
-def run_estimators(records: list, settings: dict, vid: str = VID) -> dict[str, list[dict]]:
-    """Every estimator on a recording; returns what each published, by
-    ``attitude``, ``heading``, ``nav/dr``, ``nav/smoother``, ``diag/{service}``
-    (and ``dropped``: the reasons of inputs dropped).
+def _core(name: str, settings):
+    if name == "attitude":
+        return make_attitude_core(settings)
+    if name == "heading":
+        return HeadingCore(settings)
+    if name == "dr":
+        return make_dr_core(settings)
+    return SmootherCore(settings)
 
-    THE swap point: replace the body with the project's offline path (the
-    pure cores fed exactly as the live services feed them) once it lands.
-    Today it wires the cores the way the service shells do (see the module
-    docstring); ``settings["smoother"]`` None runs no smoother.
+
+def run_estimators(records: list, navigator: str = "smoother", profile: str = "default",
+                   vid: str = VID) -> dict[str, list]:
+    """Every estimator on a recording, through the project's offline path
+    (``shared.offline.run_services``: each service's pipeline built from the
+    deployed ``profile``, fed the recording's ``imu`` and ``gps`` in receive
+    order, outputs routed as the bus routes them).
+
+    Both navigators run active on their own (``navigator`` "dr": no
+    smoother), so each one's ``nav`` is what it would publish as the
+    navigator; the attitude takes the smoother's as the service does.
+
+    Returns what each published: ``attitude``, ``heading``, ``nav/dr``,
+    ``nav/smoother``, ``diag/{service}``, and ``dropped`` (every service's
+    dropped-input reasons) and ``counters/{service}``.
     """
-    out: dict[str, list] = {"attitude": [], "heading": [], "nav/dr": [], "nav/smoother": [],
-                            "diag/attitude": [], "diag/heading": [], "diag/dr": [],
-                            "diag/smoother": [], "dropped": []}
-    s_att = settings["attitude"]
-    att = make_core(s_att)
-    hdg = HeadingCore(settings["heading"])
-    dr = DrCore(settings["dr"])
-    sm = SmootherCore(settings["smoother"]) if settings["smoother"] is not None else None
-    att_q, hdg_q, dr_q, sm_q = AidingQueue(), AidingQueue(), AidingQueue(), AidingQueue()
-    hdg_pairs, dr_pairs = SeqPairer(), SeqPairer()
-    eskf = s_att.mode == "eskf"
-
-    def publish_heading(items):
-        for kind, msg in items:
-            if kind == "diag":
-                out["diag/heading"].append(msg)
-            if kind != "heading":
-                continue
-            out["heading"].append(msg)
-            if eskf and s_att.heading_aiding:
-                att_q.push(msg, att.on_heading)
-            if sm is not None:
-                sm_q.push(msg, sm.on_heading)
-
-    def heading_step(fn, msg):
-        try:
-            publish_heading(fn(msg))
-        except SampleDropped as exc:
-            out["dropped"].append(f"heading: {exc}")
-
-    def heading_pairs(pairs):
-        for imu, attitude in pairs:
-            hdg_q.release(imu["t"])
-            if attitude is not None:
-                heading_step(hdg.on_attitude, attitude)
-            heading_step(hdg.on_imu, imu)
-
-    def dr_result(res):
-        out["dropped"] += [f"dr: {r}" for r in res.dropped]
-        out["nav/dr"] += [m for kind, m in res.out if kind == "nav"]
-        out["diag/dr"] += [m for kind, m in res.out if kind == "diag"]
-
-    def dr_pairs_step(pairs):
-        for imu, attitude in pairs:
-            dr_q.release(imu["t"])
-            dr_result(dr.on_imu(imu))
-            if attitude is not None:
-                dr_result(dr.on_attitude(attitude))
-
-    def smoother_result(res):
-        out["dropped"] += [f"smoother: {r}" for r in res.dropped]
-        out["diag/smoother"] += res.diag
-        if res.nav is not None:
-            out["nav/smoother"].append(res.nav)
-            if eskf:  # the attitude takes the smoother's velocity (not dead reckoning's)
-                att_q.push(res.nav, att.on_nav)
-
-    gps_key, imu_key = keys.gps(vid), keys.imu(vid)
-    for key, _recv_ns, payload in records:
-        if key == gps_key:
-            msg = messages.decode("gps", payload)
-            if eskf:
-                att_q.push(msg, att.on_gps)
-            hdg_q.push(msg, lambda m: heading_step(hdg.on_gps, m))
-            dr_q.push(msg, lambda m: dr_result(dr.on_gps(m)))
-            if sm is not None:
-                sm_q.push(msg, lambda m: smoother_result(sm.on_gps(m)))
-        elif key == imu_key:
-            msg = messages.decode("imu", payload)
-            att_q.release(msg["t"])
-            try:
-                attitude, diag = att.on_imu(msg)
-            except SampleRejected as exc:
-                out["dropped"].append(f"attitude: {exc}")
-                attitude, diag = None, None
-            if attitude is not None:
-                out["attitude"].append(attitude)
-            if diag is not None:
-                out["diag/attitude"].append(diag)
-            heading_pairs(hdg_pairs.add_imu(msg))
-            dr_pairs_step(dr_pairs.add_imu(msg))
-            if attitude is not None:
-                heading_pairs(hdg_pairs.add_derived(attitude))
-                dr_pairs_step(dr_pairs.add_derived(attitude))
-                if sm is not None:
-                    sm_q.push(attitude, sm.on_attitude)
-            if sm is not None:
-                sm_q.release(msg["t"])
-                smoother_result(sm.on_imu(msg))
+    names = ["attitude", "heading", "dr"] + (["smoother"] if navigator == "smoother" else [])
+    pipelines = {}
+    for name in names:
+        config = deployed(name, SERVICES[name], profile)
+        core = _core(name, config.settings)
+        handover = (Handover(core, False, config.navigator) if name in ("dr", "smoother")
+                    else None)
+        pipelines[name] = Pipeline(core, config.schedule, config.limits, handover)
+    kinds = {keys.imu(vid): "imu", keys.gps(vid): "gps"}
+    source = [(kinds[key], messages.decode(kinds[key], payload))
+              for key, _, payload in records if key in kinds]
+    runs = run_services(pipelines, source)
+    out: dict[str, list] = {"attitude": runs["attitude"].of("attitude"),
+                            "heading": runs["heading"].of("heading"),
+                            "nav/dr": runs["dr"].of("nav"),
+                            "nav/smoother": runs["smoother"].of("nav") if "smoother" in runs
+                            else [], "dropped": []}
+    for name, run in runs.items():
+        out[f"diag/{name}"] = run.of("diag")
+        out["dropped"] += [f"{name}: {reason}" for reason in run.dropped]
+        out[f"counters/{name}"] = run.counters
     return out
 
 
@@ -342,7 +281,13 @@ def score(sc: Scenario, est: dict) -> dict:
                  "declination_deg": math.degrees(truth.mag_declination_rad),
                  "dropped": len(est["dropped"])}
 
+    every = [m for m in est["heading"] if m["heading_true"] is not None]
+    if every:
+        k = _index(truth, [m["t"] for m in every])
+        res["heading_true_rms_all_deg"] = math.degrees(_rms(wrap_pi(
+            np.array([m["heading_true"] for m in every]) - yaw[k])))
     hdg = [m for m in est["heading"] if m["calibrated"]]
+    res["heading_calibrated_after_s"] = hdg[0]["t"] if hdg else None
     if hdg:
         k = _index(truth, [m["t"] for m in hdg])
         true_h = [m["heading_true"] for m in hdg]
@@ -425,7 +370,8 @@ def score(sc: Scenario, est: dict) -> dict:
     return res
 
 
-FIGURES = ("heading_true_rms_deg", "heading_mag_rms_deg", "roll_pitch_rms_deg",
+FIGURES = ("heading_true_rms_all_deg", "heading_true_rms_deg", "heading_mag_rms_deg",
+           "heading_calibrated_after_s", "roll_pitch_rms_deg",
            "gyro_bias_end_err_deg_s", "smoother_over_gps_rms", "outage_worst_m",
            "outage_extrapolation_worst_m", "dr_outage_worst_m", "dr_stop_err_m",
            "standing_motion_dr_cm", "standing_motion_smoother_cm", "dropped")
@@ -457,7 +403,7 @@ def run_seed(seed: int, name: str, navigator: str, recordings: Path | None) -> d
     if recordings:
         write_recording(recordings / f"{name}_{seed}.insrec", sc.recording)
     t1 = time.perf_counter()
-    est = run_estimators(sc.recording, deployed_settings(navigator))
+    est = run_estimators(sc.recording, navigator)
     r = score(sc, est)
     r["segments"] = [s.describe() for s in sc.truth.segments]
     r["generate_s"], r["estimate_s"] = t1 - t0, time.perf_counter() - t1
@@ -481,6 +427,18 @@ def main(argv=None) -> int:
     seeds = range(args.first, args.first + n)
     jobs = [(seed, args.scenario, args.navigator, args.recordings) for seed in seeds]
     per_seed, t_start = [], time.perf_counter()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    name = (f"robust_{args.scenario}_quick.json" if args.quick
+            else f"robust_{args.scenario}_{args.navigator}.json")
+
+    def save():  # after every seed: a run stopped early keeps what it measured
+        result = {"scenario": args.scenario, "navigator": args.navigator,
+                  "seeds": [r["seed"] for r in per_seed],
+                  "profile": "deploy/profiles/default.toml", "summary": summarise(per_seed),
+                  "per_seed": per_seed, "wall_s": time.perf_counter() - t_start,
+                  "load_average_1_min": os.getloadavg()[0], "cpus": os.cpu_count()}
+        (RESULTS / name).write_text(json.dumps(result, indent=1) + "\n")
+
     pool = multiprocessing.get_context("spawn").Pool(args.jobs) if args.jobs > 1 else None
     results = pool.imap(_run_seed_job, jobs) if pool else map(_run_seed_job, jobs)
     for seed, r in zip(seeds, results):
@@ -488,6 +446,7 @@ def main(argv=None) -> int:
         show = {k: (round(v, 3) if isinstance(v, float) else v) for k, v in r.items()
                 if k in FIGURES or k == "vehicle"}
         print(f"seed {seed}: {show}", flush=True)
+        save()
     if pool:
         pool.close()
     summary = summarise(per_seed)
@@ -501,15 +460,6 @@ def main(argv=None) -> int:
     for name in ("smoother", "dr"):
         if summary[f"{name}_published_nothing_seeds"]:
             print(f"{name} published no nav on seeds {summary[f'{name}_published_nothing_seeds']}")
-    result = {"scenario": args.scenario, "navigator": args.navigator,
-              "seeds": [args.first, args.first + n],
-              "profile": "deploy/profiles/default.toml", "summary": summary,
-              "per_seed": per_seed, "wall_s": time.perf_counter() - t_start,
-              "load_average_1_min": os.getloadavg()[0]}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    name = (f"robust_{args.scenario}_quick.json" if args.quick
-            else f"robust_{args.scenario}_{args.navigator}.json")
-    (RESULTS / name).write_text(json.dumps(result, indent=1) + "\n")
     return 0
 
 
