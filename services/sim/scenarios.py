@@ -51,7 +51,6 @@ import math
 
 import numpy as np
 
-from services.sim import compose
 from services.sim.motion import Plan, Vibration, coordinated_roll_pitch, duration_samples
 from services.sim.truth import (
     QUITO_FIELD_N_UT,
@@ -300,6 +299,10 @@ def make_truth(name: str, seed: int = 0, imu_rate_hz: float = 100.0,
 
 
 def _composed(name, seed, imu_rate_hz, duration_s, mag_n_uT, origin_deg_m) -> Truth:
+    # Imported here: the world magnetic model's geoid takes a while to load,
+    # and the named scenarios do not need it.
+    from services.sim import compose
+
     if mag_n_uT is not None:
         raise ValueError("composed scenarios take their field from shared.geomag at the origin")
     if name == "random":
