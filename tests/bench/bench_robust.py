@@ -61,6 +61,7 @@ import os
 import sys
 import time
 import warnings
+from collections import Counter
 from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
@@ -279,7 +280,9 @@ def score(sc: Scenario, est: dict) -> dict:
     res: dict = {"seed": sc.seed, "vehicle": truth.vehicle, "duration_s": float(truth.t_s[-1]),
                  "origin_deg_m": list(truth.origin_deg_m),
                  "declination_deg": math.degrees(truth.mag_declination_rad),
-                 "dropped": len(est["dropped"])}
+                 "dropped": len(est["dropped"]),
+                 "dropped_reasons": Counter(r.split(" (")[0][:80]
+                                            for r in est["dropped"]).most_common(5)}
 
     every = [m for m in est["heading"] if m["heading_true"] is not None]
     if every:
