@@ -345,7 +345,7 @@ class _Composer:
         return "circuit", dict(speed_m_s=v, bank_deg=bank_deg, straight_s=straight_s)
 
 
-def _event_segment(ev: Event, truth: Truth) -> Segment:
+def _event_segment(ev: Event) -> Segment:
     if ev.kind in ("gps_outage", "gps_glitch"):
         return Segment(ev.kind, ev.t_s, ev.t_s + ev.params["duration_s"], dict(ev.params))
     return Segment(ev.kind, ev.t_s, ev.t_s, dict(ev.params))
@@ -439,7 +439,7 @@ def compose_truth(vehicle: str, steps, events=(), *, seed: int = 0, imu_rate_hz:
         mag_boards=[(e.t_s, e.params["board"]) for e in by_kind["board_swap"]],
         vehicle=vehicle)
     magnets = [_place_magnet(e, truth) for e in by_kind["magnet_near"]]
-    segments = comp.segments + sorted((_event_segment(e, truth) for e in events),
+    segments = comp.segments + sorted((_event_segment(e) for e in events),
                                       key=lambda s: s.t0_s)
     return replace(truth, magnets=magnets, segments=segments)
 
