@@ -40,10 +40,18 @@ GPS (LS20031 class, 1 Hz default)
     horizontal velocity plus 0.1 m/s white noise per axis, course nil below
     0.3 m/s; 6-11 satellites (8 at first) changing by one now and then,
     HDOP = 0.9 (8 / sats)^0.5; optionally (``gps_error_scales_with_hdop``)
-    the position error grows with HDOP / 0.9 (its value at 8 satellites);
-    alt above mean sea level (the datum of the origin's alt0) and a constant
-    geoid separation (26 m by default: a rough figure for Quito, not taken
-    from a geoid model).
+    the position error (and the receiver's ``h_acc_m``, ``v_acc_m`` below)
+    grows with HDOP / 0.9 (its value at 8 satellites); alt above mean sea
+    level (the datum of the origin's alt0) and a constant geoid separation
+    (26 m by default: a rough figure for Quito, not taken from a geoid
+    model).  The receiver's own figures (``gps`` extension fields, what a
+    u-blox reports in NAV-PVT) are its error model's: NED
+    velocity (north and east as above, down with the same noise), ``h_acc_m``
+    and ``v_acc_m`` the 1-sigma of the position error per horizontal axis
+    and vertically (Gauss-Markov and white together: 1.53 m and 3.06 m by
+    default), ``speed_acc_m_s`` the velocity noise, ``course_acc_rad`` what
+    that noise does to the course at the fix's speed (pi below
+    ``gps_course_min_speed_m_s``); a glitch is not known to the receiver.
 
 Counts are in SENSOR axes; body = M @ (scale * counts) with the axis maps and
 scales of ``shared.board.SensorScales`` (seed map diag(1, -1, 1)).
@@ -496,6 +504,10 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
         gm[n] = a * gm[n - 1] + drive[n]
     white = _rng(seed, 32).normal(0.0, 1.0, (total, 3)) * np.asarray(errors.gps_white_std_m)
     vel_noise = _rng(seed, 33).normal(0.0, errors.gps_vel_std_m_s, (total, 2))
+    vel_d_noise = _rng(seed, 37).normal(0.0, errors.gps_vel_std_m_s, total)
+    pos_var = gm_std ** 2 + np.asarray(errors.gps_white_std_m) ** 2
+    h_acc_m = np.full(total, float(np.sqrt(pos_var[:2].mean())))
+    v_acc_m = np.full(total, float(np.sqrt(pos_var[2])))
     # satellites in use: a step of one now and then, within their range
     change = _rng(seed, 34).uniform(0.0, 1.0, total) < errors.gps_sats_change_per_s * dt
     step = _rng(seed, 35).choice([-1, 1], total)
@@ -506,11 +518,13 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
         sats[n] = min(sats_hi, max(sats_lo, sats[n - 1] + (step[n] if change[n] else 0)))
     hdop_clean = 0.9 * (8.0 / sats) ** errors.gps_hdop_exponent
     hdop = np.round(hdop_clean + _rng(seed, 36).uniform(-0.03, 0.03, total), 2)
-    if errors.gps_error_scales_with_hdop:  # position error = UERE x HDOP
+    if errors.gps_error_scales_with_hdop:  # position error = UERE x HDOP, and so its sigma
         gm, white = gm * (hdop_clean / 0.9)[:, None], white * (hdop_clean / 0.9)[:, None]
+        h_acc_m, v_acc_m = h_acc_m * hdop_clean / 0.9, v_acc_m * hdop_clean / 0.9
 
     pos = truth.pos_n_m[idx] + gm[epoch] + white[epoch]
     vel_h = truth.vel_n_m_s[idx, :2] + vel_noise[epoch]
+    vel_d = truth.vel_n_m_s[idx, 2] + vel_d_noise[epoch]
     sats, hdop = sats[epoch], hdop[epoch]
     frame = LocalFrame(*truth.origin_deg_m)
     out = []
@@ -528,9 +542,13 @@ def simulate_gps(truth: Truth, errors: SensorErrors = SensorErrors(), seed: int 
                 p += offset
         lat, lon, alt = frame.to_geodetic(p)
         speed = float(np.hypot(*vel_h[j]))
-        course = (float(wrap_2pi(math.atan2(vel_h[j, 1], vel_h[j, 0])))
-                  if speed >= errors.gps_course_min_speed_m_s else None)
-        out.append(messages.make("gps", **common, lat=lat, lon=lon, alt=alt,
-                                 geoid_sep=errors.gps_geoid_sep_m, fix=1, sats=int(sats[j]),
-                                 hdop=float(hdop[j]), speed=speed, course=course))
+        moving = speed >= errors.gps_course_min_speed_m_s
+        course = float(wrap_2pi(math.atan2(vel_h[j, 1], vel_h[j, 0]))) if moving else None
+        out.append(messages.make(
+            "gps", **common, lat=lat, lon=lon, alt=alt, geoid_sep=errors.gps_geoid_sep_m, fix=1,
+            sats=int(sats[j]), hdop=float(hdop[j]), speed=speed, course=course,
+            vel_ned=[float(vel_h[j, 0]), float(vel_h[j, 1]), float(vel_d[j])],
+            h_acc_m=float(h_acc_m[epoch[j]]), v_acc_m=float(v_acc_m[epoch[j]]),
+            speed_acc_m_s=errors.gps_vel_std_m_s,
+            course_acc_rad=min(math.pi, errors.gps_vel_std_m_s / speed) if moving else math.pi))
     return out

@@ -12,17 +12,17 @@ attached, board swaps) with the board and receiver drawn across the
 datasheets' range (``SensorErrors.draw``).  Its ``imu`` and ``gps`` messages,
 as acquisition publishes them, become a recording (``recording``: ``(key,
 receive_ns, payload)`` in receive order, the truth keys at 20 Hz included;
-``--recordings DIR`` writes each as ``DIR/random_SEED.insrec`` for ``ins
+``--recordings DIR`` writes each as ``DIR/random_SEED.mcap`` for ``ins
 replay``), and ``run_estimators`` runs the estimators on it.
 
 ``run_estimators`` is the one place that decides how the estimators see
-the messages: the project's offline path (``shared.offline.run_services``,
-the services' own pipelines built from the deployed default profile, so
-attitude with heading aiding and the profile's declination), with dead
-reckoning and the smoother both running as navigators on their own
-(``--navigator dr``: no smoother, so the attitude has no nav aiding).  The
-GPS messages come out of acquisition's own NMEA merger, fed the receiver's
-sentences at 4800 baud.
+the messages: the project's offline path (``shared.replay.pipelines`` and
+``shared.offline.run_services``: the services' own pipelines built from
+the deployed default profile, so attitude with heading aiding and the
+profile's declination); dead reckoning is scored with the profile as it
+is, the smoother in a second run as after ``deploy/swap nav smoother``
+(``--navigator dr``: that run is left out).  The GPS messages come out of
+acquisition's own GPS link core, fed the receiver's sentences at 4800 baud.
 
 Figures per seed, then their median and worst over the seeds:
 
@@ -66,16 +66,10 @@ from dataclasses import dataclass
 from datetime import datetime
 from pathlib import Path
 
-import msgpack
 import numpy as np
 
-from services.acquisition.core_gps import GpsMerger
-from services.attitude import make_core as make_attitude_core
-from services.attitude.settings import AttitudeSettings
-from services.dr import make_core as make_dr_core
-from services.dr.settings import DrSettings
-from services.heading.core import HeadingCore
-from services.heading.settings import HeadingSettings
+from services.acquisition.core_port import GpsPort
+from services.acquisition.settings import AcquisitionSettings
 from services.sim.nmea import nmea_sentences
 from services.sim.player import truth_imu_message, truth_nav_message
 from services.sim.scenarios import ALL_SCENARIOS, make_truth
@@ -87,16 +81,13 @@ from services.sim.sensors import (
     simulate_imu,
 )
 from services.sim.truth import Truth
-from services.smoother.core import SmootherCore
-from services.smoother.settings import SmootherSettings
 from shared import keys, messages
-from shared.cli import RECORDING_HEADER
 from shared.earth import LocalFrame
 from shared.frames import wrap_pi
-from shared.navigator import Handover
 from shared.offline import run_services
-from shared.pipeline import Pipeline
-from shared.profile import deployed
+from shared.profile import config_doc, load_profile, service_config
+from shared.recording import RecordingWriter
+from shared.replay import pipelines
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "tests" / "bench" / "results"
@@ -117,21 +108,26 @@ class Scenario:
     recording: list  # (key, receive_ns, payload) in receive order
 
 
-def acquired_gps(gps: list[dict]) -> list[tuple[int, dict]]:
+def acquired_gps(gps: list[dict], profile: str = "default") -> list[tuple[int, dict]]:
     """``(receive_ns, gps message)`` as acquisition publishes the receiver's
     epochs: its NMEA sentences sent at 4800 baud from ``GPS_LATENCY_S`` after
-    each fix, through acquisition's own merger (so ``t`` is stamped as
-    acquisition stamps it, and the message leaves with the sentence that
-    completes it)."""
-    merger, out = GpsMerger(), []
-    arrival_s = 0.0
+    each fix, each read when its last byte is in, through acquisition's own
+    GPS link core configured from ``profile`` (so ``t`` is what acquisition
+    makes of it, and the message leaves with the sentence that completes it)."""
+    config = service_config(config_doc(load_profile(profile)), "acquisition",
+                            AcquisitionSettings)
+    s = config.settings
+    port = GpsPort(s.gps_protocol, s.gps_baud, s.gps_uart, s.gps_latency_s,
+                   limits=config.limits)
+    out, arrival_s, ns = [], 0.0, 0
     for fix in gps:
         arrival_s = max(arrival_s, fix["t"] + GPS_LATENCY_S)
         for line in nmea_sentences(fix):
-            arrival_s += (len(line) + 2) * 10.0 / GPS_BAUD
+            data = (line + "\r\n").encode("ascii")
+            arrival_s += len(data) * 10.0 / GPS_BAUD
             ns = int(round(arrival_s * 1e9))
-            out += [(ns, m) for m in merger.feed(line, arrival_s, ns)[0]]
-    return out + [(int(round(arrival_s * 1e9)), m) for m in merger.flush()]
+            out += [(ns, m) for m in port.feed(data, ns).messages]
+    return out + [(ns, m) for m in port.feed(b"", ns, final=True).messages]
 
 
 def fix_time_s(gps: dict) -> float:
@@ -172,65 +168,49 @@ def make_scenario(seed: int, name: str = "random") -> Scenario:
 
 
 def write_recording(path: Path, records: list):
-    with open(path, "wb") as f:
-        packer = msgpack.Packer(use_bin_type=True)
-        f.write(packer.pack(RECORDING_HEADER))
-        for record in records:
-            f.write(packer.pack(list(record)))
+    """The recording as an MCAP file (``ins replay`` reads it)."""
+    with RecordingWriter(path) as w:
+        for key, ns, payload in records:
+            w.write(key, payload, ns)
 
 
 # ---- the estimators on the messages ---------------------------------------------
 
-SERVICES = {"attitude": AttitudeSettings, "heading": HeadingSettings, "dr": DrSettings,
-            "smoother": SmootherSettings}
-
-
-def _core(name: str, settings):
-    if name == "attitude":
-        return make_attitude_core(settings)
-    if name == "heading":
-        return HeadingCore(settings)
-    if name == "dr":
-        return make_dr_core(settings)
-    return SmootherCore(settings)
-
-
 def run_estimators(records: list, navigator: str = "smoother", profile: str = "default",
                    vid: str = VID) -> dict[str, list]:
     """Every estimator on a recording, through the project's offline path
-    (``shared.offline.run_services``: each service's pipeline built from the
-    deployed ``profile``, fed the recording's ``imu`` and ``gps`` in receive
-    order, outputs routed as the bus routes them).
+    (``shared.replay.pipelines``: each service's pipeline built as ``deploy/up``
+    builds it from ``profile``; ``shared.offline.run_services``: the
+    recording's ``imu`` and ``gps`` in receive order, outputs routed as the
+    bus routes them).
 
-    Both navigators run active on their own (``navigator`` "dr": no
-    smoother), so each one's ``nav`` is what it would publish as the
-    navigator; the attitude takes the smoother's as the service does.
+    Each navigator is scored where it navigates: dead reckoning with the
+    profile as it is (attitude, heading, dr), the smoother (``navigator``
+    "smoother") in a second run as after ``deploy/swap nav smoother``
+    (attitude, heading, smoother; the attitude then takes its velocity).
+    ``attitude``, ``heading`` and the dropped reasons come from the
+    ``navigator``'s run.
 
     Returns what each published: ``attitude``, ``heading``, ``nav/dr``,
-    ``nav/smoother``, ``diag/{service}``, and ``dropped`` (every service's
-    dropped-input reasons) and ``counters/{service}``.
+    ``nav/smoother``, ``diag/{service}``, ``counters/{service}`` and
+    ``dropped`` (every service's dropped-input reasons).
     """
-    names = ["attitude", "heading", "dr"] + (["smoother"] if navigator == "smoother" else [])
-    pipelines = {}
-    for name in names:
-        config = deployed(name, SERVICES[name], profile)
-        core = _core(name, config.settings)
-        handover = (Handover(core, False, config.navigator) if name in ("dr", "smoother")
-                    else None)
-        pipelines[name] = Pipeline(core, config.schedule, config.limits, handover)
+    doc = config_doc(load_profile(profile))
     kinds = {keys.imu(vid): "imu", keys.gps(vid): "gps"}
     source = [(kinds[key], messages.decode(kinds[key], payload))
               for key, _, payload in records if key in kinds]
-    runs = run_services(pipelines, source)
-    out: dict[str, list] = {"attitude": runs["attitude"].of("attitude"),
-                            "heading": runs["heading"].of("heading"),
-                            "nav/dr": runs["dr"].of("nav"),
-                            "nav/smoother": runs["smoother"].of("nav") if "smoother" in runs
-                            else [], "dropped": []}
-    for name, run in runs.items():
-        out[f"diag/{name}"] = run.of("diag")
-        out["dropped"] += [f"{name}: {reason}" for reason in run.dropped]
-        out[f"counters/{name}"] = run.counters
+    out: dict[str, list] = {"nav/dr": [], "nav/smoother": [], "dropped": []}
+    for nav in ("dr", "smoother") if navigator == "smoother" else ("dr",):
+        runs = run_services(pipelines(doc, ["attitude", "heading", nav], nav), source)
+        out[f"nav/{nav}"] = runs[nav].of("nav")
+        for name, run in runs.items():
+            if name == nav or nav == navigator:
+                out[f"diag/{name}"] = run.of("diag")
+                out[f"counters/{name}"] = run.counters
+                out["dropped"] += [f"{name}: {reason}" for reason in run.dropped]
+        if nav == navigator:
+            out["attitude"] = runs["attitude"].of("attitude")
+            out["heading"] = runs["heading"].of("heading")
     return out
 
 
@@ -404,7 +384,7 @@ def run_seed(seed: int, name: str, navigator: str, recordings: Path | None) -> d
     t0 = time.perf_counter()
     sc = make_scenario(seed, name)
     if recordings:
-        write_recording(recordings / f"{name}_{seed}.insrec", sc.recording)
+        write_recording(recordings / f"{name}_{seed}.mcap", sc.recording)
     t1 = time.perf_counter()
     est = run_estimators(sc.recording, navigator)
     r = score(sc, est)
