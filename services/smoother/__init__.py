@@ -4,7 +4,11 @@ wrapper in modules of their own)."""
 
 from __future__ import annotations
 
+from services import require
+
 from .settings import SmootherSettings
+
+require("smoother")  # gtsam: the 'smoother' extra, named when it is missing
 
 NAME = "smoother"
 SETTINGS = SmootherSettings
