@@ -97,7 +97,8 @@ def plan(args) -> dict:
     bus.setdefault("vid", "uav0")
     rd = run_dir()
     if "heading" in services:  # the magnetometer calibration outlives a deploy/down
-        doc.setdefault("heading", {}).setdefault("calib_path", str(rd / "mag_calib.json"))
+        doc.setdefault("heading", {}).setdefault(
+            "calib_path", str(rd / "mag_calib-{vid}-{sensor_id}.json"))
     if "recorder" in services:
         doc.setdefault("recorder", {}).setdefault("folder", str(rd / "recordings"))
     links = {"imu": args.imu_port, "gps": args.gps_port}

@@ -112,6 +112,7 @@ SCHEMAS: dict[str, dict[str, Field]] = {
         "field_uT": OF, "inclination": OF, "planar_a_uT": OF, "planar_b_uT": OF,
         "planar_h_uT": OF, "planar_k_uT": OF, "planar_angle": OF, "coverage": OF,
         "heading_coverage": OF, "residual_rms_uT": OF, "cond": OF, "n_samples": OI,
+        "note": OS, "sensor_id": OS,
     },
 }
 

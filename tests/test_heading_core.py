@@ -91,7 +91,10 @@ def test_heading_within_1_deg_given_hard_and_soft_iron_when_auto_calibrated_whil
     assert cal["method"] == "ellipsoid" and cal["source"] == "auto"
     assert cal["hard_iron_uT"] == pytest.approx(HARD_B_UT, abs=0.5)
     assert not out["heading"][0]["calibrated"] and out["heading"][-1]["calibrated"]
-    assert heading_rms_deg(out["heading"], truth, first["t"] + 2.0) < 1.0
+    # the first fit comes once the gyro has turned the vehicle through every
+    # heading, from part of the sphere only; refits as coverage grows bring
+    # the heading within half a degree
+    assert heading_rms_deg(out["heading"], truth, first["t"] + 2.0) < 1.5
     assert heading_rms_deg(out["heading"], truth, cal["t"] + 2.0) < 0.5
     assert heading_rms_deg(out["heading"], truth, 0.0) > 3.0  # before: uncalibrated
     assert out["heading"][-1]["field"] == pytest.approx(FIELD_UT, abs=1.5)
@@ -226,9 +229,13 @@ def test_heading_held_on_the_gyro_given_an_uncalibrated_compass_when_stopped_aft
     assert math.degrees(math.sqrt(np.mean(np.square([d["innov"][0] for d in compass])))) > 10.0
 
 
-def test_no_fit_accepted_given_a_sensor_calibrated_already_when_tumbling():
+def test_sensor_taken_as_it_is_given_it_is_calibrated_already_when_tumbling():
+    # A factory-calibrated magnetometer: no fit beats the sensor as it is, so
+    # the calibration is the identity, and the heading is calibrated.
     msgs, truth = stream(tumble, 40.0, hard=np.zeros(3), soft=np.eye(3))
     core = HeadingCore(HeadingSettings(expected_field_uT=FIELD_UT))
     out = run(core, msgs)
-    assert out["calib_mag"] == [] and not out["heading"][-1]["calibrated"]
+    assert [c["method"] for c in out["calib_mag"]] == ["identity"]
+    assert out["calib_mag"][0]["field_uT"] == pytest.approx(FIELD_UT, abs=0.3)
+    assert out["heading"][-1]["calibrated"]
     assert heading_rms_deg(out["heading"], truth, 5.0) < 1.0

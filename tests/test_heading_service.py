@@ -125,8 +125,9 @@ def test_heading_follows_the_calibration_given_put_over_the_bus_when_restarted(
         stop_service(proc)
         proc = start_service(router, config)
         wait_for(alive, timeout_s=15, what="heading service back")
-        cal, err = wait_for(lambda: (lambda r: r if r[0] else None)(calib_get(session)),
-                            timeout_s=10, what="calibration after restart")
+        # the saved calibration is used once the live field has been checked against it
+        cal, err = wait_for(lambda: (lambda r: r if r[0] and r[0]["method"] != "none" else None)(
+            calib_get(session)), timeout_s=10, what="saved calibration verified after restart")
         assert cal["source"] == "file" and cal["method"] == "manual"
         assert cal["hard_iron_uT"] == HARD_B_UT and cal["field_uT"] == 43.0
         n = len(headings)

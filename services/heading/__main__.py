@@ -68,7 +68,8 @@ def load_calibration(core: HeadingCore, path: str) -> str | None:
         return f"calibration file {path}: {exc}"
     if not isinstance(fields, dict) or fields.get("method") in (None, "none"):
         return f"calibration file {path}: no calibration in it"
-    fields.pop("source", None)
+    for name in ("source", "note", "sensor_id"):
+        fields.pop(name, None)
     try:
         core.update_calibration(fields, source="file")
     except CalibrationError as exc:
@@ -84,10 +85,14 @@ class HeadingWiring:
 
     def __init__(self, service: Service, core: HeadingCore, config: ServiceConfig):
         self.service = service
-        self.settings = config.settings
+        self.settings = s = config.settings
         self.core = core
-        if self.settings.calib_path:
-            error = load_calibration(core, self.settings.calib_path)
+        # one file per vehicle and magnetometer: a swapped board does not start
+        # from another's calibration (and a loaded one is checked before use)
+        self.calib_path = None if not s.calib_path else s.calib_path.format(
+            vid=service.vid, sensor_id=s.sensor_id)
+        if self.calib_path:
+            error = load_calibration(core, self.calib_path)
             if error:
                 service.count_error(error)
                 print(error, file=sys.stderr, flush=True)
@@ -96,16 +101,24 @@ class HeadingWiring:
         service.queryable(keys.calib_mag(service.vid), self.on_query)
 
     def persist(self, msg: dict):
-        if not self.settings.calib_path:
-            return
+        note = msg.get("note") or ""
+        if note.startswith("set aside"):
+            self.service.count_error(f"magnetometer calibration {note}")
+        if not self.calib_path or msg["method"] == "none":
+            return  # a calibration set aside stays in its file until a new one replaces it
         try:
-            save_calibration(self.settings.calib_path, msg)
+            save_calibration(self.calib_path, msg | {"sensor_id": self.settings.sensor_id})
         except OSError as exc:
             self.service.count_error(f"cannot save calibration: {exc}")
 
     def current_message(self) -> dict:
         t = self.core.state.t_imu if self.core.state.t_imu is not None else 0.0
-        return calib_message(self.core.calibration, t, time.monotonic_ns())
+        st = self.core.state
+        note = None if st.set_aside_reason is None else f"set aside: {st.set_aside_reason}"
+        if st.pending is not None:
+            note = "loaded, waiting to be checked against the live field"
+        return calib_message(self.core.calibration, t, time.monotonic_ns(), note=note,
+                             sensor_id=self.settings.sensor_id)
 
     def on_query(self, query):
         key = keys.calib_mag(self.service.vid)

@@ -49,7 +49,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-METHODS = ("ellipsoid", "planar", "sphere", "minmax", "manual")
+METHODS = ("ellipsoid", "planar", "sphere", "minmax", "manual", "identity")
 SOURCES = ("auto", "manual", "file")
 N_SPHERE_BINS = 100
 N_HEADING_BINS = 36
@@ -420,6 +420,34 @@ def fit_planar(mag_raw_uT: np.ndarray, source: str = "auto") -> Calibration:
         residual_rms_uT=cal.residual_rms_uT(mag),
         cond=float(min(sv[0] / max(sv[-2], sv[0] / COND_MAX), COND_MAX)), n_samples=len(mag))
     return replace(cal, quality=quality)
+
+
+def identity_calibration(mag_raw_uT: np.ndarray, down_b: np.ndarray | None = None,
+                         source: str = "auto") -> Calibration:
+    """The sensor as it is (a factory-calibrated magnetometer): no hard or soft iron;
+    the field strength and dip are the samples' own (median magnitude, mean dip).
+    Its quality figures are on the same footing as a fit's, so the two can be
+    compared on the same evidence.  mag_raw_uT (N, 3) uT, down_b (N, 3) or None."""
+    mag = np.asarray(mag_raw_uT, dtype=float)
+    norm = np.linalg.norm(mag, axis=1)
+    F = float(np.median(norm))
+    inclination = None
+    if down_b is not None:
+        down = np.asarray(down_b, dtype=float)
+        inclination = float(np.mean(np.arcsin(np.clip(np.sum(down * mag, 1) / norm, -1, 1))))
+    quality = Quality(coverage=sphere_coverage(mag),
+                      heading_coverage=heading_coverage(_heading_of(mag, down_b)),
+                      residual_rms_uT=float(np.sqrt(np.mean((norm - F) ** 2))), cond=1.0,
+                      n_samples=len(mag))
+    return Calibration(np.zeros(3), np.eye(3), F, "identity", source,
+                       inclination_rad=inclination, quality=quality)
+
+
+def dip_of(cal: Calibration, mag_raw_uT: np.ndarray, down_b: np.ndarray) -> float:
+    """Mean dip (rad, down positive) of the calibrated field over samples (N, 3), (N, 3)."""
+    m = cal.apply(np.asarray(mag_raw_uT, dtype=float))
+    n = np.linalg.norm(m, axis=1)
+    return float(np.mean(np.arcsin(np.clip(np.sum(np.asarray(down_b) * m, 1) / n, -1, 1))))
 
 
 # ---- what a user would pick otherwise (benchmark baselines) ---------------

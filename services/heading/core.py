@@ -33,6 +33,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, field
+from datetime import datetime
 
 import numpy as np
 
@@ -41,14 +42,16 @@ from services.heading.calib import (
     CalibrationError,
     Planar,
     Quality,
+    dip_of,
     fit_ellipsoid,
     fit_planar,
     heading_coverage,
+    identity_calibration,
     planar_calibration,
     sphere_coverage,
 )
 from services.heading.settings import HeadingSettings
-from shared import messages
+from shared import geomag, messages
 from shared.aiding import RejectionTimer, diag_record
 from shared.core import Core, Result
 from shared.frames import level_from_specific_force, wrap_2pi, wrap_pi
@@ -95,13 +98,17 @@ def yaw_rate_rad_s(gyr_b_rad_s, roll_rad: float, pitch_rad: float) -> float:
 
 # ---- calibration <-> message ------------------------------------------------
 
-def calib_message(cal: Calibration | None, t: float, src_ns: int) -> dict:
-    """The ``calib_mag`` message of ``cal`` (method "none" when None)."""
+def calib_message(cal: Calibration | None, t: float, src_ns: int, note: str | None = None,
+                  sensor_id: str | None = None) -> dict:
+    """The ``calib_mag`` message of ``cal`` (method "none" when None); ``note``
+    says what happened to it (a calibration set aside), ``sensor_id`` which
+    magnetometer it is for."""
+    extra = {"note": note, "sensor_id": sensor_id}
     if cal is None:
         fields = dict(method="none", source="none", hard_iron_uT=[0.0] * 3,
                       soft_iron=np.eye(3).ravel().tolist(), field_uT=None, inclination=None)
         fields |= {k: None for k in PLANAR_FIELDS + QUALITY_FIELDS}
-        return messages.make("calib_mag", t=t, src_ns=src_ns, **fields)
+        return messages.make("calib_mag", t=t, src_ns=src_ns, **fields, **extra)
     p = cal.planar
     planar = (dict.fromkeys(PLANAR_FIELDS) if p is None else dict(
         planar_a_uT=p.a_uT, planar_b_uT=p.b_uT, planar_h_uT=p.h_uT, planar_k_uT=p.k_uT,
@@ -112,7 +119,7 @@ def calib_message(cal: Calibration | None, t: float, src_ns: int) -> dict:
         hard_iron_uT=cal.hard_iron_b_uT.tolist(), soft_iron=cal.soft_iron.ravel().tolist(),
         field_uT=cal.field_uT, inclination=cal.inclination_rad, **planar,
         coverage=q.coverage, heading_coverage=q.heading_coverage,
-        residual_rms_uT=q.residual_rms_uT, cond=q.cond, n_samples=q.n_samples)
+        residual_rms_uT=q.residual_rms_uT, cond=q.cond, n_samples=q.n_samples, **extra)
 
 
 def calibration_from_fields(update: dict, current: Calibration | None, source: str,
@@ -190,7 +197,14 @@ class HeadingState:
     last_kept_t: float = -math.inf
     last_kept_dir: tuple | None = None
     last_fit_t: float = -math.inf
-    samples: deque = field(default_factory=deque)  # (mag_raw (3,), down (3,), heading)
+    samples: deque = field(default_factory=deque)  # (mag_raw (3,), down (3,), turned rad)
+    reference: object = None  # shared.geomag.EarthField at the GPS position, or None
+    reference_at: tuple | None = None  # (lat deg, lon deg, year) it was computed for
+    pending: Calibration | None = None  # loaded, not yet verified against the live field
+    verify: list = field(default_factory=list)  # (t, |m_cal| uT, dip rad or None) while pending
+    set_aside_reason: str | None = None
+    disturbed_since_t: float | None = None
+    disturbed_turn_rad: float = 0.0  # turned_rad when the disturbance began
     turned_rad: float = 0.0  # heading turned by the gyro since the start (unwrapped)
     turned_hist: deque = field(default_factory=deque)  # (t, turned_rad) of recent steps
 
@@ -230,11 +244,55 @@ class HeadingCore(Core):
         self.state.reset_pending = "calibration changed"
 
     def update_calibration(self, update: dict, source: str = "manual") -> Calibration:
-        """Apply a (partial) ``calib_mag`` map; raises CalibrationError."""
+        """Apply a (partial) ``calib_mag`` map; raises CalibrationError.
+
+        A calibration loaded from its file (``source`` "file") is not put in
+        force at once: it waits until the live field has been checked
+        against it (``_verify``).
+        """
         cal = calibration_from_fields(update, self.calibration, source,
-                                      self.settings.expected_field_uT)
-        self.set_calibration(cal)
+                                      self.expected_field_uT())
+        if source == "file":
+            self.state.pending = cal
+            self.state.verify.clear()
+        else:
+            self.state.pending = None
+            self.set_calibration(cal)
         return cal
+
+    def expected_field_uT(self) -> float | None:
+        """The earth field's strength to expect here: the setting's, the world
+        magnetic model's at the GPS position, or None (unknown)."""
+        if self.settings.expected_field_uT is not None:
+            return self.settings.expected_field_uT
+        ref = self.state.reference
+        return None if ref is None else ref.total_uT
+
+    def declination_rad(self) -> float | None:
+        """The setting's, else the world magnetic model's at the GPS position, else None."""
+        if self.settings.declination_rad is not None:
+            return self.settings.declination_rad
+        ref = self.state.reference
+        return None if ref is None else ref.declination_rad
+
+    def _update_reference(self, msg: dict):
+        """The world magnetic model at a fix's position and date (recomputed only when
+        the vehicle has moved a tenth of a degree or the date by a tenth of a year)."""
+        if msg["fix"] < 1 or None in (msg["lat"], msg["lon"], msg["alt"]) or not msg["utc"]:
+            return
+        try:
+            year = geomag.decimal_year(datetime.fromisoformat(msg["utc"]))
+        except ValueError:
+            return
+        at = self.state.reference_at
+        if at is not None and abs(at[0] - msg["lat"]) < 0.1 and abs(at[1] - msg["lon"]) < 0.1 \
+                and abs(at[2] - year) < 0.1:
+            return
+        try:
+            self.state.reference = geomag.earth_field(msg["lat"], msg["lon"], msg["alt"], year)
+        except ValueError:  # outside the model's dates
+            return
+        self.state.reference_at = (msg["lat"], msg["lon"], year)
 
     # ---- inputs -----------------------------------------------------------
     def on_attitude(self, msg: dict, res: Result):
@@ -271,6 +329,7 @@ class HeadingCore(Core):
         if st.gps_t is not None and msg["t"] <= st.gps_t:
             raise SampleDropped("gps t not increasing")
         st.gps_t = msg["t"]
+        self._update_reference(msg)
         speed, course = msg["speed"], msg["course"]
         if (st.t_imu is None or msg["fix"] < 1 or speed is None or course is None
                 or speed < s.gps_min_speed_m_s or st.t_imu - msg["t"] > s.gps_max_age_s):
@@ -279,7 +338,7 @@ class HeadingCore(Core):
             return []  # the compass is in charge
         # The course is of the fix's time; the vehicle has turned since (22 deg/s
         # in the heli's turns, and a fix is 0.1-0.5 s old when it arrives).
-        z = wrap_2pi(course - (s.declination_rad or 0.0) + self._turned_since(msg["t"]))
+        z = wrap_2pi(course - (self.declination_rad() or 0.0) + self._turned_since(msg["t"]))
         std = math.hypot(s.gps_course_std_m_s / speed, s.gps_course_min_std_rad)
         return [self._correct(msg, "gps_course", z, std * std)]
 
@@ -348,8 +407,48 @@ class HeadingCore(Core):
         f.p01 = p01 - dt * p11
         f.p11 = p11 + q1
 
+    def _verify(self, imu: dict, mag_raw, roll: float, pitch: float) -> list:
+        """Check a loaded calibration against the live field (settings); put it in
+        force, or set it aside saying why."""
+        s, st, cal = self.settings, self.state, self.state.pending
+        hx, hy, hz = level_field_of(cal.apply_one(mag_raw), roll, pitch)
+        horiz = math.hypot(hx, hy)
+        st.verify.append((imu["t"], math.hypot(horiz, hz), math.atan2(hz, horiz)))
+        if len(st.verify) < s.calib_verify_samples or \
+                st.verify[-1][0] - st.verify[0][0] < s.calib_verify_s:
+            return []
+        field = np.median([v[1] for v in st.verify])
+        dip = float(np.median([v[2] for v in st.verify]))
+        expected = self.expected_field_uT() or cal.field_uT
+        reason = None
+        if cal.method != "planar" and abs(field - expected) > s.field_gate_frac * expected:
+            reason = f"field {field:.1f} uT under it, expected {expected:.1f}"
+        ref = st.reference
+        dip_expected = ref.inclination_rad if ref is not None else cal.inclination_rad
+        if reason is None and cal.method != "planar" and dip_expected is not None \
+                and abs(dip - dip_expected) > s.dip_gate_rad:
+            reason = (f"dip {math.degrees(dip):.1f} deg under it, expected "
+                      f"{math.degrees(dip_expected):.1f}")
+        if reason is not None:
+            return self.set_aside(f"the saved calibration does not fit this sensor: {reason}",
+                                  imu["t"], imu["src_ns"])
+        st.pending = None
+        self.set_calibration(cal)
+        return [("calib_mag", calib_message(cal, imu["t"], imu["src_ns"],
+                                            note="saved calibration verified"))]
+
     def _on_mag(self, imu: dict, mag_raw, roll: float, pitch: float,
                 gyr_norm_rad_s: float) -> list:
+        if self.state.pending is not None:
+            out = self._verify(imu, mag_raw, roll, pitch)
+            if self.state.pending is not None:
+                return out
+        else:
+            out = []
+        return out + self._on_mag_in_force(imu, mag_raw, roll, pitch, gyr_norm_rad_s)
+
+    def _on_mag_in_force(self, imu: dict, mag_raw, roll: float, pitch: float,
+                         gyr_norm_rad_s: float) -> list:
         s, st, cal = self.settings, self.state, self.calibration
         m = mag_raw if cal is None else cal.apply_one(mag_raw)
         hx, hy, hz = level_field_of(m, roll, pitch)
@@ -379,6 +478,18 @@ class HeadingCore(Core):
             st.disturbed_count += 1
             out.append(("diag", self._diag(imu, "mag", self._innov(z), st.filt.p00 + std * std,
                                            False, disturbed)))
+            # Disturbed without a break while the vehicle turned: not a magnet
+            # passing by but one that came to stay (or a new mounting).
+            t = imu["t"]
+            if st.disturbed_since_t is None:
+                st.disturbed_since_t, st.disturbed_turn_rad = t, st.turned_rad
+            elif (t - st.disturbed_since_t >= s.calib_disturbed_reset_s
+                  and abs(st.turned_rad - st.disturbed_turn_rad) >= math.pi / 2):
+                return out + self.set_aside(f"every sample disturbed for "
+                                            f"{t - st.disturbed_since_t:.0f} s of turning "
+                                            f"({disturbed})", t, imu["src_ns"])
+        if disturbed is None:
+            st.disturbed_since_t = None
         fitted = self._maybe_fit(imu["t"])
         if fitted is not None:
             out.append(("calib_mag", calib_message(fitted, imu["t"], imu["src_ns"])))
@@ -471,57 +582,106 @@ class HeadingCore(Core):
         if last is not None and (
                 u[0] * last[0] + u[1] * last[1] + u[2] * last[2] > math.cos(s.calib_min_step_rad)):
             return
-        st.samples.append((tuple(mag_raw), down_b(roll, pitch), st.filt.h))
+        # the heading coverage is judged on the gyro's turn, which no magnetometer error bends
+        st.samples.append((tuple(mag_raw), down_b(roll, pitch), st.turned_rad))
         st.last_kept_t, st.last_kept_dir = st.t_imu, u
 
     def _maybe_fit(self, t: float) -> Calibration | None:
+        """Every ``calib_fit_period_s``: the best plausible calibration of the kept
+        samples, if it is better on them than the one in force (settings)."""
         s, st = self.settings, self.state
         if (not s.auto_calibrate or len(st.samples) < s.calib_min_samples
                 or t - st.last_fit_t < s.calib_fit_period_s):
             return None
         st.last_fit_t = t
-        mag = np.array([x[0] for x in st.samples])
         if heading_coverage(np.array([x[2] for x in st.samples])) < s.calib_min_heading_coverage:
             return None
-        current = self.calibration
-        refine = False
-        if current is not None and current.residual_rms_uT(mag) <= s.calib_replace_residual_uT:
-            refine = self._better_covered(current, mag)
-            if not refine:
-                return None  # the calibration in force still fits these samples
+        mag = np.array([x[0] for x in st.samples])
+        down = np.array([x[1] for x in st.samples])
+        field_uT = self.expected_field_uT()
+        candidates = [identity_calibration(mag, down)]
         try:
             if s.calib_method == "planar":
-                cal = fit_planar(mag)
+                candidates.append(fit_planar(mag))
             else:
-                cal = fit_ellipsoid(mag, np.array([x[1] for x in st.samples]),
-                                    s.expected_field_uT)
+                candidates.append(fit_ellipsoid(mag, down, field_uT))
         except (CalibrationError, np.linalg.LinAlgError):
+            pass
+        plausible = [c for c in candidates if self._plausible(c, mag, down) is None]
+        if not plausible:
             return None
-        norm = np.linalg.norm(mag, axis=1)
-        raw_rms_uT = float(np.sqrt(np.mean((norm - np.median(norm)) ** 2)))
-        if not self._acceptable(cal, raw_rms_uT):
-            return None
-        self.set_calibration(cal, keep_samples=refine)
-        return cal
+        best = plausible[0]  # the sensor as it is, unless a fit is clearly better
+        for cal in plausible[1:]:
+            if cal.quality.residual_rms_uT <= s.calib_min_gain * best.quality.residual_rms_uT:
+                best = cal
+        current = self.calibration
+        if current is not None and (not self._better(best, current, mag) or (
+                best.method == current.method == "identity")):
+            return None  # (the sensor as it is, again, would change nothing)
+        self.set_calibration(best, keep_samples=True)
+        return best
 
-    def _better_covered(self, current: Calibration, mag_raw: np.ndarray) -> bool:
-        """Do the samples cover more directions than the automatic fit in force did?"""
-        covered = current.quality.coverage if current.quality is not None else None
-        if current.source != "auto" or covered is None:
-            return False
-        gain = self.settings.calib_refine_coverage_gain
-        return sphere_coverage(current.apply(mag_raw)) >= covered + gain
-
-    def _acceptable(self, cal: Calibration, raw_rms_uT: float) -> bool:
-        """Quality gates; raw_rms_uT: spread of the raw magnitudes (a fit must
-        beat leaving the sensor as it is, or it only adds its own errors)."""
+    def _plausible(self, cal: Calibration, mag: np.ndarray, down: np.ndarray) -> str | None:
+        """Why ``cal`` cannot be right for these samples (N, 3) raw, (N, 3) down, or None."""
         s, q = self.settings, cal.quality
+        if q.heading_coverage is not None and q.heading_coverage < s.calib_min_heading_coverage:
+            return "too few headings"
+        if q.residual_rms_uT > s.calib_max_residual_uT:
+            return f"residual {q.residual_rms_uT:.2f} uT"
+        if q.cond is not None and q.cond > s.calib_max_cond:
+            return f"condition number {q.cond:.3g}: the priors, not the data, decide it"
+        if float(np.linalg.norm(cal.hard_iron_b_uT)) > s.calib_max_hard_iron_uT:
+            return "hard iron beyond the sensor's range"
         sv = np.linalg.svd(cal.soft_iron, compute_uv=False)
-        return (q.heading_coverage >= s.calib_min_heading_coverage
-                and q.residual_rms_uT <= s.calib_max_residual_uT
-                and q.residual_rms_uT <= s.calib_min_gain * raw_rms_uT
-                and float(np.linalg.norm(cal.hard_iron_b_uT)) <= s.calib_max_hard_iron_uT
-                and sv[0] / sv[-1] <= s.calib_max_soft_iron_ratio)
+        if sv[0] / sv[-1] > s.calib_max_soft_iron_ratio:
+            return "soft iron stretches beyond what boards show"
+        ref = self.state.reference
+        if ref is not None and cal.method != "planar":
+            if abs(cal.field_uT - ref.total_uT) > s.field_model_tol_frac * ref.total_uT:
+                return (f"field {cal.field_uT:.1f} uT where the world magnetic model says "
+                        f"{ref.total_uT:.1f}")
+            dip = dip_of(cal, mag, down)
+            if abs(dip - ref.inclination_rad) > s.dip_model_tol_rad:
+                return (f"dip {math.degrees(dip):.1f} deg where the world magnetic model says "
+                        f"{math.degrees(ref.inclination_rad):.1f}")
+        return None
+
+    def _better(self, new: Calibration, current: Calibration, mag: np.ndarray) -> bool:
+        """Is ``new`` better than ``current`` on the same samples (N, 3) raw?
+
+        Not worse on any count and better on one: its rms on these samples
+        at most the current's (within 2 %), the coverage of the data it was
+        made from and its conditioning no worse, and the rms lower by the
+        margin, or the coverage up by 3 % of the sphere, or the condition
+        number halved.
+        """
+        s = self.settings
+        m = current.apply(mag)
+        planar = current.method == "planar"
+        r = np.linalg.norm(m[:, :2] if planar else m, axis=1) - current.field_uT
+        cur_rms = float(np.sqrt(np.mean(r * r)))
+        q, cq = new.quality, current.quality
+        cur_cov = cq.coverage if cq.coverage is not None else 0.0
+        cov = q.coverage if q.coverage is not None else 0.0
+        cur_cond = cq.cond if cq.cond is not None else math.inf
+        cond = q.cond if q.cond is not None else math.inf
+        if q.residual_rms_uT > 1.02 * cur_rms or cov < cur_cov or cond > cur_cond * 1.000001:
+            return False
+        return (q.residual_rms_uT < s.calib_replace_margin * cur_rms or cov >= cur_cov + 0.03
+                or cond < 0.5 * cur_cond)
+
+    def set_aside(self, reason: str, t: float, src_ns: int) -> list:
+        """The calibration in force (or waiting to be verified) no longer fits: drop it,
+        say why, start collecting afresh."""
+        st = self.state
+        st.set_aside_reason = reason
+        st.pending = None
+        self.calibration = None
+        st.samples.clear()
+        st.last_kept_dir = None
+        st.disturbed_since_t = None
+        st.reset_pending = "calibration set aside"
+        return [("calib_mag", calib_message(None, t, src_ns, note=f"set aside: {reason}"))]
 
     # ---- outputs ----------------------------------------------------------
     def heading_source(self, t: float) -> str:
@@ -534,8 +694,9 @@ class HeadingCore(Core):
         return "gyro"
 
     def _heading_message(self, imu: dict) -> dict:
-        s, f = self.settings, self.state.filt
-        true = None if s.declination_rad is None else wrap_2pi(f.h + s.declination_rad)
+        f = self.state.filt
+        declination = self.declination_rad()
+        true = None if declination is None else wrap_2pi(f.h + declination)
         # A plain dict on the hot path: the shell's publisher validates on encode.
         return {"v": messages.VERSION, "t": imu["t"], "src_ns": imu["src_ns"], "heading": f.h,
                 "heading_true": true, "calibrated": self.calibration is not None,

@@ -18,16 +18,27 @@ class HeadingSettings:
     """Frozen settings of the heading core.
 
     Earth field
-        declination_rad: magnetic declination (east of true north positive);
-            None: unknown, ``heading_true`` is nil and GPS course (true) is
-            taken as magnetic.
-        expected_field_uT: earth-field strength here (from a geomagnetic
-            model); None: the fit learns it (its scale then comes from the
-            soft-iron prior).
+        declination_rad: magnetic declination (east of true north positive)
+            to use instead of the World Magnetic Model's; None (the
+            default): the model's at the GPS position (``shared.geomag``),
+            ``heading_true`` nil until a fix gives one.
+        expected_field_uT: earth-field strength to use instead of the
+            model's; None: the model's once a fix gives the position, else
+            what the fit finds.
+        field_model_tol_frac: a calibration's field strength must be within
+            this fraction of the model's (when known) to be accepted.
+        dip_model_tol_rad: likewise for its inclination.
 
     Calibration
         calib_path: JSON file the calibration is loaded from at start and
-            saved to on every change; None: not persisted.
+            saved to on every change; ``{vid}`` and ``{sensor_id}`` in it are
+            the vehicle id and ``sensor_id`` (one file per vehicle and
+            magnetometer); None: not persisted.
+        sensor_id: which magnetometer this is (a board swap is a new one).
+        calib_verify_samples: a loaded calibration is used only once this
+            many fresh field samples, over at least ``calib_verify_s``, fit
+            it (magnitude, dip, and the model's when known); one that does
+            not is set aside and automatic calibration starts again.
         auto_calibrate: collect samples while moving and fit.
         calib_method: "ellipsoid" (3D, with the down direction) or "planar"
             (the thesis's x-y ellipse, for vehicles that only turn flat).
@@ -39,18 +50,22 @@ class HeadingSettings:
         calib_fit_period_s: a fit is tried at most this often.
         calib_min_heading_coverage: fraction of 10-degree heading sectors
             the samples must cover before a fit is tried and accepted.
-        calib_max_residual_uT: a fit is accepted only below this rms.
-        calib_min_gain: a fit's rms must be below this fraction of the
-            spread of the raw magnitudes (a sensor calibrated already, as in
-            factory-calibrated IMUs, gains nothing from a fit).
-        calib_max_hard_iron_uT, calib_max_soft_iron_ratio: plausibility of a
-            fit (largest offset; largest over smallest singular value of A).
-        calib_replace_residual_uT: an auto fit replaces a calibration in
-            force only if that one's rms on the current samples exceeds this
-            (it has gone bad: new environment, moved sensor), or if the
-            current samples cover more directions than the fit in force did
-            by ``calib_refine_coverage_gain`` (a sphere-coverage fraction; an
-            automatic fit only: a better-determined fit of the same sensor).
+        calib_max_residual_uT: a calibration is accepted only below this rms.
+        calib_min_gain: a fit is preferred to the sensor as it is (the
+            identity: a factory-calibrated magnetometer) only if its rms is
+            below this fraction of the identity's.
+        calib_max_hard_iron_uT, calib_max_soft_iron_ratio, calib_max_cond:
+            plausibility of a fit (largest offset; largest over smallest
+            singular value of A; condition number of the fit: above it the
+            priors, not the data, decide some parameter).
+        calib_replace_margin: a new calibration replaces the one in force
+            only when better on the same samples: its rms below this fraction
+            of the one in force's, its coverage not smaller, its condition
+            number not larger (a refit can never make the compass worse).
+        calib_disturbed_reset_s: every sample taken as disturbed for this
+            long while the vehicle turns means the calibration no longer
+            fits (a magnet attached, a new mounting): it is set aside and
+            automatic calibration starts again.
 
     Disturbance
         field_gate_frac: a calibrated magnitude off the expected one by more
@@ -96,8 +111,13 @@ class HeadingSettings:
 
     declination_rad: float | None = None
     expected_field_uT: float | None = None
+    field_model_tol_frac: float = 0.15
+    dip_model_tol_rad: float = math.radians(6.0)
 
     calib_path: str | None = None
+    sensor_id: str = "board"
+    calib_verify_samples: int = 30
+    calib_verify_s: float = 1.0
     auto_calibrate: bool = True
     calib_method: str = "ellipsoid"
     calib_sample_period_s: float = 0.1
@@ -110,8 +130,9 @@ class HeadingSettings:
     calib_min_gain: float = 0.5
     calib_max_hard_iron_uT: float = 300.0
     calib_max_soft_iron_ratio: float = 1.6
-    calib_replace_residual_uT: float = 3.0
-    calib_refine_coverage_gain: float = 0.03
+    calib_max_cond: float = 3.0e4
+    calib_replace_margin: float = 0.9
+    calib_disturbed_reset_s: float = 20.0
 
     field_gate_frac: float = 0.15
     dip_gate_rad: float = math.radians(8.0)
