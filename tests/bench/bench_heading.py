@@ -17,9 +17,10 @@ The path (what the deployed system runs)
 
 Simulated (services.sim, default sensor errors: hard iron up to +-15 uT per
 axis, soft iron 1 +- 0.10 diagonal, +-0.05 off-diagonal, 0.3 uT noise,
-75 Hz fresh mag; the profile's declination is the simulator's, -5 deg),
-several seeds; RMS error (deg) of the service's ``heading_true`` against the
-true yaw over the scored window:
+75 Hz fresh mag; the declination and the field's strength are the World
+Magnetic Model's at the GPS position, as the service finds them), several
+seeds; RMS error (deg) of the service's ``heading_true`` against the true
+yaw over the scored window:
 
 * bench (tilts and turns, the pattern twice: the first pass calibrates, the
   second is scored); rover (flat turns only, three loops: the first 60 %
@@ -35,7 +36,8 @@ true yaw over the scored window:
   the thesis's ``planar`` fit.  The fits use the samples the service keeps
   (its ``calib_sample_period_s`` and ``calib_min_step_rad``) before the
   scored window, roll and pitch from the attitude service's output of the
-  deployed run;
+  deployed run, and the local field's strength (the model's, which the
+  service also uses);
 * rover with no magnetometer at all (``mag`` nil in every ``imu``): the
   GPS-course fallback of the deployed settings, scored while moving faster
   than ``gps_min_speed_m_s`` and over the whole scored window.
@@ -54,16 +56,16 @@ system's orientation, its yaw aided by the heading service) and the heading
 RMSE of the heading service's ``heading``, beside the published Madgwick
 (BROAD's one parameter set for all trials, ``tests.broad.published``) and
 ``ahrs`` Madgwick MARG (defaults, raw data, started from the first sample's
-accelerometer and compass) fed the same messages.  Two configurations:
+accelerometer and compass) fed the same messages.  BROAD has no GPS, so the
+heading service knows no declination (``heading_true`` nil) and the attitude
+service fuses the magnetic heading: BROAD's truth is referenced to magnetic
+north too.  Two configurations:
 
-* ``deployed``: the default profile as is (its declination -5 deg is the
-  simulator's Quito, and ``acc_level_at_rest`` takes the start pose as
-  level);
-* ``rig``: the default profile with the two settings that describe BROAD's
-  rig, not tuned to it: ``[heading] declination_rad = 0`` (BROAD's truth
-  is referenced to magnetic north, so true and magnetic heading are one) and
-  ``[attitude] acc_level_at_rest = false`` (its trials do not start level:
-  the setting's documented use).
+* ``deployed``: the default profile as is (``acc_level_at_rest`` takes the
+  start pose as level);
+* ``rig``: the default profile with the one setting that describes BROAD's
+  rig, not tuned to it: ``[attitude] acc_level_at_rest = false`` (its trials
+  do not start level: the setting's documented use).
 """
 
 from __future__ import annotations
@@ -112,10 +114,9 @@ VARIANTS = {
 }
 BROAD_CONFIGS = {
     "deployed": ({}, "the default profile as is"),
-    "rig": ({"heading": {"declination_rad": 0.0}, "attitude": {"acc_level_at_rest": False}},
-            "BROAD's truth is referenced to magnetic north (declination 0; the profile's -5 deg "
-            "is the simulator's Quito), and its trials do not start level "
-            "(acc_level_at_rest false, the setting's documented use)"),
+    "rig": ({"attitude": {"acc_level_at_rest": False}},
+            "BROAD's trials do not start level (acc_level_at_rest false: the setting's "
+            "documented use)"),
 }
 
 
@@ -127,10 +128,11 @@ def rms_deg(err_rad) -> float:
 
 
 def heading_errors(headings, truth, t_from, select=None):
-    """heading_true minus the true yaw (rad) of the messages from t_from on."""
+    """heading_true minus the true yaw (rad) of the messages from t_from on (a message
+    without ``heading_true``, before the first fix, counts as missing)."""
     err = []
     for h in headings:
-        if h["t"] < t_from:
+        if h["t"] < t_from or h["heading_true"] is None:
             continue
         i = int(round((h["t"] - truth.t_s[0]) * truth.imu_rate_hz))
         if select is None or select[i]:
@@ -208,7 +210,7 @@ def sim_case(scenario, seed, duration_s, calib_fraction, gps_fallback=False):
     mag, down = kept_samples(arrivals, attitudes, t_eval, DEPLOYED.settings)
     res["kept_samples"] = len(mag)
     for name in FITS:
-        cal = offline_fit(name, mag, down, DEPLOYED.settings.expected_field_uT)
+        cal = offline_fit(name, mag, down, float(np.linalg.norm(truth.mag_n_uT)))
         run = run_pair(arrivals, VARIANTS[name][0], cal)
         res[name] = rms_deg(heading_errors(run["heading"].of("heading"), truth, t_eval))
         if name.startswith("ellipsoid"):
