@@ -25,15 +25,20 @@ DEG = math.pi / 180.0
 G_N = np.array([0.0, 0.0, G0_M_S2])
 FS_HZ = 100.0
 REST_S = 5.0
-SETTINGS = AttitudeSettings(rest_samples=int(REST_S * FS_HZ), acc_level_at_rest=False)
+SETTINGS = AttitudeSettings(acc_level_at_rest=False)
+
+
+MAG_N_UT = np.array([22.0, -2.0, 40.0])  # a field fixed in NED (what tells rest from a turn)
 
 
 def synthetic(rate_b_rad_s, duration_s, *, q0=(1.0, 0.0, 0.0, 0.0), accel_n_m_s2=None,
               gyr_bias_b_rad_s=(0.0, 0.0, 0.0), acc_noise_m_s2=0.0, gyr_noise_rad_s=0.0,
-              seed=0, fs_hz=FS_HZ):
+              seed=0, fs_hz=FS_HZ, mag=True):
     """IMU messages and true q_nb (N, 4) for body rates ``rate_b_rad_s(t, q) -> (3,)``.
 
-    accel_n_m_s2(t) -> (3,) kinematic acceleration in NED (default none).
+    accel_n_m_s2(t) -> (3,) kinematic acceleration in NED (default none);
+    the magnetometer reads ``MAG_N_UT`` in the body with 0.3 uT noise (or
+    nothing with ``mag=False``).
     """
     rng = np.random.default_rng(seed)
     dt = 1.0 / fs_hz
@@ -54,8 +59,9 @@ def synthetic(rate_b_rad_s, duration_s, *, q0=(1.0, 0.0, 0.0, 0.0), accel_n_m_s2
         f_b = frames.quat_to_dcm(q).T @ (a_n - G_N)
         acc = f_b + rng.normal(0.0, acc_noise_m_s2, 3)
         gyr = w_mean + np.asarray(gyr_bias_b_rad_s) + rng.normal(0.0, gyr_noise_rad_s, 3)
+        m_b = (frames.quat_to_dcm(q).T @ MAG_N_UT + rng.normal(0.0, 0.3, 3)).tolist()
         msgs.append({"v": 1, "t": 100.0 + t, "src_ns": k, "seq": k, "acc": acc.tolist(),
-                     "gyr": gyr.tolist(), "mag": None})
+                     "gyr": gyr.tolist(), "mag": m_b if mag else None})
         qs.append(q.copy())
     return msgs, np.array(qs)
 
@@ -115,7 +121,10 @@ def test_quaternion_invariants_hold_given_tumbling_motion_when_filtering(tumble_
     for (roll, pitch, yaw), q in zip(run.euler_rad[::97], run.q_nb[::97]):
         np.testing.assert_allclose(frames.euler_to_quat(roll, pitch, yaw), q, atol=1e-9)
     assert not run.aligned[0] and run.aligned[-1]
-    assert np.count_nonzero(~run.aligned) == SETTINGS.rest_samples - 1
+    # aligned after one rest window, at rest (the field fixed in the body)
+    assert np.count_nonzero(~run.aligned) == round(SETTINGS.rest.window_s * FS_HZ)
+    start = [d for d in run.diags if d["source"] == "start"]
+    assert len(start) == 1 and start[0]["reason"].startswith("aligned at rest")
 
 
 def test_stays_correct_given_pitch_through_90_deg_when_looping():
@@ -176,9 +185,14 @@ def test_roll_holds_bank_given_gps_speed_when_turning_coordinated():
 
 
 def _aligned_core(**overrides):
-    core = EskfCore(dataclasses.replace(SETTINGS, rest_samples=1, **overrides))
-    core.step("imu", {"v": 1, "t": 0.0, "src_ns": 0, "seq": 0, "acc": [0.0, 0.0, -G0_M_S2],
-                      "gyr": [0.0, 0.0, 0.0], "mag": None})
+    """A core aligned at rest at t = 0 (the default rest window of 1 s before it:
+    a shorter one leaves the gyro bias loose, since it could miss a faster turn)."""
+    core = EskfCore(dataclasses.replace(SETTINGS, **overrides))
+    for k in range(-100, 1):
+        core.step("imu", {"v": 1, "t": 0.01 * k, "src_ns": 0, "seq": k % 65536,
+                          "acc": [0.0, 0.0, -G0_M_S2], "gyr": [0.0, 0.0, 0.0],
+                          "mag": MAG_N_UT.tolist()})
+    assert core.aligned and core.start_verdict == "rest"
     return core
 
 
@@ -186,7 +200,8 @@ def _on_imu(core, msg):
     """(attitude or None, diag or None) of one IMU step; asserts nothing was dropped."""
     out, dropped = step(core, "imu", msg)
     assert not dropped, dropped
-    return out["attitude"][0], out.get("diag", [None])[0]
+    acc = [d for d in out.get("diag", []) if d["source"] == "acc"]
+    return out["attitude"][0], acc[0] if acc else None
 
 
 def _imu(t, acc=(0.0, 0.0, -G0_M_S2), gyr=(0.0, 0.0, 0.0)):
@@ -405,7 +420,8 @@ def test_tilt_resets_to_accelerometer_given_estimate_wrong_beyond_gate_when_gate
 
 
 def test_yaw_follows_heading_given_gyro_z_bias_off_when_heading_aiding():
-    step = np.array([0.0, 0.0, 0.003])  # rad/s: z bias off from the rest average
+    # rad/s: z bias off from the rest average by twice what the rest could tell
+    step = np.array([0.0, 0.0, 0.0015])
 
     def turning(t, q):
         return (0.0, 0.0, 0.0) if t < REST_S else (0.05 * math.sin(t), 0.0, 0.2)
@@ -422,8 +438,7 @@ def test_yaw_follows_heading_given_gyro_z_bias_off_when_heading_aiding():
     late = slice(-1000, None)
     errs = {}
     for aiding in (True, False):
-        core = EskfCore(dataclasses.replace(SETTINGS, heading_aiding=aiding,
-                                            gyr_bias_init_std_rad_s=2e-3))
+        core = EskfCore(dataclasses.replace(SETTINGS, heading_aiding=aiding))
         run = replay(core, msgs, heading=headings)
         errs[aiding] = np.degrees(np.sqrt(np.mean(
             frames.wrap_pi(run.euler_rad[late, 2] - yaw_true[late]) ** 2)))
@@ -431,10 +446,13 @@ def test_yaw_follows_heading_given_gyro_z_bias_off_when_heading_aiding():
         if aiding:
             assert fused and all(d["fused"] for d in fused[1:])
             bias_z = NOISY["gyr_bias_b_rad_s"][2] + step[2]
-            assert abs(run.gyro_bias_rad_s[-1, 2] - bias_z) < 5e-4  # rad/s
+            # learnt from the heading alone, at 1 Hz: under way and within the
+            # filter's own 3 sigma of it
+            err = abs(run.gyro_bias_rad_s[-1, 2] - bias_z)
+            assert err < 0.6 * step[2] and err < 3.0 * math.sqrt(core.P[5][5]), err
         else:
             assert not fused
-    assert errs[True] < 1.0 and errs[False] > 3.0, errs  # deg
+    assert errs[True] < 1.0 and errs[False] > 2.0, errs  # deg (unaided: the step over 30 s)
 
 
 def test_yaw_observation_jacobian_matches_central_differences():

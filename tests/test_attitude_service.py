@@ -22,7 +22,8 @@ REST = 50
 @pytest.fixture
 def attitude_process(router, tmp_path):
     cfg = tmp_path / "ins.toml"
-    cfg.write_text(f"[attitude]\nrest_samples = {REST}\nacc_level_at_rest = false\n")
+    cfg.write_text("[attitude]\nacc_level_at_rest = false\n\n[attitude.rest]\n"
+                   f"window_s = {REST / 100.0}\n")
     proc = subprocess.Popen(
         [sys.executable, "-m", "services.attitude", "--config", str(cfg), "--router", router,
          "--vid", VID], cwd=REPO, env=os.environ | {"PYTHONUNBUFFERED": "1"},
@@ -59,15 +60,21 @@ def test_publishes_one_attitude_per_sample_and_counts_bad_ones_given_imu_stream(
         wait_for(lambda: len(got["attitude"]) >= n, timeout_s=20, what="all attitude messages")
         att = got["attitude"]
         assert [a["seq"] for a in att] == list(range(n))
-        assert [a["aligned"] for a in att] == [False] * (REST - 1) + [True] * (n - REST + 1)
+        # one rest window (REST samples), then aligned (ambiguous: no magnetometer)
+        assert [a["aligned"] for a in att] == [False] * REST + [True] * (n - REST)
         last = att[-1]
         assert last["roll"] == pytest.approx(roll, abs=1e-3)
         assert last["pitch"] == pytest.approx(pitch, abs=1e-3)
         assert last["gyro_bias"] == pytest.approx([0.001, -0.002, 0.003], abs=1e-6)
         assert last["src_ns"] == n - 1 and last["t"] == pytest.approx(10.0 + 0.01 * (n - 1))
-        assert all(0.0 <= s < 0.1 for s in last["std"])
-        wait_for(lambda: got["diag"], timeout_s=5, what="diag")
-        assert got["diag"][0]["source"] == "acc" and got["diag"][0]["fused"]
+        # roll and pitch known; yaw's std honest: without a magnetometer the start
+        # is ambiguous (rest or a steady turn?) and the gyro z bias stays unknown
+        assert all(0.0 <= s < 0.1 for s in last["std"][:2]) and last["std"][2] > 0.1
+        wait_for(lambda: len(got["diag"]) > 1, timeout_s=5, what="diag")
+        start, acc = got["diag"][0], got["diag"][1]
+        assert start["source"] == "start" and not start["attempt"]
+        assert start["reason"].startswith("aligned ambiguous")
+        assert acc["source"] == "acc" and acc["fused"] and acc["attempt"]
         wait_for(lambda: got["status"] and got["status"][-1]["dropped"] >= 2, timeout_s=5,
                  what="status counting the two bad samples")
         assert got["status"][-1]["dropped"] == 2

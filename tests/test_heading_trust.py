@@ -96,17 +96,35 @@ def test_calibration_set_aside_and_redone_given_a_magnet_attached_while_turning(
 
 
 def test_no_refit_makes_the_heading_worse_given_a_long_tumble_when_auto_calibrating():
+    # Every calibration the service puts in force is judged on the same
+    # evidence: the heading it gives from every field sample of the run, at
+    # the true tilt, against the true field's.  Each must be no worse than
+    # the one it replaced, beyond what fitting noisy samples moves a fit by
+    # (0.1 deg here; the failure this guards against was 32 deg).
     msgs, truth = stream(tumble, 150.0, seed=4)
     core = HeadingCore(HeadingSettings(expected_field_uT=FIELD_UT))
     out = run(core, msgs)
     cals = [c for c in out["calib_mag"] if c["method"] != "none"]
     assert len(cals) >= 2
+    raw = np.array([m["mag"] for m in msgs if m["mag"] is not None])
+    tilt = truth[[k for k, m in enumerate(msgs) if m["mag"] is not None]]
+    C_bn = np.array([frames.euler_to_dcm(r, p, y).T for r, p, y in tilt])
+    true_b = C_bn @ (FIELD_UT * np.array([math.cos(INCLINATION_RAD), 0.0,
+                                          math.sin(INCLINATION_RAD)]))
+
+    def heading_rad(field_b):  # of body-frame fields at the true roll and pitch
+        level = np.array([frames.euler_to_dcm(r, p, 0.0) @ f for (r, p, _), f in
+                          zip(tilt, field_b)])
+        return np.arctan2(-level[:, 1], level[:, 0])
+
     errors = []
-    for a, b in zip(cals, cals[1:] + [None]):
-        t_end = b["t"] if b else 150.0
-        sel = [h for h in out["heading"] if a["t"] + 2.0 <= h["t"] < t_end]
-        errors.append(heading_rms_deg(sel, truth, 0.0))
-    assert all(e2 <= e1 + 0.05 for e1, e2 in zip(errors, errors[1:])), errors
+    for c in cals:
+        W = np.reshape(c["soft_iron"], (3, 3))
+        calibrated = (raw - np.array(c["hard_iron_uT"])) @ W.T
+        err = frames.wrap_pi(heading_rad(calibrated) - heading_rad(true_b))
+        errors.append(float(np.degrees(np.sqrt(np.mean(err ** 2)))))
+    assert all(e2 <= e1 + 0.2 for e1, e2 in zip(errors, errors[1:])), errors
+    assert errors[-1] < 1.0, errors
 
 
 def gps_fixes(duration_s: float, lat: float, lon: float, alt: float) -> list[dict]:

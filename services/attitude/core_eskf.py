@@ -47,9 +47,10 @@ from shared import G0_M_S2
 from shared.aiding import RejectionTimer, diag_record
 from shared.core import Core, Result
 from shared.frames import level_from_specific_force
+from shared.rest import MOTION, REST, RestSegment, RestWindow
 from shared.schedule import Inputs
 
-from .common import RestAverage, SampleRejected, TimeGuard, attitude_message
+from .common import SampleRejected, TimeGuard, attitude_message
 from .heading_aid import HeadingAid, YawObservation
 from .rotations import euler_quat, euler_std, quat_euler, quat_to_dcm, rotvec_quat, unit_product
 from .settings import AttitudeSettings
@@ -133,7 +134,10 @@ class EskfCore(Core):
     def __init__(self, settings: AttitudeSettings):
         self.settings = settings
         self._time = TimeGuard(settings)
-        self._rest = RestAverage(settings)
+        self._rest = RestWindow(settings.rest)
+        self._rest_segment = RestSegment(settings.rest)
+        self.start_verdict: str | None = None
+        self.counters_ = {"zero_rate_updates": 0}
         self.velocity = VelocityInput(settings)
         self.heading_aid = HeadingAid(settings)
         self._heading_timer = RejectionTimer(settings.heading_reset_s)
@@ -154,6 +158,9 @@ class EskfCore(Core):
         self._innov_mean = [0.0, 0.0]  # slow running mean of the innovation, rad
         self._reset_window()
 
+    def counters(self) -> dict:
+        return dict(self.counters_)
+
     # ---- inputs -------------------------------------------------------
     def on_gps(self, gps: dict, res: Result):
         self.velocity.on_gps(gps)
@@ -164,6 +171,8 @@ class EskfCore(Core):
     def on_time_reset(self, msg: dict, res: Result):
         """The IMU clock jumped: a new time base; the attitude itself carries on."""
         self._time.restart()
+        self._rest.clear()
+        self._rest_segment.clear()
         self.heading_aid.restart()
         self._heading_timer.clear()
         self.velocity.restart()
@@ -222,8 +231,9 @@ class EskfCore(Core):
         acc = imu["acc"]
         gyr = imu["gyr"]
         if not self.aligned:
-            res.emit("attitude", self._align(imu, acc, gyr))
+            res.emit("attitude", self._start(imu, acc, gyr, res))
             return
+        self._rest_update(imu, acc, gyr, res)
         bx, by, bz = self.bias_b_rad_s
         wx = gyr[0] - bx
         wy = gyr[1] - by
@@ -266,32 +276,113 @@ class EskfCore(Core):
         res.emit("diag", diag)
 
     # ---- start-up -----------------------------------------------------
-    def _align(self, imu: dict, acc, gyr) -> dict:
-        done = self._rest.add(acc, gyr)
-        roll, pitch = level_from_specific_force(
-            self._rest.acc_mean_b_m_s2() if self._rest.n else acc)
-        self.bias_b_rad_s = tuple(self._rest.gyr_mean_b_rad_s())
+    def _start(self, imu: dict, acc, gyr, res: Result) -> dict:
+        """Start-up: the first ``rest.window_s`` of samples decides how to align.
+
+        At rest (the field fixed in the body: ``shared.rest``) the window's
+        mean gyro is the bias (to the gyro's noise over the window and the
+        slowest turn the window could miss: ``shared.rest``) and its mean
+        specific force the level (``acc_level_at_rest``).  Ambiguous (quiet,
+        but no magnetometer to tell rest from a steady turn) the mean is the
+        bias's best guess but nothing is tightened
+        (``gyr_bias_unknown_std_rad_s``).  In motion (a turn in place, a
+        restart while driving or flying) the tilt is the window's specific
+        force less the centripetal term of the velocity at hand
+        (``motion_tilt_std_rad``) and the gyro bias is unknown.  Roll and
+        pitch are published meanwhile, unaligned.
+        """
+        s, w = self.settings, self._rest
+        w.add(imu["t"], acc, gyr, imu["mag"])
+        vel = self.velocity
+        if imu["t"] - vel.t_s <= vel.stale_s:
+            w.add_speed(vel.speed_m_s)
+        if not w.full(imu["t"]):
+            roll, pitch = level_from_specific_force(w.mean_acc())
+            self.q = euler_quat(roll, pitch, 0.0)
+            return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s,
+                                    False)
+        verdict, why = w.verdict()
+        acc_mean, gyr_mean = w.mean_acc(), w.mean_gyr()
+        if verdict == REST:
+            unseen_rate_std = self._rest_segment.extend(w)
+            rest_bias_std = math.sqrt(s.gyr_arw_rad_rt_s ** 2 / max(imu["t"] - w.t0, 1e-3)
+                                      + unseen_rate_std ** 2)
+        w.clear()
+        tilt_std, bias_std = s.tilt_init_std_rad, s.gyr_bias_unknown_std_rad_s
+        bias = gyr_mean
+        fx, fy, fz = acc_mean
+        if verdict == MOTION:
+            bias, tilt_std = (0.0, 0.0, 0.0), s.motion_tilt_std_rad
+            if imu["t"] - vel.t_s <= vel.stale_s and s.centripetal:
+                speed = vel.speed_m_s  # a_b = [dV/dt, wz V, -wy V] (thesis eq. 2.20)
+                fy -= gyr_mean[2] * speed
+                fz += gyr_mean[1] * speed
+        elif verdict == REST:
+            bias_std = rest_bias_std
+        self.bias_b_rad_s = tuple(bias)
+        roll, pitch = level_from_specific_force((fx, fy, fz))
         self.q = euler_quat(roll, pitch, 0.0)
-        if done:
-            self.aligned = True
-            s = self.settings
-            if s.acc_level_at_rest:
-                fx, fy, fz = self._rest.acc_mean_b_m_s2()
-                self.acc_bias_b_m_s2 = (fx, fy, fz + G0_M_S2)
-                roll = pitch = 0.0
-                self.q = (1.0, 0.0, 0.0, 0.0)
-            P = [[0.0] * N_STATES for _ in range(N_STATES)]
-            for i in range(2):
-                P[_EPS0 + i][_EPS0 + i] = s.tilt_init_std_rad ** 2
-            if s.heading_aiding:  # yaw starts at 0 but is unknown until the compass speaks
-                P[_EPS0 + 2][_EPS0 + 2] = math.pi ** 2
-            for i in range(3):
-                P[_BG0 + i][_BG0 + i] = s.gyr_bias_init_std_rad_s ** 2
-            self.P = P
-            self.std = euler_std(P, pitch, 0.0)
-            self._reset_window()
-        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s,
-                                self.aligned)
+        if s.acc_level_at_rest and verdict != MOTION:
+            self.acc_bias_b_m_s2 = (fx, fy, fz + G0_M_S2)
+            roll = pitch = 0.0
+            self.q = (1.0, 0.0, 0.0, 0.0)
+        P = [[0.0] * N_STATES for _ in range(N_STATES)]
+        for i in range(2):
+            P[_EPS0 + i][_EPS0 + i] = tilt_std ** 2
+        if s.heading_aiding:  # yaw starts at 0 but is unknown until the compass speaks
+            P[_EPS0 + 2][_EPS0 + 2] = math.pi ** 2
+        for i in range(3):
+            P[_BG0 + i][_BG0 + i] = bias_std ** 2
+        self.P = P
+        self.aligned = True
+        self.start_verdict = verdict
+        self.std = euler_std(P, pitch, 0.0)
+        self._reset_window()
+        res.emit("diag", diag_record(imu["t"], imu["src_ns"], "start", fused=True,
+                                     reason=f"aligned {'at rest' if verdict == REST else verdict}"
+                                            f": {why}", attempt=False))
+        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s, True)
+
+    def _rest_update(self, imu: dict, acc, gyr, res: Result):
+        """Zero-rate update of the gyro bias at the end of every window judged at rest."""
+        s, w = self.settings, self._rest
+        w.add(imu["t"], acc, gyr, imu["mag"])
+        vel = self.velocity
+        if imu["t"] - vel.t_s <= vel.stale_s:
+            w.add_speed(vel.speed_m_s)
+        if not w.full(imu["t"]):
+            return
+        P = self.P
+        bias_std = max(math.sqrt(max(P[_BG0 + i][_BG0 + i], 0.0)) for i in range(3))
+        known = self.bias_b_rad_s if bias_std < s.rest.gyr_known_bias_rad_s else None
+        verdict, why = w.verdict(known)
+        mean = w.mean_gyr()
+        span_s = imu["t"] - w.t0
+        if verdict != REST:
+            self._rest_segment.clear()
+            w.clear()
+            return
+        unseen_rate_std = self._rest_segment.extend(w)
+        w.clear()
+        # z = mean rate, h(x) = b: innov = b - mean; H picks each bias axis in turn.
+        # The window's noise is its own; the turn it cannot see shrinks as the rest goes on.
+        r = s.gyr_arw_rad_rt_s ** 2 / max(span_s, 1e-3) + unseen_rate_std ** 2
+        innov_all, var_all = [], []
+        for i in range(3):
+            k = _BG0 + i
+            innov = self.bias_b_rad_s[i] - mean[i]
+            S = P[k][k] + r
+            innov_all.append(innov)
+            var_all.append(S)
+            K = [row[k] / S for row in P]
+            Pk = list(P[k])
+            P = [[p - ki * pk for p, pk in zip(row, Pk)] for row, ki in zip(P, K)]
+            self.P = P = [[0.5 * (a + b) for a, b in zip(row, col)] for row, col in zip(P, zip(*P))]
+            self._inject([-kk * innov for kk in K])
+        self.counters_["zero_rate_updates"] += 1
+        res.emit("diag", diag_record(imu["t"], imu["src_ns"], "zaru", innov_all, var_all, 0.0,
+                                     True, f"zero-rate update: at rest ({why})"))
+        self._refresh_std()
 
     # ---- correction ---------------------------------------------------
     def _reset_window(self):

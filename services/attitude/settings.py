@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from shared.rest import RestSettings
+
 MODES = ("eskf", "seed")
 
 
@@ -20,19 +22,18 @@ class AttitudeSettings:
     Both modes
         mode: "eskf" (default: quaternion error-state Kalman filter) or
             "seed" (the thesis's method, to compare with and reproduce it).
-        rest_samples: IMU samples averaged at rest at start-up (thesis
-            fig. 3.2 uses 1000): gyro bias and levelling (eskf), the thesis's
-            static calibration of both sensors (seed).
-        acc_level_at_rest: the vehicle stands level during the start-up rest
-            (the thesis's calibration assumption, sec. 3.1): the rest average
-            minus ``[0, 0, -g]`` is the accelerometer bias and is subtracted
-            from then on.  This removes the bias a 6-state filter cannot
-            observe (up to 3 deg of tilt with the ADXL345's offsets) but puts
-            any real tilt at rest into every later estimate: set it false when
-            the start-up pose is not level.  Seed mode always calibrates so.
-        rest_acc_tol_m_s2: a sample whose specific force is farther than this
-            from the running start-up mean means the vehicle is not at rest:
-            the start-up average restarts.
+        rest_samples: seed mode's static calibration (thesis fig. 3.2: the
+            mean of the first 1000 samples at rest).
+        rest_acc_tol_m_s2: seed mode: a sample whose specific force is farther
+            than this from the running mean restarts that average.
+        acc_level_at_rest: the vehicle stands level when it starts at rest
+            (the thesis's calibration assumption, sec. 3.1): the start window's
+            mean minus ``[0, 0, -g]`` is the accelerometer bias and is
+            subtracted from then on.  This removes the bias a 6-state filter
+            cannot observe (up to 3 deg of tilt with the ADXL345's offsets)
+            but puts any real tilt at rest into every later estimate: set it
+            false when the start-up pose is not level.  Never applied when
+            the start is in motion.  Seed mode always calibrates so.
         dt_min_s, dt_max_s: bounds on the step between IMU samples; a sample
             out of them (or out of order) is dropped and counted.  After a gap
             longer than ``dt_max_s`` the next sample restarts the time base.
@@ -44,14 +45,24 @@ class AttitudeSettings:
     eskf (6 error states: attitude in NED, gyro bias)
         gyr_arw_rad_rt_s: gyro angle random walk (white rate noise density).
         gyr_bias_rw_rad_s_rt_s: gyro bias random walk.
-        gyr_bias_init_std_rad_s: gyro bias 1 sigma after the rest average.
+        rest: the rest test (``shared.rest.RestSettings``, table
+            ``[attitude.rest]``): the start (the first window decides: at
+            rest, in motion, or ambiguous) and the zero-rate updates of the
+            gyro bias in every later window judged at rest (each to the
+            gyro's white noise over the window and the slowest turn the
+            rest so far could miss: ``shared.rest.RestSegment``).
+        gyr_bias_unknown_std_rad_s: the same after a start in motion or an
+            ambiguous one (the ITG-3200's zero-rate offset reaches 40 deg/s:
+            nothing is assumed about it).
+        motion_tilt_std_rad: roll/pitch 1 sigma after a start in motion (the
+            window's mean specific force less the centripetal term).
         gyr_scale_std: gyro scale-factor and misalignment error (fraction):
             attitude variance grows by ``(gyr_scale_std * angle turned)^2``
             per window.  Keeps S honest in fast rotations, where the
             innovation would otherwise look like acceleration to the motion
             detector below (BROAD's fast trial: 2.4 deg without it).
-        tilt_init_std_rad: roll/pitch 1 sigma after levelling (covers an
-            accelerometer bias of ~20 mg, which no 6-state filter observes).
+        tilt_init_std_rad: roll/pitch 1 sigma after a start at rest (covers
+            an accelerometer bias of ~20 mg, which no 6-state filter observes).
         acc_vrw_m_s_rt_s: accelerometer white noise density (velocity random walk).
         acc_dyn_std_m_s2: unmodelled non-gravitational acceleration left
             after compensation (vibration, lever arm, speed error), 1 sigma.
@@ -125,7 +136,9 @@ class AttitudeSettings:
 
     gyr_arw_rad_rt_s: float = math.radians(0.03)
     gyr_bias_rw_rad_s_rt_s: float = 2.0e-5
-    gyr_bias_init_std_rad_s: float = 3.0e-4
+    rest: RestSettings = RestSettings()
+    gyr_bias_unknown_std_rad_s: float = math.radians(15.0)
+    motion_tilt_std_rad: float = 0.1
     gyr_scale_std: float = 0.005
     tilt_init_std_rad: float = 0.02
     acc_vrw_m_s_rt_s: float = 0.0055
@@ -160,7 +173,9 @@ class AttitudeSettings:
         if not 0.0 < self.dt_min_s < self.dt_max_s:
             raise ValueError("need 0 < dt_min_s < dt_max_s")
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
-                    "gyr_bias_init_std_rad_s", "tilt_init_std_rad", "acc_vrw_m_s_rt_s",
+                    "gyr_bias_unknown_std_rad_s",
+                    "motion_tilt_std_rad", "tilt_init_std_rad",
+                    "acc_vrw_m_s_rt_s",
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",
                     "seed_gyr_bias_floor_rad_s", "seed_acc_bias_floor_g", "rest_acc_tol_m_s2",

@@ -48,7 +48,6 @@ from services.heading.calib import (
     heading_coverage,
     identity_calibration,
     planar_calibration,
-    sphere_coverage,
 )
 from services.heading.settings import HeadingSettings
 from shared import geomag, messages
@@ -205,6 +204,7 @@ class HeadingState:
     set_aside_reason: str | None = None
     disturbed_since_t: float | None = None
     disturbed_turn_rad: float = 0.0  # turned_rad when the disturbance began
+    gyro_bias_prev: tuple | None = None  # the attitude's gyro bias at the last sample
     turned_rad: float = 0.0  # heading turned by the gyro since the start (unwrapped)
     turned_hist: deque = field(default_factory=deque)  # (t, turned_rad) of recent steps
 
@@ -350,6 +350,14 @@ class HeadingCore(Core):
         roll, pitch, gyro_bias = self._tilt(msg)
         gx, gy, gz = msg["gyr"]
         bx, by, bz = gyro_bias
+        prev = st.gyro_bias_prev
+        if prev is not None and st.filt.initialised:
+            # The attitude service's bias estimate moves (its yaw is aided by
+            # this heading): the residual state is relative to it, so it moves
+            # the other way and the total the heading integrates is kept; else
+            # both filters would correct one bias error twice.
+            st.filt.b -= yaw_rate_rad_s((0.0, by - prev[1], bz - prev[2]), roll, pitch)
+        st.gyro_bias_prev = (bx, by, bz)
         gx, gy, gz = gx - bx, gy - by, gz - bz
         gyr_norm = math.sqrt(gx * gx + gy * gy + gz * gz)
         self._predict(t, yaw_rate_rad_s((gx, gy, gz), roll, pitch), gyr_norm, pitch)
@@ -555,10 +563,19 @@ class HeadingCore(Core):
             return ("diag", self._diag(msg, source, innov, S, False, "gate", ratio))
         timer.fused(t)
         k0, k1 = f.p00 / S, f.p01 / S
+        if source == "mag" and self.calibration is None:
+            # An uncalibrated compass errs by an amount that changes with the
+            # heading itself (hard iron): in a turn that looks like a rate,
+            # and it must not teach the gyro bias.  A Schmidt update: the bias
+            # is a consider state here (its gain zero; Joseph form below).
+            k1 = 0.0
         f.h = wrap_2pi(f.h - k0 * innov)  # innov is predicted - measured
         f.b -= k1 * innov
         p00, p01, p11 = f.p00, f.p01, f.p11
-        f.p00, f.p01, f.p11 = p00 - k0 * p00, p01 - k0 * p01, p11 - k1 * p01
+        # (I - K H) P (I - K H)^T + K R K^T with K = [k0, k1], H = [1, 0]
+        f.p00 = (1.0 - k0) ** 2 * p00 + k0 * k0 * R
+        f.p01 = (1.0 - k0) * (p01 - k1 * p00) + k0 * k1 * R
+        f.p11 = p11 - 2.0 * k1 * p01 + k1 * k1 * p00 + k1 * k1 * R
         self._fused(source, t)
         return ("diag", self._diag(msg, source, innov, S, True, None, ratio))
 
