@@ -50,22 +50,29 @@ writes first), timed the same way; mean and p99.
 
 BROAD (the ten trials in ``../shared/data/broad``, ``tests.broad``: frames
 converted once at the edge, BROAD's own error metrics): the deployed
-attitude and heading services run together over each trial's ``imu``;
-inclination, heading and total RMSE of the attitude service's ``q`` (the
-system's orientation, its yaw aided by the heading service) and the heading
-RMSE of the heading service's ``heading``, beside the published Madgwick
-(BROAD's one parameter set for all trials, ``tests.broad.published``) and
-``ahrs`` Madgwick MARG (defaults, raw data, started from the first sample's
+attitude and heading services (``shared.replay.pipelines`` over the default
+profile, routed as on the bus by ``shared.offline.run_services``; dead
+reckoning left out, ``BROAD_SERVICES`` says why), each trial's imu in its
+order: inclination and heading RMSE of the attitude service's ``q`` (the
+system's orientation, its yaw aided by the heading service) and the RMSE of
+the heading service's ``heading``, beside the published Madgwick (BROAD's
+one parameter set for all trials, ``tests.broad.published``) and ``ahrs``
+Madgwick MARG (defaults, raw data, started from the first sample's
 accelerometer and compass) fed the same messages.  BROAD has no GPS, so the
-heading service knows no declination (``heading_true`` nil) and the attitude
-service fuses the magnetic heading: BROAD's truth is referenced to magnetic
-north too.  Two configurations:
+heading service knows no declination (``heading_true`` nil) and the
+attitude service fuses the magnetic heading, once it is trusted (a
+calibrated compass): BROAD's truth is referenced to magnetic north too.
+Two configurations (``BROAD_CONFIGS``):
 
 * ``deployed``: the default profile as is (``acc_level_at_rest`` takes the
-  start pose as level);
-* ``rig``: the default profile with the one setting that describes BROAD's
-  rig, not tuned to it: ``[attitude] acc_level_at_rest = false`` (its trials
-  do not start level: the setting's documented use).
+  start pose as level; the compass is trusted only once the service has
+  calibrated it, which needs 80 % of the headings turned through);
+* ``rig``: the default profile with what describes BROAD's rig, not tuned
+  to it: ``[attitude] acc_level_at_rest = false`` (its trials do not start
+  level) and the magnetometer's calibration loaded as a saved one (the data
+  set's sensor comes calibrated: no hard or soft iron, the field strength
+  it reads at rest in the first 2 s), checked by the service against the
+  live field before use, as every saved calibration is.
 """
 
 from __future__ import annotations
@@ -75,6 +82,7 @@ import dataclasses
 import json
 import math
 import os
+import tempfile
 import time
 from pathlib import Path
 
@@ -89,7 +97,8 @@ from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simul
 from shared import frames
 from shared.offline import merge_by_time, run_core, run_services
 from shared.pipeline import Pipeline
-from shared.profile import DEFAULT_PROFILE, deployed
+from shared.profile import DEFAULT_PROFILE, config_doc, deployed, load_profile
+from shared.replay import pipelines
 from tests import broad
 from tests.conftest import DATA
 from tests.helpers import SIM_GPS_ARRIVAL_S, deployed_pipelines, sim_arrivals
@@ -113,11 +122,20 @@ VARIANTS = {
        for name in FITS},
 }
 BROAD_CONFIGS = {
-    "deployed": ({}, "the default profile as is"),
-    "rig": ({"attitude": {"acc_level_at_rest": False}},
-            "BROAD's trials do not start level (acc_level_at_rest false: the setting's "
-            "documented use)"),
+    "deployed": ({}, False, "the default profile as is"),
+    "rig": ({"attitude": {"acc_level_at_rest": False}}, True,
+            "what describes BROAD's rig, not tuned to it: its trials do not start level "
+            "(acc_level_at_rest false, the setting's documented use), and its magnetometer "
+            "comes calibrated (the data set's sensor): the calibration file of the sensor as "
+            "it is (no hard or soft iron) with the field strength it reads at rest in the "
+            "trial's first 2 s, loaded as a saved calibration (checked against the live field "
+            "before use)"),
 }
+BROAD_SERVICES = ("attitude", "heading")
+"""Dead reckoning, also in the default profile, is left out of the BROAD runs: with
+no GPS its ``nav`` changes neither the attitude nor the heading service's output (on
+trial 07's first 40 s both are message for message the same with and without it,
+``tests/test_live_equals_offline.py`` runs it too) and it costs seven times the two."""
 
 
 # ---- helpers ------------------------------------------------------------------
@@ -270,23 +288,47 @@ def ahrs_madgwick_marg(trial) -> list[dict]:
     return out
 
 
+def sensor_calibration_file(trial, path: Path) -> Path:
+    """A saved calibration of the sensor as it is: no hard or soft iron, the field
+    strength it reads at rest in the trial's first 2 s."""
+    rest = trial.imu[:int(2.0 * trial.fs_hz)]
+    field_uT = float(np.median([np.linalg.norm(m["mag"]) for m in rest]))
+    path.write_text(json.dumps({"method": "manual", "hard_iron_uT": [0.0, 0.0, 0.0],
+                                "soft_iron": np.eye(3).ravel().tolist(), "field_uT": field_uT}))
+    return path
+
+
+def broad_pipelines(overrides: dict, calib_file: Path | None):
+    doc = config_doc(load_profile(DEFAULT_PROFILE))
+    for name, table in overrides.items():
+        doc.setdefault(name, {}).update(table)
+    return pipelines(doc, list(BROAD_SERVICES), None,
+                     heading_calib=None if calib_file is None else str(calib_file))
+
+
 def broad_trial(name, configs):
     trial = broad.load(BROAD, name)
     arrivals = [("imu", m) for m in trial.imu]
     res = {"samples": len(trial.imu), "scored": int(trial.scored.sum()), "rate_hz": trial.fs_hz,
            "madgwick_published": broad.published(BROAD)[name]}
-    for label in configs:
-        start = time.process_time()
-        runs = run_services(deployed_pipelines(("attitude", "heading"),
-                                               overrides=BROAD_CONFIGS[label][0]), arrivals)
-        cpu = time.process_time() - start
-        heads = runs["heading"].of("heading")
-        res[label] = (broad.errors_deg(trial, runs["attitude"].of("attitude"))
-                      | broad.heading_errors_deg(trial, heads))
-        res[label]["calibrated_at_s"] = next((h["t"] - broad.T0_S for h in heads
-                                              if h["calibrated"]), None)
-        res[label]["calibrations"] = len(runs["heading"].of("calib_mag"))
-        res[label]["cpu_us_per_sample"] = 1e6 * cpu / len(trial.imu)
+    with tempfile.TemporaryDirectory() as tmp:
+        calib_file = sensor_calibration_file(trial, Path(tmp) / "calib.json")
+        res["sensor_calibration"] = json.loads(calib_file.read_text())
+        for label in configs:
+            overrides, with_calib, _ = BROAD_CONFIGS[label]
+            start = time.process_time()
+            runs = run_services(broad_pipelines(overrides, calib_file if with_calib else None),
+                                arrivals)
+            cpu = time.process_time() - start
+            heads = runs["heading"].of("heading")
+            res[label] = (broad.errors_deg(trial, runs["attitude"].of("attitude"))
+                          | broad.heading_errors_deg(trial, heads))
+            res[label]["calibrated_at_s"] = next((h["t"] - broad.T0_S for h in heads
+                                                  if h["calibrated"]), None)
+            res[label]["calibrations"] = [
+                {"t_s": c["t"] - broad.T0_S, "method": c["method"], "note": c.get("note")}
+                for c in runs["heading"].of("calib_mag")]
+            res[label]["cpu_us_per_sample"] = 1e6 * cpu / len(trial.imu)
     res["ahrs_madgwick_marg"] = broad.errors_deg(trial, ahrs_madgwick_marg(trial))
     return res
 
@@ -395,10 +437,11 @@ def main_broad():
     configs = tuple(BROAD_CONFIGS)
     out = header() | {
         "path": "shared.offline.run_services over the default profile's attitude and heading "
-                "pipelines (tests.helpers.deployed_pipelines), each trial's imu in its order; "
-                "metrics tests.broad (BROAD's own)",
-        "deviations": {k: {"settings": ov, "why": why}
-                       for k, (ov, why) in BROAD_CONFIGS.items() if ov},
+                "pipelines (shared.replay.pipelines), each trial's imu in its order; metrics "
+                "tests.broad (BROAD's own)",
+        "services": list(BROAD_SERVICES),
+        "deviations": {k: {"settings": ov, "sensor_calibration_file": cal, "why": why}
+                       for k, (ov, cal, why) in BROAD_CONFIGS.items() if ov or cal},
         "trials": {}}
     for name in broad.TRIALS:
         out["trials"][name] = r = broad_trial(name, configs)

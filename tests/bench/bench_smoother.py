@@ -1,12 +1,25 @@
-"""Smoother benchmark: accuracy on the simulated helicopter and on KITTI, cost over 30 minutes.
+"""Smoother benchmark: the deployed smoother on the simulated heli and on KITTI, cost over time.
 
 Run: ``.venv/bin/python -m tests.bench.bench_smoother [--seeds N] [--long-s S]``.
 Prints the figures and writes ``tests/bench/results/smoother.json``.
 
+The path (what the deployed system runs)
+    The default profile with the smoother as the navigator (``deploy/up
+    --navigator smoother``): the attitude, heading and smoother pipelines of
+    ``tests.helpers.deployed_pipelines`` (the profile's settings, input
+    schedule, limits, the navigator starting in standby) run together
+    through ``shared.offline.run_services``, routed as on the bus: the
+    smoother takes the attitude and heading services' own outputs.
+    Simulated ``imu`` and ``gps`` arrive as the deployed services receive
+    them (``tests.helpers.sim_arrivals``: a fix 0.30 s after its time).
+    The cost of an update is the CPU time of the push into the smoother's
+    pipeline (schedule, handover, core) of each message that added a
+    keyframe.
+
 Helicopter (services.sim ``heli``, 300 s, default board and GPS errors: GPS
 1 Hz, Gauss-Markov wander 1.5 m horizontal sigma with tau 100 s plus 0.3 m
 white, 0.1 m/s velocity noise, a 20 s outage at 150 s, a 40 m glitch for
-3 s at 225 s), seeds 0..N-1, through the core with default settings:
+3 s at 225 s), seeds 0..N-1, the deployed settings:
 
 * horizontal RMS error at the GPS epochs with a fix, the smoother's real-time
   nav (its latest estimate at the fix time, before that fix is fused) against
@@ -23,7 +36,8 @@ white, 0.1 m/s velocity noise, a 20 s outage at 150 s, a 40 m glitch for
 * biases: |estimate - truth| / |truth| per axis at the end;
 * cost of each keyframe update (the steps that add a keyframe: gating,
   iSAM2 update, marginals), wall and CPU time (``time.process_time``);
-* the same seeds with the GPS error taken as white (``WHITE_GPS``);
+* the same seeds with the GPS error taken as white (``WHITE_GPS``: the
+  smoother settings changed, to show what the slow-error state buys);
 * seed 0's update cost with GTSAM's ``IncrementalFixedLagSmoother`` in place
   of ours (``services.smoother.fixed_lag``), same graph, same flight.
 
@@ -32,7 +46,10 @@ the first and last five minutes and their ratio, resident memory (VmRSS) at
 start and end.
 
 KITTI (real data, GTSAM's example files; z up converted to NED once in
-``services.smoother.kitti``): fixes 1 and 2 (for the initial velocity and
+``services.smoother.kitti``), the smoother's pipeline alone (the data has no
+magnetometer and GTSAM's example, the comparison, fuses IMU and GPS only)
+with the data set's noise (``kitti.SETTINGS``: RTK fixes, the car's IMU),
+each message at its own time: fixes 1 and 2 (for the initial velocity and
 course, as GTSAM's example starts from fix 1) and every 10th fix are used,
 the others held out; 3-D RMS error at the held-out fix times of
 
@@ -56,6 +73,7 @@ import dataclasses
 import io
 import json
 import math
+import os
 import time
 from importlib.metadata import version
 from pathlib import Path
@@ -67,11 +85,12 @@ import numpy as np
 from services.sim.scenarios import make_truth
 from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simulate_imu
 from services.smoother import kitti
-from services.smoother.core import SmootherCore
 from services.smoother.fixed_lag import TimeOrderedFixedLag, set_relinearisation
-from services.smoother.replay import merged
 from services.smoother.settings import SmootherSettings
 from shared.earth import LocalFrame
+from shared.offline import merge_by_time, run_services
+from shared.profile import DEFAULT_PROFILE, deployed
+from tests.helpers import SIM_GPS_ARRIVAL_S, deployed_pipelines, sim_arrivals
 
 RESULTS = Path(__file__).resolve().parent / "results" / "smoother.json"
 KITTI_DIR = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "gtsam_kitti"
@@ -88,30 +107,45 @@ def rss_mb() -> float:
     return float("nan")
 
 
-def replay(core: SmootherCore, items, frame: LocalFrame, smoothed_every: int = 0) -> dict:
-    """Feed the core; nav positions in ``frame``, keyframe update costs, smoothed keyframes."""
-    t, pos, std, diag, wall, cpu, kf_t = [], [], [], [], [], [], []
+SERVICES = ("attitude", "heading", "smoother")
+
+
+def replay(arrivals, frame: LocalFrame, over: dict | None = None,
+           services=SERVICES, smoothed_every: int = 0) -> dict:
+    """The deployed services over ``arrivals`` (the smoother's settings updated with
+    ``over``); the smoother's nav positions in ``frame``, the cost of each push that
+    added a keyframe, and every ``smoothed_every``-th keyframe's smoothed positions."""
+    pipes = deployed_pipelines(services, "smoother", overrides={"smoother": over or {}})
+    pipe = pipes["smoother"]
+    core = pipe.core
+    wall, cpu, kf_t = [], [], []
     smoothed: dict[float, np.ndarray] = {}
-    for kind, msg in items:
-        n_kf = core.counters["keyframes"]
+    push = pipe.push
+
+    def timed_push(kind, msg):
+        n_kf = core.counters_["keyframes"]
         w0, c0 = time.perf_counter(), time.process_time()
-        out = core.on_imu(msg) if kind == "imu" else core.on_gps(msg)
+        res = push(kind, msg)
         w1, c1 = time.perf_counter(), time.process_time()
-        diag += out.diag
-        if core.counters["keyframes"] != n_kf:
+        if core.counters_["keyframes"] != n_kf:
             wall.append(w1 - w0)
             cpu.append(c1 - c0)
             kf_t.append(msg["t"])
-            if smoothed_every and core.counters["keyframes"] % smoothed_every == 0:
+            if smoothed_every and core.counters_["keyframes"] % smoothed_every == 0:
                 for tk, pk in zip(*core.keyframe_positions()):
                     smoothed[float(tk)] = pk
-        if out.nav is not None:
-            t.append(msg["t"])
-            pos.append(frame.to_ned(out.nav["lat"], out.nav["lon"], out.nav["alt"]))
-            std.append(out.nav["pos_std"])
-    return dict(t=np.array(t), pos=np.array(pos), std=np.array(std), diag=diag,
-                wall=np.array(wall),
-                cpu=np.array(cpu), kf_t=np.array(kf_t), smoothed=smoothed)
+        return res
+
+    pipe.push = timed_push  # the pipeline as it is, its cost measured
+    runs = run_services(pipes, arrivals)
+    nav = runs["smoother"].of("nav")
+    return dict(t=np.array([m["t"] for m in nav]),
+                pos=np.array([frame.to_ned(m["lat"], m["lon"], m["alt"])
+                              for m in nav]).reshape(-1, 3),
+                std=np.array([m["pos_std"] for m in nav]).reshape(-1, 3),
+                diag=runs["smoother"].of("diag"), dropped=runs["smoother"].dropped,
+                counters=runs["smoother"].counters, core=core,
+                wall=np.array(wall), cpu=np.array(cpu), kf_t=np.array(kf_t), smoothed=smoothed)
 
 
 WHITE_GPS = dict(gps_bias_std_m=0.0, gps_uere_m=2.0, gps_min_std_m=0.5)
@@ -143,14 +177,14 @@ def cost_against_gtsam_fixed_lag(seed: int) -> dict:
     and with GTSAM's, side by side on the same flight."""
     truth = make_truth("heli", seed=seed)
     errors = SensorErrors()
-    items = merged(imu_messages(simulate_imu(truth, errors, seed=seed), truth),
-                   simulate_gps(truth, errors, seed=seed))
+    arrivals = sim_arrivals(imu_messages(simulate_imu(truth, errors, seed=seed), truth),
+                            simulate_gps(truth, errors, seed=seed))
     frame = LocalFrame(*truth.origin_deg_m)
     out = {}
     for name, cls in (("ours", TimeOrderedFixedLag),
                       ("gtsam_incremental_fixed_lag", GtsamFixedLag)):
         with mock.patch("services.smoother.core.TimeOrderedFixedLag", cls):
-            r = replay(SmootherCore(SmootherSettings()), items, frame)
+            r = replay(arrivals, frame)
         out[name] = {"cpu_ms_median": 1e3 * float(np.median(r["cpu"])),
                      "cpu_ms_p99": 1e3 * float(np.percentile(r["cpu"], 99))}
     out["ratio_median_gtsam_to_ours"] = (out["gtsam_incremental_fixed_lag"]["cpu_ms_median"]
@@ -165,11 +199,10 @@ def heli_seed(seed: int, over: dict | None = None) -> dict:
     imu = imu_messages(samples, truth)
     gps = simulate_gps(truth, errors, seed=seed)
     frame = LocalFrame(*truth.origin_deg_m)
-    settings = SmootherSettings(**(over or {}))
-    core = SmootherCore(settings)
-    r = replay(core, merged(imu, gps), frame)
+    r = replay(sim_arrivals(imu, gps), frame, over)
+    core = r["core"]
     pos_only = [m | {"speed": None, "course": None} for m in gps]
-    r_pos = replay(SmootherCore(settings), merged(imu, pos_only), frame)
+    r_pos = replay(sim_arrivals(imu, pos_only), frame, over)
 
     def err_h(res):
         k = np.searchsorted(truth.t_s, res["t"])
@@ -186,7 +219,7 @@ def heli_seed(seed: int, over: dict | None = None) -> dict:
     (g0, g1, _), = truth.gps_glitches
     (o0, o1), = truth.gps_outages
     glitch = (t_fix >= g0) & (t_fix < g1)
-    flying = t_fix >= 1.0  # after the first fix (the initialisation)
+    flying = t_fix >= r["t"][0]  # from the smoother's first nav (its initialisation)
     i_nav = np.searchsorted(r["t"], t_fix).clip(0, len(r["t"]) - 1)
     nav_at_fix = e[i_nav]
     std_at_fix = np.hypot(r["std"][i_nav, 0], r["std"][i_nav, 1])
@@ -230,7 +263,8 @@ def heli_seed(seed: int, over: dict | None = None) -> dict:
                            "p99": 1e3 * float(np.percentile(r["wall"], 99))},
         "update_cpu_ms": {"median": 1e3 * float(np.median(r["cpu"])),
                           "p99": 1e3 * float(np.percentile(r["cpu"], 99))},
-        "counters": dict(core.counters),
+        "counters": r["counters"],
+        "dropped": len(r["dropped"]),
     }
 
 
@@ -241,14 +275,14 @@ def long_run(duration_s: float) -> dict:
     imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
     gps = simulate_gps(truth, errors, seed=0)
     rss_loaded = rss_mb()
-    core = SmootherCore(SmootherSettings())
-    r = replay(core, merged(imu, gps), LocalFrame(*truth.origin_deg_m))
+    r = replay(sim_arrivals(imu, gps), LocalFrame(*truth.origin_deg_m))
+    core = r["core"]
     first = r["kf_t"] < 300.0
     last = r["kf_t"] >= r["kf_t"][-1] - 300.0
     med = lambda x: 1e3 * float(np.median(x))  # noqa: E731
     return {
         "duration_s": float(truth.t_s[-1]),
-        "keyframes": int(core.counters["keyframes"]),
+        "keyframes": int(core.counters_["keyframes"]),
         "update_wall_ms_first_5_min": med(r["wall"][first]),
         "update_wall_ms_last_5_min": med(r["wall"][last]),
         "ratio_last_to_first_wall": med(r["wall"][last]) / med(r["wall"][first]),
@@ -295,7 +329,7 @@ def kitti_bench(used_every: int = 10) -> dict:
     n = len(data.t_gps_s)
     used = sorted({1, 2} | {i for i in range(n) if i % used_every == 0})
     frame = LocalFrame(*kitti.ORIGIN_DEG_M)
-    items = merged(kitti.imu_messages(data), kitti.gps_messages(data, used))
+    items = merge_by_time(imu=kitti.imu_messages(data), gps=kitti.gps_messages(data, used))
     held = np.array([i for i in range(n) if i not in used and data.t_gps_s[i] > data.t_gps_s[2]])
     truth = data.pos_n_m[held]
     t_held = data.t_gps_s[held]
@@ -307,14 +341,15 @@ def kitti_bench(used_every: int = 10) -> dict:
     # with the default gate, and with it open: these RTK fixes have no glitch, and
     # after 10 s on the IMU alone the linearised prediction is over-confident
     for name, over in (("gated", {}), ("gate_open", {"gps_gate_chi2": 1e9})):
-        core = SmootherCore(SmootherSettings(**(kitti.SETTINGS | over)))
-        r = replay(core, items, frame, smoothed_every=5)
+        r = replay(items, frame, kitti.SETTINGS | over, services=("smoother",),
+                   smoothed_every=5)
+        core = r["core"]
         err[f"ours_{name}_real_time"] = np.linalg.norm(at(r["t"], r["pos"]) - truth, axis=1)
         ts = np.array(sorted(r["smoothed"]))
         # keyframe positions are in the core's own NED frame (its origin is the first fix)
         ps = np.array([frame.to_ned(*core.frame.to_geodetic(r["smoothed"][k])) for k in ts])
         err[f"ours_{name}_fixed_lag_smoothed"] = np.linalg.norm(at(ts, ps) - truth, axis=1)
-        out[f"counters_{name}"] = dict(core.counters)
+        out[f"counters_{name}"] = r["counters"]
         out[f"update_wall_ms_median_{name}"] = 1e3 * float(np.median(r["wall"]))
     used_arr = np.array(used)
     err["gps_only_interpolated"] = np.linalg.norm(
@@ -340,8 +375,23 @@ def main():
     p.add_argument("--seeds", type=int, default=5)
     p.add_argument("--long-s", type=float, default=1800.0)
     args = p.parse_args()
-    results = {"heli": [], "settings": dataclasses.asdict(SmootherSettings()),
-               "white_gps_settings": WHITE_GPS}
+    t0, cpu0 = time.perf_counter(), time.process_time()
+    results = {"profile": DEFAULT_PROFILE, "navigator": "smoother",
+               "path": "shared.offline.run_services over the default profile's attitude, "
+                       "heading and smoother pipelines (tests.helpers.deployed_pipelines, the "
+                       "smoother as navigator); simulated imu and gps in arrival order (gps "
+                       f"{SIM_GPS_ARRIVAL_S} s after its fix); KITTI: the smoother's pipeline "
+                       "alone with kitti.SETTINGS, each message at its own time",
+               "args": vars(args),
+               "settings": dataclasses.asdict(deployed("smoother", SmootherSettings).settings),
+               "deviations": {"white_gps": {"smoother": WHITE_GPS, "why": "the GPS error "
+                                            "taken as white: what the slow-error state buys"},
+                              "kitti": {"smoother": kitti.SETTINGS, "why": "the data set's "
+                                        "RTK fixes and car IMU"}},
+               "timing": "update cost: wall and CPU (time.process_time) of each push that "
+                         "added a keyframe; host loaded (1-min load average "
+                         f"{os.getloadavg()[0]:.1f} at start on {os.cpu_count()} CPUs)",
+               "heli": []}
     for seed in range(args.seeds):
         res = heli_seed(seed)
         results["heli"].append(res)
@@ -378,8 +428,10 @@ def main():
     print("kitti:", json.dumps(results["kitti"], indent=1), flush=True)
     results["long"] = long_run(args.long_s)
     print("long run:", json.dumps(results["long"], indent=1), flush=True)
+    results["wall_s"] = time.perf_counter() - t0
+    results["cpu_s"] = time.process_time() - cpu0
     RESULTS.parent.mkdir(exist_ok=True)
-    RESULTS.write_text(json.dumps(results, indent=1, default=float))
+    RESULTS.write_text(json.dumps(results, indent=1, default=float) + "\n")
     print(f"wrote {RESULTS}")
 
 
