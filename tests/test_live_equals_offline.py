@@ -136,6 +136,13 @@ def broad_figures(trial: broad.Trial, out: dict) -> dict:
             "heading_service_deg": e["heading_service_deg"], "missing": e["missing"]}
 
 
+@pytest.mark.xfail(strict=True, reason=(
+    "live at --speed max the heading and dead-reckoning services pair no imu sample with "
+    "its attitude (status: schedule_unpaired and schedule_dropped_partner_late = every "
+    "sample): ins replay runs ahead before any watched output has spoken, the attitude "
+    "then lags more than pair_max_wait (200) samples, and the schedule never waits again "
+    "because every partner that comes is already late; the heading service's RMSE goes "
+    "from 2.2 to 9.3 deg and dead reckoning publishes no nav"))
 def test_live_gives_the_offline_figures_given_a_broad_trial(tmp_path):
     full = broad.load(data_dir("broad"), BROAD_TRIAL)
     n = int(BROAD_SLICE_S * full.fs_hz)

@@ -81,6 +81,7 @@ import argparse
 import dataclasses
 import json
 import math
+import multiprocessing
 import os
 import tempfile
 import time
@@ -429,29 +430,35 @@ def main_sim(seeds):
     write(RESULTS, out, t0, cpu0)
 
 
-def main_broad():
+def _broad_trial(args):
+    return broad_trial(*args)
+
+
+def main_broad(configs=tuple(BROAD_CONFIGS), jobs: int = 1):
     if not BROAD.is_dir():
         print("BROAD data not present beside this checkout: skipped")
         return
     t0, cpu0 = time.perf_counter(), time.process_time()
-    configs = tuple(BROAD_CONFIGS)
     out = header() | {
         "path": "shared.offline.run_services over the default profile's attitude and heading "
                 "pipelines (shared.replay.pipelines), each trial's imu in its order; metrics "
                 "tests.broad (BROAD's own)",
         "services": list(BROAD_SERVICES),
+        "configs": list(configs),
         "deviations": {k: {"settings": ov, "sensor_calibration_file": cal, "why": why}
                        for k, (ov, cal, why) in BROAD_CONFIGS.items() if ov or cal},
         "trials": {}}
-    for name in broad.TRIALS:
-        out["trials"][name] = r = broad_trial(name, configs)
-        print(f"BROAD {name}: " + "; ".join(
-            f"{c} incl {r[c]['inclination_deg']:.2f} head {r[c]['heading_deg']:.2f} "
-            f"heading svc {r[c]['heading_service_deg']:.2f}" for c in configs)
-            + f"; ahrs MARG {r['ahrs_madgwick_marg']['inclination_deg']:.2f} / "
-            f"{r['ahrs_madgwick_marg']['heading_deg']:.2f}; published "
-            f"{r['madgwick_published']['inclination_rmse_deg']:.2f} / "
-            f"{r['madgwick_published']['heading_rmse_deg']:.2f}", flush=True)
+    with multiprocessing.Pool(jobs) as pool:
+        done = pool.imap(_broad_trial, [(name, configs) for name in broad.TRIALS])
+        for name, r in zip(broad.TRIALS, done):
+            out["trials"][name] = r
+            print(f"BROAD {name}: " + "; ".join(
+                f"{c} incl {r[c]['inclination_deg']:.2f} head {r[c]['heading_deg']:.2f} "
+                f"heading svc {r[c]['heading_service_deg']:.2f}" for c in configs)
+                + f"; ahrs MARG {r['ahrs_madgwick_marg']['inclination_deg']:.2f} / "
+                f"{r['ahrs_madgwick_marg']['heading_deg']:.2f}; published "
+                f"{r['madgwick_published']['inclination_rmse_deg']:.2f} / "
+                f"{r['madgwick_published']['heading_rmse_deg']:.2f}", flush=True)
     out["summary"] = broad_summary(out["trials"], configs)
     print(broad_table(out["trials"], configs))
     for c, s in out["summary"].items():
@@ -466,11 +473,14 @@ def main():
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--quick", action="store_true", help="one seed, no BROAD")
     ap.add_argument("--part", choices=("sim", "broad", "all"), default="all")
+    ap.add_argument("--configs", default=",".join(BROAD_CONFIGS),
+                    help="BROAD configurations, comma-separated")
+    ap.add_argument("--jobs", type=int, default=1, help="BROAD worker processes (2 cores)")
     args = ap.parse_args()
     if args.part in ("sim", "all"):
         main_sim(range(1 if args.quick else args.seeds))
     if args.part in ("broad", "all") and not args.quick:
-        main_broad()
+        main_broad(tuple(args.configs.split(",")), args.jobs)
 
 
 if __name__ == "__main__":
