@@ -222,6 +222,11 @@ def cmd_replay(args) -> int:
     if speed is not None and not speed > 0:
         print("--speed must be > 0 or max", file=sys.stderr)
         return 2
+    try:  # a file that is not a recording is refused before the bus is touched
+        recording.read_recording(args.file).close()
+    except (OSError, ValueError) as e:
+        print(f"ins replay: {e}", file=sys.stderr)
+        return 2
     stop = _stop_event()
     session = _session(args.router)
     try:

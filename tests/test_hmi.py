@@ -137,7 +137,7 @@ class HeadingStandIn:
                                            self.planar["planar_k_uT"], 0.0],
             soft_iron=soft.ravel().tolist(), field_uT=r0, inclination=None, **self.planar,
             planar_angle=0.0, coverage=None, heading_coverage=None, residual_rms_uT=None,
-            cond=None, n_samples=None)
+            cond=None, n_samples=None, note=None, sensor_id=None)
 
     def _on_query(self, query):
         if query.payload is not None:

@@ -32,7 +32,7 @@ def _calib(hard, soft) -> dict:
         soft_iron=np.asarray(soft, dtype=float).ravel().tolist(), field_uT=40.0,
         inclination=None, planar_a_uT=None, planar_b_uT=None, planar_h_uT=None,
         planar_k_uT=None, planar_angle=None, coverage=None, heading_coverage=None,
-        residual_rms_uT=None, cond=None, n_samples=None)
+        residual_rms_uT=None, cond=None, n_samples=None, note=None, sensor_id=None)
 
 
 def test_one_row_holds_the_newest_sample_given_1000_hz_imu_when_ticked_at_10_hz():

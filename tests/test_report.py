@@ -129,7 +129,8 @@ def test_calibrated_field_is_a_centred_circle_of_flat_magnitude_given_a_calibrat
             hard_iron_uT=hard_uT.tolist(), soft_iron=soft.ravel().tolist(), field_uT=36.06,
             inclination=None, planar_a_uT=None, planar_b_uT=None, planar_h_uT=None,
             planar_k_uT=None, planar_angle=None, coverage=1.0, heading_coverage=1.0,
-            residual_rms_uT=0.0, cond=1.0, n_samples=720)), int(140e9))
+            residual_rms_uT=0.0, cond=1.0, n_samples=720, note=None,
+            sensor_id=None)), int(140e9))
     text = render(path)
     traces = {t["name"]: t for t in _figure(text, "plot-mag")}
     raw, cal = traces["raw |m|"]["y"], traces["calibrated |m|"]["y"]
