@@ -140,3 +140,15 @@ def serve(name: str, description: str, settings_cls, make_core: Callable,
     else:
         wire(service, core, config, args)
     service.run()
+
+
+def serve_navigator(name: str, description: str, settings_cls, make_core: Callable, argv=None):
+    """``serve`` for a navigator: ``--standby`` and the handover (``shared.navigator``)."""
+    serve(name, description, settings_cls, lambda settings, args: make_core(settings),
+          add_args=lambda p: p.add_argument(
+              "--standby", action="store_true",
+              help="start silent, adopt the active navigator's origin and state, "
+                   "take over nav when ready"),
+          wire=lambda service, core, config, args: CoreShell(
+              service, core, config, Handover(core, args.standby, config.navigator)),
+          argv=argv)

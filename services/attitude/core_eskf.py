@@ -292,11 +292,8 @@ class EskfCore(Core):
         pitch are published meanwhile, unaligned.
         """
         s, w = self.settings, self._rest
-        w.add(imu["t"], acc, gyr, imu["mag"])
         vel = self.velocity
-        if imu["t"] - vel.t_s <= vel.stale_s:
-            w.add_speed(vel.speed_m_s)
-        if not w.full(imu["t"]):
+        if not self._window_add(imu, acc, gyr):
             roll, pitch = level_from_specific_force(w.mean_acc())
             self.q = euler_quat(roll, pitch, 0.0)
             return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s,
@@ -343,14 +340,18 @@ class EskfCore(Core):
                                             f": {why}", attempt=False))
         return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s, True)
 
+    def _window_add(self, imu: dict, acc, gyr) -> bool:
+        """Add the sample (and the speed at hand) to the rest window: is it full?"""
+        w, vel = self._rest, self.velocity
+        w.add(imu["t"], acc, gyr, imu["mag"])
+        if imu["t"] - vel.t_s <= vel.stale_s:
+            w.add_speed(vel.speed_m_s)
+        return w.full(imu["t"])
+
     def _rest_update(self, imu: dict, acc, gyr, res: Result):
         """Zero-rate update of the gyro bias at the end of every window judged at rest."""
         s, w = self.settings, self._rest
-        w.add(imu["t"], acc, gyr, imu["mag"])
-        vel = self.velocity
-        if imu["t"] - vel.t_s <= vel.stale_s:
-            w.add_speed(vel.speed_m_s)
-        if not w.full(imu["t"]):
+        if not self._window_add(imu, acc, gyr):
             return
         P = self.P
         bias_std = max(math.sqrt(max(P[_BG0 + i][_BG0 + i], 0.0)) for i in range(3))

@@ -9,22 +9,15 @@ on its own (``shared.navigator``).
 
 from __future__ import annotations
 
-from shared.navigator import Handover
-from shared.shell import CoreShell, serve
+from shared.shell import serve_navigator
 
 from . import NAME, make_core
 from .settings import DrSettings
 
 
 def main(argv=None):
-    serve(NAME, "Dead-reckoning navigator (source dr)", DrSettings,
-          lambda settings, args: make_core(settings),
-          add_args=lambda p: p.add_argument(
-              "--standby", action="store_true",
-              help="start silent; take over nav from the active navigator when ready"),
-          wire=lambda service, core, config, args: CoreShell(
-              service, core, config, Handover(core, args.standby, config.navigator)),
-          argv=argv)
+    serve_navigator(NAME, "Dead-reckoning navigator (source dr)", DrSettings, make_core,
+                    argv=argv)
 
 
 if __name__ == "__main__":

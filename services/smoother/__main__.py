@@ -10,22 +10,15 @@ counters ride along in ``status/smoother`` (field ``counters``).
 
 from __future__ import annotations
 
-from shared.navigator import Handover
-from shared.shell import CoreShell, serve
+from shared.shell import serve_navigator
 
 from . import NAME, make_core
 from .settings import SmootherSettings
 
 
 def main(argv=None):
-    serve(NAME, "GPS-aided smoother navigator (source smoother)", SmootherSettings,
-          lambda settings, args: make_core(settings),
-          add_args=lambda p: p.add_argument(
-              "--standby", action="store_true",
-              help="start silent, adopt the active navigator's origin, take over when ready"),
-          wire=lambda service, core, config, args: CoreShell(
-              service, core, config, Handover(core, args.standby, config.navigator)),
-          argv=argv)
+    serve_navigator(NAME, "GPS-aided smoother navigator (source smoother)", SmootherSettings,
+                    make_core, argv=argv)
 
 
 if __name__ == "__main__":
