@@ -17,16 +17,22 @@ send time (the convex-hull / minimum-delay idea of Moon, Skelly and Towsley,
 INFOCOM 1999).  The smallest ``d`` of each block of ``block_s`` MCU seconds is
 one envelope point; the line under the last ``window_blocks`` points that
 lies closest to them (an edge of their lower convex hull, the linear
-programme of that paper) gives offset ``a`` and skew ``b``.  The mapped time is capped at the
-arrival time (a sample cannot be sent after it was received) and forced
-strictly increasing.
+programme of that paper) gives offset ``a`` and skew ``b``.  The fit's time
+is capped at the arrival time (a sample cannot be sent after it was
+received).  Once fitted, the mapped time follows it with a bounded slew:
+each step is the device's own step, within ``max_slew`` of it, so a fit
+that moves (a new smallest delay lowers the line at a block's end; a
+sample that arrived before the line says it was sent) never squeezes
+samples together or steps backwards; it is forced strictly increasing.
 
 A wrap of ``t_us`` (at ``wrap_us``) is unwrapped.  A step backwards, a
 sample that would have been sent more than ``reanchor_s`` after it arrived
 by the fit, or ``reanchor_blocks`` consecutive blocks whose smallest delay
 is ``reanchor_s`` beyond the fit, mean the clock jumped (board reset,
 reconnect): the fit starts over from that sample (counted in
-``reanchors``).  Before the first fit the smallest delay so far stands in
+``reanchors``).  The last rule waits for seconds (10 by default): a host
+too busy to read the port for a second or two delays every frame alike,
+and that is no jump of the device's clock.  Before the first fit the smallest delay so far stands in
 for the envelope; a sample far below it just lowers it.
 
 The same mapping serves every device clock that stamps what it sends: a
@@ -62,17 +68,22 @@ class ClockSettings:
     max_skew: the largest rate difference of the two clocks the fit may
         find (0.01: a ceramic resonator's 1 %); a steeper fit of a few
         noisy blocks is cut to it.
+    max_slew: once fitted, a mapped step differs from the device's own step
+        by at most this fraction of it while the mapping follows a moving fit.
     """
 
     block_s: float = 0.5
     window_blocks: int = 40
     reanchor_s: float = 0.5
-    reanchor_blocks: int = 3
+    reanchor_blocks: int = 20
     max_skew: float = 0.01
+    max_slew: float = 0.05
 
     def __post_init__(self):
         if self.block_s <= 0 or self.reanchor_s <= 0 or self.max_skew < 0:
             raise ValueError("block_s and reanchor_s must be > 0, max_skew >= 0")
+        if not 0.0 < self.max_slew < 1.0:
+            raise ValueError("max_slew must be in (0, 1)")
         if self.window_blocks < 2 or self.reanchor_blocks < 1:
             raise ValueError("window_blocks must be >= 2 and reanchor_blocks >= 1")
 
@@ -89,6 +100,7 @@ class ClockMapper:
         self.reanchors = 0
         self._last_raw_us: int | None = None
         self._last_t_s = -math.inf
+        self._last_x_s: float | None = None  # x of the last mapped sample since the anchor
         self._anchor()
 
     @property
@@ -136,14 +148,20 @@ class ClockMapper:
             self.reanchors += 1
             self._anchor()
             x_s, d_s = 0.0, arrival_s
+            self._last_x_s = None
         if self._block_start_s is None:
             self._block_start_s, self._block_min = x_s, (x_s, d_s)
         elif d_s < self._block_min[1]:
             self._block_min = (x_s, d_s)
         self._floor_d_s = min(self._floor_d_s, d_s)
         t_s = x_s + min(self._envelope(x_s), d_s)
+        if self._fitted and self._last_x_s is not None:
+            step_s = (x_s - self._last_x_s) * (1.0 + self._b)
+            predicted_s = self._last_t_s + step_s
+            limit_s = s.max_slew * step_s
+            t_s = predicted_s + min(limit_s, max(-limit_s, t_s - predicted_s))
         t_s = max(t_s, self._last_t_s + _MIN_STEP_S)
-        self._last_t_s = t_s
+        self._last_t_s, self._last_x_s = t_s, x_s
         return t_s
 
     def peek(self, t_us: int) -> float | None:

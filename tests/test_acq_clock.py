@@ -81,8 +81,35 @@ def test_mapping_reanchors_given_the_mcu_clock_jumping_forwards():
     assert np.abs(t_s - send_s)[after].max() < 1e-3
 
 
+def test_no_reanchor_and_no_squeezed_samples_given_a_host_too_busy_to_read_for_two_seconds():
+    # Until 40 s every read comes 12 ms late (a slow USB poll), and 20 s in
+    # the host reads nothing for 3 s: the frames wait in the port's buffer
+    # and arrive together.  From 40 s the reads are prompt: a new smallest
+    # delay lowers the fit by 12 ms.  The device's clock never jumped.
+    send_s, t_us, arrival_s = link(200.0, 70.0, 1000, seed=4)
+    since_s = send_s - send_s[0]
+    arrival_s[since_s < 40.0] += 0.012
+    busy = (since_s > 20.0) & (since_s < 23.0)
+    arrival_s[busy] = send_s[busy][-1] + 0.02
+    arrival_s = np.maximum.accumulate(arrival_s)
+    mapper = ClockMapper()
+    t_s = run(mapper, t_us, arrival_s)
+    assert mapper.reanchors == 0
+    true_step = np.diff(send_s)
+    converged = (send_s - send_s[0] > 5.0)[1:]
+    ratio = np.diff(t_s)[converged] / true_step[converged]
+    # within the slew of the device's step at the fitted skew, which tilts by
+    # about 12 ms over the fit's 20 s window while the window holds both levels
+    bound = ClockSettings().max_slew + 0.002
+    assert 1.0 - bound <= ratio.min() and ratio.max() <= 1.0 + bound, (ratio.min(), ratio.max())
+    # back within 1 ms once the fit's window has only the new level in it
+    assert np.abs(t_s - send_s)[since_s > 62.0].max() < 1e-3
+
+
 def test_settings_are_checked():
     with pytest.raises(ValueError):
         ClockSettings(block_s=0.0)
     with pytest.raises(ValueError):
         ClockSettings(window_blocks=1)
+    with pytest.raises(ValueError):
+        ClockSettings(max_slew=0.0)
