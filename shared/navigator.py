@@ -27,14 +27,18 @@ The cut
     and falls silent.  The claimer then publishes what it held after
     ``t_last`` and goes on.  Whatever order the messages arrive in, a
     subscriber sees ``t`` strictly increasing and one source change.  No
-    release within ``release_timeout_s`` of data time (the other navigator
-    died): the claimer starts after the last ``t`` it heard from it.
+    release within ``release_timeout_s`` of data time and the other
+    navigator's liveliness token gone (it died): the claimer starts after
+    the last ``t`` it heard from it.  While the other is alive the claimer
+    waits for its release (a loaded host delays it, and taking over early
+    would overlap), up to ``hung_after_s``.
 
 Authority
     A claim counts only from a navigator source ("dr", "smoother") whose
     liveliness token is alive: a made-up claim changes nothing (counted).  A
     silenced navigator whose claimer then publishes nothing for
-    ``claim_timeout_s`` of data time takes ``nav`` back.
+    ``claim_timeout_s`` of data time and is gone takes ``nav`` back; a
+    claimer alive but silent, after ``hung_after_s``.
 
 Alone
     A standby navigator that hears no other for ``alone_after_s`` of data
@@ -70,6 +74,8 @@ class NavigatorSettings:
     silent_other_s: data time it waits for a live navigator that publishes nothing (s).
     release_timeout_s: data time a claimer waits for the active navigator's release (s).
     claim_timeout_s: data time a silenced navigator waits for its claimer's nav (s).
+    hung_after_s: data time after which a navigator that is alive but silent
+        (no release, no nav) is taken as hung: the other goes on without it (s).
     adopt_max_age_s: the other navigator's nav must be this fresh to continue from (s).
     """
 
@@ -77,7 +83,8 @@ class NavigatorSettings:
     silent_other_s: float = 20.0
     release_timeout_s: float = 1.0
     claim_timeout_s: float = 2.0
-    adopt_max_age_s: float = 0.5
+    hung_after_s: float = 10.0
+    adopt_max_age_s: float = 2.0
 
     def __post_init__(self):
         for name, value in self.__dict__.items():
@@ -210,14 +217,20 @@ class Handover:
                 self.core.permit_own_origin(res)
                 res.emit("nav_claim", claim_message(t, 0, self.source, "claim", t))
         elif self.role == ADOPTED and self._t_cut is not None:
-            if t - self._t_cut >= s.release_timeout_s:  # the other died: no release will come
+            waited_s = t - self._t_cut
+            if waited_s >= s.release_timeout_s and (
+                    not self._others_alive or waited_s >= s.hung_after_s):
+                # the other died (or hangs): no release will come
                 self.counters["release_timeouts"] += 1
                 last = self._other_nav["t"] if self._other_nav else -math.inf
                 self._take_over(last, res)
         elif self.role == SILENCED:
             heard = self._other_nav_heard_t
             since = self._silenced_at_t if heard is None or heard < self._silenced_at_t else heard
-            if t - since >= s.claim_timeout_s:  # the claimer publishes nothing: take nav back
+            silent_s = t - since
+            if silent_s >= s.claim_timeout_s and (
+                    self._claimer not in self._alive or silent_s >= s.hung_after_s):
+                # the claimer publishes nothing and is gone (or hangs): take nav back
                 self.counters["claims_timed_out"] += 1
                 self.role = ACTIVE
                 self._t_published = max(self._t_published,

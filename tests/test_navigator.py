@@ -63,7 +63,7 @@ def swap(seed: int, max_lag_samples: int):
                 due = n_imu + rng.randint(0, max_lag_samples)
                 inbox[other].append((max(due, box[-1][0] if box else 0), kind, msg))
 
-    for kind, msg in stream(8.0):
+    for kind, msg in stream(12.0):
         if kind == "imu":
             n_imu += 1
         for name, p in nav.items():
@@ -75,7 +75,8 @@ def swap(seed: int, max_lag_samples: int):
     return router, nav
 
 
-@pytest.mark.parametrize("seed, lag", [(0, 0), (1, 3), (2, 20), (3, 45), (4, 45)])
+# 120 samples: a release later than release_timeout_s (a loaded host), both alive
+@pytest.mark.parametrize("seed, lag", [(0, 0), (1, 3), (2, 20), (3, 45), (4, 45), (5, 120), (6, 120)])
 def test_one_source_at_a_time_and_t_increasing_given_handover_messages_late_by_any_amount(
         seed, lag):
     router, nav = swap(seed, lag)
