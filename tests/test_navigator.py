@@ -76,7 +76,8 @@ def swap(seed: int, max_lag_samples: int):
 
 
 # 120 samples: a release later than release_timeout_s (a loaded host), both alive
-@pytest.mark.parametrize("seed, lag", [(0, 0), (1, 3), (2, 20), (3, 45), (4, 45), (5, 120), (6, 120)])
+@pytest.mark.parametrize("seed, lag",
+                         [(0, 0), (1, 3), (2, 20), (3, 45), (4, 45), (5, 120), (6, 120)])
 def test_one_source_at_a_time_and_t_increasing_given_handover_messages_late_by_any_amount(
         seed, lag):
     router, nav = swap(seed, lag)
