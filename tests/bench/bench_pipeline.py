@@ -60,8 +60,8 @@ import psutil
 import zenoh
 
 from shared import keys
+from shared.profile import dump_toml, load_profile
 from shared.runtime import BusSettings, open_session
-from tests.bench.bench_live import _deploy_module
 from tests.conftest import REPO, free_tcp_port
 
 RESULTS = REPO / "tests" / "bench" / "results"
@@ -93,11 +93,10 @@ def relay_main(router: str, vid: str) -> int:
 
 
 def _profile(rate_hz: float, run_dir: Path) -> Path:
-    deploy = _deploy_module()
-    prof = deploy.load_profile("default")
+    prof = load_profile("default")
     prof.setdefault("sim", {})["imu_rate_hz"] = float(rate_hz)
     path = run_dir / "pipeline.toml"
-    path.write_text(deploy.dump_toml(prof))
+    path.write_text(dump_toml(prof))
     return path
 
 
