@@ -434,7 +434,7 @@ def _broad_trial(args):
     return broad_trial(*args)
 
 
-def main_broad(configs=tuple(BROAD_CONFIGS), jobs: int = 1):
+def main_broad(configs=tuple(BROAD_CONFIGS), jobs: int = 1, trials=broad.TRIALS):
     if not BROAD.is_dir():
         print("BROAD data not present beside this checkout: skipped")
         return
@@ -449,8 +449,8 @@ def main_broad(configs=tuple(BROAD_CONFIGS), jobs: int = 1):
                        for k, (ov, cal, why) in BROAD_CONFIGS.items() if ov or cal},
         "trials": {}}
     with multiprocessing.Pool(jobs) as pool:
-        done = pool.imap(_broad_trial, [(name, configs) for name in broad.TRIALS])
-        for name, r in zip(broad.TRIALS, done):
+        done = pool.imap(_broad_trial, [(name, configs) for name in trials])
+        for name, r in zip(trials, done):
             out["trials"][name] = r
             print(f"BROAD {name}: " + "; ".join(
                 f"{c} incl {r[c]['inclination_deg']:.2f} head {r[c]['heading_deg']:.2f} "
@@ -465,7 +465,8 @@ def main_broad(configs=tuple(BROAD_CONFIGS), jobs: int = 1):
         print(f"{c}: no worse than published on {s['inclination_no_worse_than_published']}/"
               f"{s['trials']} (inclination), {s['heading_no_worse_than_published']}/"
               f"{s['trials']} (heading)")
-    write(RESULTS_BROAD, out, t0, cpu0)
+    write(RESULTS_BROAD if tuple(trials) == broad.TRIALS
+          else RESULTS_BROAD.with_name("broad_some_trials.json"), out, t0, cpu0)
 
 
 def main():
@@ -476,11 +477,13 @@ def main():
     ap.add_argument("--configs", default=",".join(BROAD_CONFIGS),
                     help="BROAD configurations, comma-separated")
     ap.add_argument("--jobs", type=int, default=1, help="BROAD worker processes (2 cores)")
+    ap.add_argument("--trials", default=",".join(broad.TRIALS),
+                    help="BROAD trials, comma-separated (not all: broad_some_trials.json)")
     args = ap.parse_args()
     if args.part in ("sim", "all"):
         main_sim(range(1 if args.quick else args.seeds))
     if args.part in ("broad", "all") and not args.quick:
-        main_broad(tuple(args.configs.split(",")), args.jobs)
+        main_broad(tuple(args.configs.split(",")), args.jobs, tuple(args.trials.split(",")))
 
 
 if __name__ == "__main__":
