@@ -18,7 +18,7 @@ import pytest
 
 from tests.conftest import REPO, free_tcp_port
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = pytest.mark.timeout(400)
 
 
 def _deploy(env, *args, timeout=120):
@@ -80,30 +80,51 @@ def test_every_key_arrives_at_its_rate_given_default_profile_when_tapped_from_an
     assert all(b > a for a, b in zip(ts, ts[1:]))
 
 
-def test_nav_continues_and_other_services_stay_given_dr_when_swapped_to_smoother_and_back(
+def test_one_navigator_at_a_time_and_t_increasing_given_twenty_swaps_of_the_real_navigators(
         deployed):
+    """deploy/swap nav smoother, then dr, ten times each, on the running default
+    profile (real dead reckoning and smoother processes, real router): a
+    subscriber of nav sees t strictly increasing, one source at a time, the
+    source changing only at a swap (twenty changes, never back), the same
+    fields from both, no gap beyond a second, one origin; nothing else restarts."""
     env, router, _, run_dir = deployed
     status = _deploy(env, "status")
     pids_before = {line.split()[0]: line.split()[3] for line in status.stdout.splitlines()
                    if "RUNNING" in line}
-    for target in ("smoother", "dr"):
-        swap = subprocess.Popen([str(REPO / "deploy" / "swap"), "nav", target], env=env,
-                                cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                text=True)
-        samples = _tap(env, router, "ins/uav0/nav", duration_s=25.0 if target == "smoother"
-                       else 15.0)
-        out = swap.communicate(timeout=60)[0]
-        assert swap.returncode == 0, out
-        times = [s["msg"]["t"] for s in samples]
-        sources = [s["msg"]["source"] for s in samples]
-        assert target in sources, sources[-5:]
-        gaps = [b - a for a, b in zip(times, times[1:])]
-        assert max(gaps) < 1.0, f"nav gap of {max(gaps):.2f} s while swapping to {target}"
+    from shared import keys
+    from shared.runtime import BusSettings, open_session
+    from tests.helpers import Tap
+    session = open_session(BusSettings(router=router))
+    nav_tap = Tap(session, keys.nav("uav0"))
+    origin_tap = Tap(session, keys.nav_origin("uav0"))
+    targets = ["smoother", "dr"] * 10
+    try:
+        nav_tap.wait(50, timeout_s=90)  # dead reckoning needs an aligned attitude and a fix
+        for target in targets:
+            swap = _deploy(env, "swap", "nav", target, timeout=120)
+            assert swap.returncode == 0, swap.stdout + swap.stderr
+        time.sleep(1.0)
+        nav = nav_tap.messages("nav")
+        origins = {(o["lat0"], o["lon0"], o["alt0"]) for o in origin_tap.messages("nav_origin")}
+    finally:
+        nav_tap.close()
+        origin_tap.close()
+        session.close()
+    times = [m["t"] for m in nav]
+    bad = [(a, b) for a, b in zip(times, times[1:]) if not b > a]
+    assert not bad, f"t not strictly increasing {len(bad)} times, first {bad[0]}"
+    sources = [m["source"] for m in nav]
+    changes = [b for a, b in zip(sources, sources[1:]) if a != b]
+    assert changes == targets, changes
+    assert {frozenset(m) for m in nav} == {frozenset(nav[0])}, "fields differ between sources"
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert max(gaps) < 1.0, f"nav gap of {max(gaps):.2f} s"
+    assert len(origins) == 1, origins
     status = _deploy(env, "status")
     pids_after = {line.split()[0]: line.split()[3] for line in status.stdout.splitlines()
                   if "RUNNING" in line}
     for name in ("router", "sim", "acquisition", "attitude", "heading"):
-        assert pids_after[name] == pids_before[name], f"{name} was restarted by the swap"
+        assert pids_after[name] == pids_before[name], f"{name} was restarted by the swaps"
 
 
 def test_no_process_is_left_given_a_running_deploy_when_down(tmp_path):
