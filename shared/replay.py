@@ -9,10 +9,10 @@ Live (``replay_live``)
     input schedule's hold (``shared.schedule``), which is what makes a
     replay at 4x or flat out give the estimates of one at 1x; and nothing
     piles up in a service's inbound queue, so nothing is lost.  A watched
-    output that stops advancing for ``stall_s`` of wall time (its service
-    does not answer this input, or went away) stops being waited for until
-    it speaks again: the wall clock paces the replay, it never changes an
-    estimate.
+    output that stops advancing for ``stall_s`` of wall time (5 s: its
+    service does not answer this input, or went away; a busy host pauses a
+    live one for a second or more) stops being waited for until it speaks
+    again: the wall clock paces the replay, it never changes an estimate.
 Offline (``replay_offline``)
     The recording's source messages (``imu``, ``gps``, ``odom``) run through
     the estimators of a profile, each the service's own pipeline
@@ -43,12 +43,19 @@ NAVIGATORS = ("dr", "smoother")
 
 
 class _Watch:
-    """Latest data time of each watched output key (callbacks only store)."""
+    """Latest data time of each watched output key (callbacks only store).
 
-    def __init__(self):
+    Every key is waited for from the start, before its first message too (a
+    replay that ran ahead until each estimator had spoken left the services
+    seconds behind, their partners past the schedule's hold); one that has
+    not moved for ``stall_s`` is not waited for until it moves.
+    """
+
+    def __init__(self, watched: list[str]):
         self.lock = threading.Condition()
-        self.t: dict[str, float] = {}
-        self.moved_wall_s: dict[str, float] = {}
+        now = time.monotonic()
+        self.t: dict[str, float] = {k: -float("inf") for k in watched}
+        self.moved_wall_s: dict[str, float] = {k: now for k in watched}
 
     def on_sample(self, sample):
         try:
@@ -88,16 +95,16 @@ def watched_keys(session: zenoh.Session, vids: set[str]) -> list[str]:
 
 
 def replay_live(session: zenoh.Session, path: str | Path, speed: float | None = 1.0,
-                only=None, window_s: float = 0.2, stall_s: float = 1.0,
+                only=None, window_s: float = 0.2, stall_s: float = 5.0,
                 stop: threading.Event | None = None, progress: bool = False) -> int:
     """Publish the recording (module docstring); returns the number of messages sent."""
     stop = stop or threading.Event()
     records = list(recording.read_recording(path, only=only))
     vids = {k.split("/")[1] for k, _, _ in records if k.count("/") >= 2}
     replayed = {k for k, _, _ in records}
-    watch = _Watch()
-    subs = [session.declare_subscriber(k, watch.on_sample)
-            for k in watched_keys(session, vids) if k not in replayed]
+    watched = [k for k in watched_keys(session, vids) if k not in replayed]
+    watch = _Watch(watched)
+    subs = [session.declare_subscriber(k, watch.on_sample) for k in watched]
     pubs: dict[str, zenoh.Publisher] = {}
     bar = _progress(len(records), progress)
     n = 0
