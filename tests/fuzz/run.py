@@ -1,0 +1,147 @@
+"""Coverage-guided fuzzing of every target in ``tests/fuzz/targets.py`` with atheris.
+
+    python -m tests.fuzz.run [--runs N] [--target NAME]... [--timeout-s S]
+
+Each target runs in its own process under atheris (libFuzzer): our parsers
+and their libraries are instrumented so the fuzzer steers towards new
+branches, from a seed corpus of valid input.  An input that raises is a
+crash, one that takes longer than ``--timeout-s`` a hang; libFuzzer stops at
+the first of either and saves it under ``tests/fuzz/artifacts/``.  The
+figures (inputs run, crashes, hangs, seconds) are printed and written to
+``tests/bench/results/fuzz.json``.
+
+Atheris builds from a wheel for CPython 3.11 on Linux x86-64 (``deploy/setup
+--dev`` installs it); ``tests/test_fuzz.py`` runs the same targets briefly
+through hypothesis in the test suite.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+RESULTS = REPO / "tests" / "bench" / "results" / "fuzz.json"
+ARTIFACTS = REPO / "tests" / "fuzz" / "artifacts"
+
+
+def seed_corpus(name: str) -> list[bytes]:
+    """Valid input of each target, so the fuzzer starts from what a link carries."""
+    from services.sim.nmea import nmea_sentences
+    from shared import messages
+    from shared.board import ImuFrame, encode_frame
+    from tests.fuzz.targets import KINDS, _base_message
+
+    params = bytes(range(1, 9))
+    if name == "frames":
+        f = ImuFrame(1000, 7, (1, 2, 3), (4, 5, 6), (7, 8, 9), 1)
+        return [params, params + encode_frame(f), params + encode_frame(f)[:17] + b"\xa5\x5a"]
+    if name == "nmea":
+        gps = messages.make("gps", t=0.0, src_ns=0, utc="2026-03-20T15:00:01.000Z", lat=-0.21,
+                            lon=-78.49, alt=2800.0, geoid_sep=26.0, fix=1, sats=8, hdop=0.9,
+                            speed=1.5, course=1.0)
+        text = "".join(s + "\r\n" for s in nmea_sentences(gps)).encode()
+        return [params, params + text, params + text[:40] + b"\n" + text[40:]]
+    if name == "messages":
+        import msgpack
+        out = []
+        for i, kind in enumerate(KINDS):
+            out.append(bytes([i, 1]) + msgpack.packb(_base_message(kind)))
+            out.append(bytes([i, 0, 1]))
+        return out
+    return [params]
+
+
+def worker(name: str, runs: int, timeout_s: float, corpus_dir: str):
+    """Runs inside the child process: atheris over one target; never returns."""
+    import atheris
+
+    with atheris.instrument_imports():
+        import services.acquisition.core_gps  # noqa: F401
+        import services.acquisition.core_imu  # noqa: F401
+        import shared.board  # noqa: F401
+        import shared.messages  # noqa: F401
+    from tests.fuzz import targets  # the harness itself is not instrumented
+    target = targets.TARGETS[name]
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    atheris.Setup([sys.argv[0], f"-runs={runs}", f"-timeout={max(1, int(timeout_s))}",
+                   "-rss_limit_mb=4096", "-max_len=4096", "-print_final_stats=1",
+                   f"-artifact_prefix={ARTIFACTS}/{name}-", corpus_dir], target)
+    atheris.Fuzz()
+
+
+def fuzz(name: str, runs: int, timeout_s: float) -> dict:
+    with tempfile.TemporaryDirectory() as corpus:
+        for i, data in enumerate(seed_corpus(name)):
+            Path(corpus, f"seed{i}").write_bytes(data)
+        before = set(ARTIFACTS.glob(f"{name}-*")) if ARTIFACTS.is_dir() else set()
+        t0 = time.monotonic()
+        proc = subprocess.run(
+            [sys.executable, "-m", "tests.fuzz.run", "--worker", name, "--runs", str(runs),
+             "--timeout-s", str(timeout_s), "--corpus", corpus],
+            cwd=REPO, env=os.environ | {"PYTHONHASHSEED": "0"}, capture_output=True,
+            text=True)
+        wall_s = time.monotonic() - t0
+        coverage = len(list(Path(corpus).iterdir()))
+    log = proc.stderr
+    done = re.search(r"Done (\d+) runs in (\d+) second", log)
+    executed = re.search(r"stat::number_of_executed_units:\s*(\d+)", log)
+    new = sorted(set(ARTIFACTS.glob(f"{name}-*")) - before) if ARTIFACTS.is_dir() else []
+    crashes = [str(p.relative_to(REPO)) for p in new if "timeout-" not in p.name]
+    hangs = [str(p.relative_to(REPO)) for p in new if "timeout-" in p.name]
+    cov = re.findall(r"cov: (\d+) ft: (\d+)", log)
+    return {"target": name, "inputs": int(executed.group(1)) if executed else
+            (int(done.group(1)) if done else None),
+            "completed": done is not None and proc.returncode == 0,
+            "crashes": len(crashes), "hangs": len(hangs), "artifacts": crashes + hangs,
+            "wall_s": round(wall_s, 1),
+            "inputs_per_s": round(int(done.group(1)) / wall_s) if done else None,
+            "coverage_edges": int(cov[-1][0]) if cov else None,
+            "corpus_files": coverage, "returncode": proc.returncode,
+            "log_tail": log.strip().splitlines()[-6:]}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=1_000_000, help="inputs per target")
+    ap.add_argument("--target", action="append",
+                    help="only these targets (repeatable; default all)")
+    ap.add_argument("--timeout-s", type=float, default=2.0, help="an input slower is a hang")
+    ap.add_argument("--worker", help=argparse.SUPPRESS)
+    ap.add_argument("--corpus", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.worker:
+        worker(args.worker, args.runs, args.timeout_s, args.corpus)  # before any import
+        return 0
+    from tests.fuzz.targets import TARGETS  # noqa: E402 - the worker instruments it first
+
+    unknown = sorted(set(args.target or []) - set(TARGETS))
+    if unknown:
+        ap.error(f"unknown targets {unknown} (targets: {', '.join(sorted(TARGETS))})")
+    results = []
+    for name in args.target or sorted(TARGETS):
+        r = fuzz(name, args.runs, args.timeout_s)
+        results.append(r)
+        print(f"{name:<10} inputs {r['inputs']}  crashes {r['crashes']}  hangs {r['hangs']}  "
+              f"{r['wall_s']} s ({r['inputs_per_s']}/s)  edges {r['coverage_edges']}"
+              + ("" if r["completed"] else f"  STOPPED: {r['log_tail'][-1:]}"), flush=True)
+    doc = {"command": "python -m tests.fuzz.run --runs " + str(args.runs),
+           "python": sys.version.split()[0], "timeout_s": args.timeout_s,
+           "host": "2 cores shared with other developers' test runs", "targets": results}
+    if not args.target:
+        RESULTS.parent.mkdir(parents=True, exist_ok=True)
+        RESULTS.write_text(json.dumps(doc, indent=1) + "\n")
+        print(f"wrote {RESULTS.relative_to(REPO)}")
+    return 0 if all(r["completed"] and not r["crashes"] and not r["hangs"]
+                    for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

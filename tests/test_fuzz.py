@@ -1,0 +1,54 @@
+"""A short, seeded fuzz of every parser of untrusted bytes (``tests/fuzz/targets.py``).
+
+Hypothesis generates the garbage (biased towards the bytes each format is
+made of: sync words, CRC-like pairs, NMEA punctuation and sentence heads),
+derandomised so CI runs the same inputs every time; each input must also
+finish well within a second (no hang).  ``python -m tests.fuzz.run`` runs
+the same targets coverage-guided for a million inputs each.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from tests.fuzz.targets import TARGETS
+
+# Pieces of each format, so generated garbage often looks almost valid.
+ATOMS = {
+    "frames": [b"\xa5", b"\x5a", b"\xa5\x5a", b"\xa5\x5a\x19", b"\xa5\x5a\x19\x01",
+               b"\xa5\x5a\x19\x02", b"\x19", b"\x00" * 4, b"\xff" * 4],
+    "nmea": [b"$", b"*", b",", b"\r\n", b"\n", b"\r", b"$GPGGA,", b"$GPRMC,", b"$GPVTG,",
+             b"$GPGSA,", b"$GPZDA,", b"$GNGGA,120001.000,", b"120001.000", b"A,", b"V,",
+             b"0012.7000,S,", b"07829.4000,W,", b"1,08,0.91,", b"*00", b"*7F", b"\x00",
+             b"\xff", b"$" + b"9" * 130],
+    "messages": [b"\x80", b"\x81\xa1v\x01", b"\xc0", b"\xc2", b"\xc3", b"\xcb\x7f\xf8" + b"\0" * 6,
+                 b"\xd9\x05hello", b"\xc4\x03abc", b"\x91", b"\xdc\xff\xff", b"\xdd\xff\xff\xff",
+                 b"\xd4\x01\x02", b"\xcf" + b"\xff" * 8],
+}
+
+
+def inputs(name: str):
+    piece = st.one_of(st.binary(max_size=64), st.sampled_from(ATOMS[name]))
+    return st.tuples(st.binary(min_size=8, max_size=8), st.lists(piece, max_size=12)).map(
+        lambda t: t[0] + b"".join(t[1]))
+
+
+@pytest.mark.parametrize("name", sorted(TARGETS))
+def test_parser_keeps_valid_input_and_never_raises_given_generated_garbage_when_fed(name):
+    target = TARGETS[name]
+    slowest_s = []
+
+    @settings(max_examples=400, derandomize=True, deadline=None, database=None,
+              suppress_health_check=list(HealthCheck))
+    @given(inputs(name))
+    def run(data):
+        t0 = time.perf_counter()
+        target(data)
+        slowest_s.append(time.perf_counter() - t0)
+
+    run()
+    assert max(slowest_s) < 1.0, f"an input took {max(slowest_s):.2f} s"
