@@ -6,7 +6,11 @@
     ins replay FILE [--speed X] [--only KEYEXPR] [--router EP]
 
 Connecting to the router endpoint is all any of them needs, so they work
-from a laptop on the ground as well as on the vehicle.  Zenoh callbacks only
+from a laptop on the ground as well as on the vehicle.  On a bus with access
+control every command also takes the credentials it joins with and the TLS
+files (``--credentials FILE --tls-ca FILE [--tls-cert FILE --tls-key FILE]``,
+see ``shared/security.py``), or ``--config FILE`` whose ``[bus]`` table has
+them (``deploy/`` writes one into its run dir).  Zenoh callbacks only
 enqueue; the main thread decodes and prints.
 
 A recording is a file of msgpack records ``[key, recv_ns, payload]`` after a
@@ -32,6 +36,7 @@ import msgpack
 import zenoh
 
 from shared import keys, messages
+from shared.config import load_toml, section
 from shared.runtime import DEFAULT_ROUTER, BusSettings, open_session
 
 RECORDING_HEADER = {"format": "ins-recording", "v": 1}
@@ -77,8 +82,24 @@ def _fmt(value) -> str:
     return json.dumps(value) if isinstance(value, str) else str(value)
 
 
-def _session(router: str) -> zenoh.Session:
-    return open_session(BusSettings(router=router))
+def bus_of(args) -> BusSettings:
+    """The bus settings of a command: ``--config``'s ``[bus]``, then the options."""
+    table = dict(load_toml(args.config).get("bus", {}))
+    for option, name in (("router", "router"), ("credentials", "credentials_file"),
+                         ("tls_ca", "tls_ca_file"), ("tls_cert", "tls_cert_file"),
+                         ("tls_key", "tls_key_file")):
+        if getattr(args, option) is not None:
+            table[name] = getattr(args, option)
+    if args.tls_cert is not None:
+        table["tls_mutual"] = True
+    table.pop("mode", None)  # a tool is always a client, whatever the services are
+    if getattr(args, "vid", None) is not None:
+        table["vid"] = args.vid
+    return section({"bus": table}, "bus", BusSettings)
+
+
+def _session(args) -> zenoh.Session:
+    return open_session(bus_of(args))
 
 
 def _stop_event() -> threading.Event:
@@ -91,7 +112,7 @@ def _stop_event() -> threading.Event:
 def cmd_tap(args) -> int:
     stop = _stop_event()
     inbox: queue.Queue = queue.Queue()
-    session = _session(args.router)
+    session = _session(args)
     sub = session.declare_subscriber(
         args.keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(),
                                            time.monotonic_ns())))
@@ -130,7 +151,9 @@ def cmd_tap(args) -> int:
 
 
 def cmd_status(args) -> int:
-    session = _session(args.router)
+    bus = bus_of(args)
+    args.vid, args.router = bus.vid, bus.router
+    session = open_session(bus)
     inbox: queue.Queue = queue.Queue()
     sub = session.declare_subscriber(keys.status(args.vid, "*"),
                                      lambda s: inbox.put(s.payload.to_bytes()))
@@ -172,7 +195,7 @@ def cmd_record(args) -> int:
         args.file = os.path.join(args.file, time.strftime("%Y%m%d-%H%M%S.insrec"))
     stop = _stop_event()
     inbox: queue.Queue = queue.Queue()
-    session = _session(args.router)
+    session = _session(args)
     subs = [session.declare_subscriber(
         k, lambda s: inbox.put((str(s.key_expr), time.monotonic_ns(), s.payload.to_bytes())))
         for k in args.keyexpr]
@@ -230,7 +253,7 @@ def cmd_replay(args) -> int:
     records = read_recording(args.file)
     stop = _stop_event()
     only = [zenoh.KeyExpr(k) for k in args.only]
-    session = _session(args.router)
+    session = _session(args)
     pubs: dict[str, zenoh.Publisher] = {}
     n = 0
     try:
@@ -265,7 +288,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="cmd", required=True)
 
     def common(p):
-        p.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
+        p.add_argument("--router", help=f"router endpoint (default {DEFAULT_ROUTER})")
+        p.add_argument("--config", help="TOML file whose [bus] table says how to join")
+        p.add_argument("--credentials", metavar="FILE", help="file holding user:password")
+        p.add_argument("--tls-ca", metavar="FILE", help="CA certificate of the routers (TLS)")
+        p.add_argument("--tls-cert", metavar="FILE", help="own certificate (mutual TLS)")
+        p.add_argument("--tls-key", metavar="FILE", help="own private key (mutual TLS)")
         return p
 
     tap = common(sub.add_parser("tap", help="print samples of a key expression live"))
@@ -276,7 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     tap.set_defaults(func=cmd_tap)
 
     st = common(sub.add_parser("status", help="health of every service of a vehicle"))
-    st.add_argument("--vid", default=keys.DEFAULT_VID)
+    st.add_argument("--vid", help=f"vehicle id (default {keys.DEFAULT_VID})")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to collect status")
     st.set_defaults(func=cmd_status)
 
@@ -295,7 +323,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (zenoh.ZError, OSError, ValueError) as exc:
+    except (zenoh.ZError, OSError, ValueError) as exc:  # ConfigError, SecurityError too
         print(f"ins {args.cmd}: {exc}", file=sys.stderr)
         return 1
 

@@ -36,7 +36,7 @@ from typing import Callable
 
 import zenoh
 
-from shared import keys, messages
+from shared import keys, messages, security
 from shared.config import load_toml, section
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
@@ -47,14 +47,35 @@ class BusSettings:
     """How a process joins the bus.
 
     router: endpoint of the Zenoh router (connect to it, or listen on it when
-        ``mode`` is "router").
+        ``mode`` is "router"); ``tls/HOST:PORT`` for a TLS link.
     mode: "client" (the default for services and tools), "peer" or "router".
+        A session of ours never listens unless it is the router, and never
+        learns other peers by gossip: a peer could otherwise open direct
+        links that no router's access control sees.
     multicast_scouting: off by default so that nothing leaves the host
         unasked; the router endpoint is all that is needed.
     vid: vehicle id in every key.
     status_period_s: period of ``status/{service}``.
     queue_len: bound of the inbound queue (samples beyond it are dropped and
         counted, never blocked on inside a Zenoh callback).
+
+    Access control and TLS (project extension; ``shared/security.py`` and
+    ``deploy/`` make the files):
+
+    credentials_file: a file holding ``user:password``: this process
+        authenticates with it (Zenoh user-password), and a router also on
+        its uplinks.  None: no authentication.
+    users_file: router: the ``user:password`` lines it accepts (no others
+        get a session).
+    acl_file: router: JSON of Zenoh's ``access_control`` block.
+    uplink: router: endpoints of other routers it connects to (the ground
+        station's router connects to the vehicle's).
+    tls_ca_file: the CA certificate every TLS link is verified against.
+    tls_listen_cert_file, tls_listen_key_file: router: its certificate and key
+        on TLS endpoints.
+    tls_cert_file, tls_key_file: the certificate and key this process shows
+        when it connects to a router that requires mutual TLS.
+    tls_mutual: a router requires a client certificate; a client shows its own.
     """
 
     router: str = DEFAULT_ROUTER
@@ -63,22 +84,66 @@ class BusSettings:
     vid: str = keys.DEFAULT_VID
     status_period_s: float = 1.0
     queue_len: int = 20000
+    credentials_file: str | None = None
+    users_file: str | None = None
+    acl_file: str | None = None
+    uplink: tuple[str, ...] = ()
+    tls_ca_file: str | None = None
+    tls_listen_cert_file: str | None = None
+    tls_listen_key_file: str | None = None
+    tls_cert_file: str | None = None
+    tls_key_file: str | None = None
+    tls_mutual: bool = False
 
     def __post_init__(self):
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
         if self.status_period_s <= 0:
             raise ValueError("status_period_s must be > 0")
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError("tls_cert_file and tls_key_file go together")
+        if (self.tls_listen_cert_file is None) != (self.tls_listen_key_file is None):
+            raise ValueError("tls_listen_cert_file and tls_listen_key_file go together")
 
 
 def zenoh_config(bus: BusSettings) -> zenoh.Config:
+    """The Zenoh session config of every service and tool (one place)."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(bus.mode))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
-    if bus.mode == "router":
-        conf.insert_json5("listen/endpoints", json.dumps([bus.router]))
+
+    def put(path: str, value):
+        conf.insert_json5(path, json.dumps(value))
+
+    put("mode", bus.mode)
+    put("scouting/multicast/enabled", bus.multicast_scouting)
+    put("scouting/gossip/enabled", False)
+    router = bus.mode == "router"
+    if router:
+        put("listen/endpoints", [bus.router])
+        put("connect/endpoints", list(bus.uplink))
     else:
-        conf.insert_json5("connect/endpoints", json.dumps([bus.router]))
+        put("connect/endpoints", [bus.router])
+        put("listen/endpoints", [])
+    usrpwd = {}
+    if bus.credentials_file is not None:
+        user, password = security.read_credentials(bus.credentials_file)
+        usrpwd |= {"user": user, "password": password}
+    if router and bus.users_file is not None:
+        usrpwd["dictionary_file"] = security.readable(bus.users_file)
+    if usrpwd:
+        put("transport/auth/usrpwd", usrpwd)
+    if router and bus.acl_file is not None:
+        put("access_control", security.read_json(bus.acl_file))
+    tls = {}
+    if bus.tls_ca_file is not None:
+        tls["root_ca_certificate"] = security.readable(bus.tls_ca_file)
+    if router and bus.tls_listen_cert_file is not None:
+        tls |= {"listen_certificate": security.readable(bus.tls_listen_cert_file),
+                "listen_private_key": security.readable(bus.tls_listen_key_file)}
+    if bus.tls_cert_file is not None:
+        tls |= {"connect_certificate": security.readable(bus.tls_cert_file),
+                "connect_private_key": security.readable(bus.tls_key_file)}
+    if tls:
+        put("transport/link/tls", tls | {"enable_mtls": bus.tls_mutual})
     return conf
 
 
