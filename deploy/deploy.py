@@ -12,6 +12,16 @@ navigator stays silent until its core is ready, then claims the nav key
 (``shared.navigator``).  The profile's navigator is started by ``up``; the
 other one is defined but not started, and ``swap nav NAME`` starts it, waits
 until it publishes ``nav``, then stops the old one.
+
+Who may write (``shared/security.py``): a profile's ``[security]`` table
+(``auth``, ``role``, ``credentials_dir``, ``tls_dir``, ``tls_mutual``,
+``hmi_operators``) and ``--credentials DIR``, ``--tls DIR``, ``--mtls`` make
+``up`` generate the bus users (once, kept in the credentials folder: the run
+dir's ``credentials/`` unless named), the routers' ACL and the HMI's
+operators, and put the paths in the generated config's ``[bus]`` and
+``[hmi]`` tables.  ``certs DIR --host H...`` makes the TLS certificates.
+A profile with ``requires_uplink`` (the ground station) runs its own router,
+which connects to the vehicle's (``--uplink ENDPOINT``).
 """
 
 from __future__ import annotations
@@ -92,6 +102,68 @@ def dump_toml(doc: dict) -> str:
     return "\n".join(out)
 
 
+def _tls_endpoint(endpoint: str) -> str:
+    return "tls/" + endpoint.split("/", 1)[1] if endpoint.startswith("tcp/") else endpoint
+
+
+def apply_security(profile_name: str, sec: dict, doc: dict, services: list[str]) -> dict:
+    """Write the credentials, ACL and HMI operators ``sec`` asks for; fill [bus], [hmi].
+
+    Returns what ``up`` tells the user: the credentials folder, the HMI
+    operators' password files.
+    """
+    from shared import security
+
+    bus = doc["bus"]
+    unknown = sorted(set(sec) - {"auth", "role", "credentials_dir", "tls_dir", "tls_mutual",
+                                 "hmi_operators"})
+    if unknown:
+        raise DeployError(f"profile {profile_name}: unknown [security] settings {unknown}")
+    told: dict = {}
+    folder = Path(sec.get("credentials_dir") or run_dir() / "credentials").resolve()
+    tls_dir = sec.get("tls_dir")
+    if tls_dir is not None:
+        files = security.tls_files(tls_dir)
+        bus["router"] = _tls_endpoint(bus["router"])
+        bus["uplink"] = [_tls_endpoint(u) for u in bus.get("uplink", [])]
+        bus["tls_ca_file"] = files["ca"]
+        if "router" in services:
+            bus |= {"tls_listen_cert_file": files["router"],
+                    "tls_listen_key_file": files["router_key"]}
+        if sec.get("tls_mutual"):
+            bus |= {"tls_mutual": True, "tls_cert_file": files["client"],
+                    "tls_key_file": files["client_key"]}
+    if sec.get("auth"):
+        role = sec.get("role", "vehicle")
+        if role not in security.SERVICE_ROLES:
+            raise DeployError(f"[security] role must be one of {security.SERVICE_ROLES}")
+        creds = security.make_credentials(folder)
+        bus["credentials_file"] = str(creds[role])
+        if "router" in services:
+            uplink_cn = None
+            if bus.get("uplink"):
+                if tls_dir is None:
+                    raise DeployError(
+                        "a router with access control knows its uplink only by the other "
+                        "router's certificate: give --tls DIR (made by deploy/certs)")
+                uplink_cn = security.ROUTER_CN
+            bus["users_file"] = str(folder / "users.txt")
+            bus["acl_file"] = str(security.write_acl(run_dir() / "acl.json", bus["vid"],
+                                                     uplink_cn))
+        told["credentials"] = folder
+    names = sec.get("hmi_operators", [])
+    if names and "hmi" in services:
+        from services.hmi.login import make_operators
+        try:
+            hmi = doc.setdefault("hmi", {})
+            hmi.setdefault("operators_file", str(make_operators(folder, list(names))))
+        except ValueError as exc:
+            raise DeployError(f"[security] hmi_operators: {exc}") from None
+        hmi.setdefault("nav_swap", True)
+        told["operators"] = {n: folder / f"hmi-{n}.password" for n in names}
+    return told
+
+
 def plan(args) -> dict:
     """What to run: services, the navigator, the generated config, endpoints."""
     profile = load_profile(args.profile)
@@ -100,12 +172,24 @@ def plan(args) -> dict:
     unknown = sorted(set(services) - set(KNOWN_SERVICES))
     if unknown:
         raise DeployError(f"profile {args.profile}: unknown services {unknown}")
-    doc = {k: dict(v) for k, v in profile.items() if k != "profile"}
+    doc = {k: dict(v) for k, v in profile.items() if k not in ("profile", "security")}
+    sec = dict(profile.get("security", {}))
     bus = doc.setdefault("bus", {})
     if args.router:
         bus["router"] = args.router
     elif meta.get("requires_router"):
         raise DeployError(f"profile {args.profile} needs --router ENDPOINT (the vehicle's router)")
+    if args.uplink:
+        bus["uplink"] = [args.uplink]
+    elif meta.get("requires_uplink"):
+        raise DeployError(f"profile {args.profile} needs --uplink ENDPOINT (the vehicle's "
+                          "router)")
+    if args.credentials:
+        sec["credentials_dir"] = args.credentials
+    if args.tls:
+        sec["tls_dir"] = args.tls
+    if args.mtls:
+        sec["tls_mutual"] = True
     if args.vid:
         bus["vid"] = args.vid
     if args.hmi:
@@ -127,6 +211,7 @@ def plan(args) -> dict:
     for name in links:
         if links[name] is None:
             links[name] = str(rd / f"{name}.pty")
+    told = apply_security(args.profile, sec, doc, services)
     navigator = meta.get("navigator", "dr")
     if navigator not in services:
         navigator = next((s for s in services if s in NAVIGATORS), None)
@@ -136,7 +221,8 @@ def plan(args) -> dict:
         [n for n in NAVIGATORS if n != navigator and n not in args.without]
     return {"profile": args.profile, "services": services, "navigator": navigator,
             "standby": standby, "doc": doc, "router": bus["router"],
-            "connect": local_endpoint(bus["router"]), "vid": bus["vid"], "links": links}
+            "connect": local_endpoint(bus["router"]), "vid": bus["vid"], "links": links,
+            "told": told}
 
 
 def command(p: dict, name: str) -> list[str]:
@@ -151,7 +237,8 @@ def command(p: dict, name: str) -> list[str]:
         return base + ["--standby"]
     if name == "recorder":
         return [str(PYTHON), "-m", "shared.cli", "record", str(rd / "recordings"),
-                f"ins/{p['vid']}/**", "--router", p["connect"]]
+                f"ins/{p['vid']}/**", "--config", str(rd / "config.toml"), "--router",
+                p["connect"]]
     return base
 
 
@@ -206,10 +293,20 @@ def write_state(state: dict):
     (run_dir() / "state.json").write_text(json.dumps(state, indent=1))
 
 
+def bus_settings(connect: str, vid: str):
+    """How deploy's own sessions join: the generated config's [bus], at ``connect``."""
+    from shared.config import load_toml, section
+    from shared.runtime import BusSettings
+    path = run_dir() / "config.toml"
+    table = dict(load_toml(path if path.is_file() else None).get("bus", {}))
+    table |= {"router": connect, "vid": vid, "mode": "client"}
+    return section({"bus": table}, "bus", BusSettings)
+
+
 def alive_services(connect: str, vid: str) -> set[str]:
     from shared import keys
-    from shared.runtime import BusSettings, open_session
-    session = open_session(BusSettings(router=connect, vid=vid), timeout_s=1.0)
+    from shared.runtime import open_session
+    session = open_session(bus_settings(connect, vid), timeout_s=1.0)
     try:
         return {str(r.ok.key_expr).rsplit("/", 1)[-1]
                 for r in session.liveliness().get(keys.alive(vid, "*"), timeout=1.0)
@@ -260,6 +357,10 @@ def cmd_up(args) -> int:
         print("hmi: none in this profile")
     print(f"services: {' '.join(p['services'])}")
     print(f"navigator: {p['navigator']}")
+    if "credentials" in p["told"]:
+        print(f"bus credentials: {p['told']['credentials']} (a laptop joins with laptop.cred)")
+    for name, path in p["told"].get("operators", {}).items():
+        print(f"hmi operator {name}: password in {path}")
     print(f"logs: {rd / 'logs'}")
     return 0
 
@@ -293,8 +394,8 @@ def cmd_swap(args) -> int:
         print(f"{args.to} is already the navigator")
         return 0
     from shared import keys, messages
-    from shared.runtime import BusSettings, open_session
-    session = open_session(BusSettings(router=state["connect"], vid=state["vid"]))
+    from shared.runtime import open_session
+    session = open_session(bus_settings(state["connect"], state["vid"]))
     seen = []
     sub = session.declare_subscriber(
         keys.nav(state["vid"]), lambda s: seen.append(s.payload.to_bytes()))
@@ -330,7 +431,8 @@ def cmd_status(args) -> int:
         print(f"{info['name']:<14}{info['statename']:<10}pid {info['pid']:<8}{info['description']}")
     print(f"navigator: {state.get('navigator')}")
     from shared import cli
-    return cli.main(["status", "--router", state["connect"], "--vid", state["vid"]])
+    return cli.main(["status", "--config", str(run_dir() / "config.toml"), "--router",
+                     state["connect"], "--vid", state["vid"]])
 
 
 def cmd_systemd(args) -> int:
@@ -361,6 +463,17 @@ def cmd_systemd(args) -> int:
     return 0
 
 
+def cmd_certs(args) -> int:
+    """The TLS certificates of a deployment (``shared.security.make_certs``)."""
+    from shared import security
+    paths = security.make_certs(args.dir, args.host, days=args.days)
+    print(f"CA {paths['ca']} (its key ca.key: keep it off the vehicle)")
+    print(f"router certificate {paths['router']} for localhost and {', '.join(args.host) or '-'}")
+    print(f"client certificate {paths['client']} (mutual TLS)")
+    print(f"deploy/up PROFILE --tls {args.dir}; ins tap --tls-ca {paths['ca']} ...")
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="deploy")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -375,6 +488,16 @@ def main(argv: list[str] | None = None) -> int:
         p.add_argument("--router", help="router endpoint (default tcp/127.0.0.1:7447)")
         p.add_argument("--hmi", metavar="HOST:PORT",
                        help="where the HMI serves its page (default 127.0.0.1:8080)")
+        p.add_argument("--uplink", metavar="ENDPOINT",
+                       help="the vehicle's router, for a profile with its own router that "
+                            "links to it (ground)")
+        p.add_argument("--credentials", metavar="DIR",
+                       help="bus credentials folder (made if absent; default RUN_DIR/"
+                            "credentials)")
+        p.add_argument("--tls", metavar="DIR", help="TLS on the routers: certificates made by "
+                                                    "deploy/certs DIR")
+        p.add_argument("--mtls", action="store_true",
+                       help="mutual TLS: every client shows the deployment's client certificate")
 
     up = sub.add_parser("up")
     profile_opts(up)
@@ -387,6 +510,12 @@ def main(argv: list[str] | None = None) -> int:
     sw.add_argument("--timeout", type=float, default=30.0)
     sw.set_defaults(func=cmd_swap)
     sub.add_parser("status").set_defaults(func=cmd_status)
+    ce = sub.add_parser("certs", help="make a CA, router and client certificates")
+    ce.add_argument("dir")
+    ce.add_argument("--host", action="append", default=[],
+                    help="a name or address the routers are reached at (repeatable)")
+    ce.add_argument("--days", type=int, default=825)
+    ce.set_defaults(func=cmd_certs)
     sd = sub.add_parser("systemd")
     profile_opts(sd)
     sd.add_argument("--out", required=True, help="folder for the unit files")

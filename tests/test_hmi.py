@@ -46,6 +46,7 @@ from selenium.webdriver.common.keys import Keys  # noqa: E402
 pytestmark = pytest.mark.timeout(120)
 
 VID = "hmitest"
+OPERATOR, PASSWORD = "alice", "correct horse battery"
 ROLL_RAD, PITCH_RAD = 0.3, -0.1
 ORIGIN = (-0.2, -78.5, 2800.0)  # lat0, lon0 deg, alt0 m
 # The raw x-y field of a flat turn: an offset, stretched ellipse (seed notes 5.1.3).
@@ -155,11 +156,15 @@ class HeadingStandIn:
 @pytest.fixture(scope="module")
 def world(router, tmp_path_factory):
     """The hmi process, a publishing vehicle, the calibration queryable, a browser."""
+    from services.hmi.login import set_password
     from shared.runtime import BusSettings, open_session
 
     tmp = tmp_path_factory.mktemp("hmi")
+    operators = tmp / "operators.txt"
+    set_password(operators, OPERATOR, PASSWORD)
     config = tmp / "hmi.toml"
-    config.write_text("[hmi]\npanel_rate_hz = 10.0\nstale_after_s = 1.5\ncalib_poll_s = 1.0\n")
+    config.write_text("[hmi]\npanel_rate_hz = 10.0\nstale_after_s = 1.5\ncalib_poll_s = 1.0\n"
+                      f"operators_file = \"{operators}\"\n")
     port = free_tcp_port()
     session = open_session(BusSettings(router=router, vid=VID))
     heading = HeadingStandIn(session)
@@ -283,9 +288,38 @@ def test_panels_show_published_values_given_live_streams_when_page_loaded(world)
     _shot(world, "test")
 
 
+def _log_in(d, name: str, password: str):
+    d.find_element(By.ID, "login-user").clear()
+    d.find_element(By.ID, "login-user").send_keys(name)
+    d.find_element(By.ID, "login-password").send_keys(password)
+    d.find_element(By.ID, "login").click()
+
+
+def test_page_is_read_only_and_refuses_writes_given_no_login_when_a_put_is_sent(world):
+    d, heading = world["driver"], world["heading"]
+    _tab(d, "orientation")
+    wait_for(lambda: _text(d, "mode") == "read-only", what="the page saying read-only")
+    assert not d.find_element(By.ID, "calib-a-range").is_enabled()
+    assert not d.find_element(By.ID, "calib-apply").is_enabled()
+    assert d.find_element(By.ID, "calib-who").is_displayed()
+    puts = len(heading.puts)
+    # What a hand-made page (or the console) could send on this page's WebSocket:
+    d.execute_script("send({type: 'calib_put', planar: {a_uT: 9, b_uT: 9, h_uT: 0, k_uT: 0}})")
+    wait_for(lambda: "log in as an operator" in _text(d, "login-state"), what="denied shown")
+    time.sleep(0.5)
+    assert len(heading.puts) == puts, "a read-only page changed the calibration"
+    _log_in(d, OPERATOR, "not the password")
+    wait_for(lambda: _text(d, "login-state") == "wrong name or password", what="refused login")
+    assert _text(d, "mode") == "read-only"
+    _shot(world, "read-only")
+
+
 def test_heading_service_gets_new_planar_calibration_given_page_when_controls_moved(world):
     d, heading = world["driver"], world["heading"]
     _tab(d, "orientation")
+    _log_in(d, OPERATOR, PASSWORD)
+    wait_for(lambda: _text(d, "mode") == f"operator: {OPERATOR}", what="logged in")
+    wait_for(lambda: d.find_element(By.ID, "calib-a-range").is_enabled(), what="controls on")
     wait_for(lambda: heading.gets >= 1, what="a calibration get")
     # the calibration the heading service holds now (a page may have put one already)
     held_a_uT = heading.planar["planar_a_uT"]

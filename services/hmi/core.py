@@ -13,6 +13,14 @@ cell in the CSV); a stream silent for ``stale_after_s`` is flagged stale.
 
 Angles are shown in degrees (the HMI is a human edge); every column name
 carries its unit.
+
+No message can break the page: the shell drops payloads larger than
+``max_payload_bytes``, validation (``shared.messages``) drops wrong types
+and non-finite numbers, and the core keeps only the fields the schema of
+each kind names (a sender's extra fields, of any type, never reach the
+page), with strings cut to ``max_text_chars``.  Every number the core
+computes for the page is finite or None.  The status table holds at most
+``max_services`` rows; a row silent for ``status_expire_s`` leaves it.
 """
 
 from __future__ import annotations
@@ -25,7 +33,7 @@ from collections import deque
 import numpy as np
 
 from services.hmi.settings import HmiSettings
-from shared import G0_M_S2
+from shared import G0_M_S2, messages
 from shared.earth import LocalFrame
 from shared.frames import quat_to_dcm
 
@@ -56,10 +64,32 @@ def _deg(x: float | None) -> float | None:
     return None if x is None else x * _DEG
 
 
+def _finite(x):
+    """A float for the page: finite, or None (JSON has no NaN or infinity)."""
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
 def _vec(prefix: str, v, suffix: str, axes: str = "xyz") -> dict:
     if v is None:
         return {f"{prefix}_{a}_{suffix}": None for a in axes}
-    return {f"{prefix}_{a}_{suffix}": float(x) for a, x in zip(axes, v)}
+    return {f"{prefix}_{a}_{suffix}": _finite(float(x)) for a, x in zip(axes, v)}
+
+
+def schema_fields(kind: str, msg: dict, max_text_chars: int) -> dict:
+    """Only the fields the schema of ``kind`` names, of a validated message.
+
+    Validation has checked their types and that numbers are finite; a string
+    longer than ``max_text_chars`` is cut, with an ellipsis.
+    """
+    out = {}
+    for name in messages.COMMON | messages.SCHEMAS[kind]:
+        value = msg[name]
+        if isinstance(value, str) and len(value) > max_text_chars:
+            value = value[:max_text_chars] + "\u2026"
+        out[name] = value
+    return out
 
 
 class Calibration:
@@ -74,14 +104,15 @@ class Calibration:
     def __init__(self, msg: dict):
         if msg["method"] == "none":
             raise ValueError("the heading service has no calibration yet")
-        self.msg = msg
+        self.msg = schema_fields("calib_mag", msg, 200)
         self.hard_iron_b_uT = np.asarray(msg["hard_iron_uT"], dtype=float)
         self.soft_iron = np.asarray(msg["soft_iron"], dtype=float).reshape(3, 3)
 
-    def apply_xy(self, mag_b_uT) -> tuple[float, float]:
-        """Calibrated body x, y (uT) of a raw field (3,) uT."""
-        m = self.soft_iron @ (np.asarray(mag_b_uT, dtype=float) - self.hard_iron_b_uT)
-        return float(m[0]), float(m[1])
+    def apply_xy(self, mag_b_uT) -> tuple[float | None, float | None]:
+        """Calibrated body x, y (uT) of a raw field (3,) uT (None where not finite)."""
+        with np.errstate(all="ignore"):
+            m = self.soft_iron @ (np.asarray(mag_b_uT, dtype=float) - self.hard_iron_b_uT)
+        return _finite(float(m[0])), _finite(float(m[1]))
 
 
 PLANAR_FIELDS = ("a_uT", "b_uT", "h_uT", "k_uT")
@@ -126,6 +157,8 @@ class HmiCore:
         self._calib_changed = False
         self._local: LocalFrame | None = None
         self._mag_new_b_uT: list | None = None  # newest magnetometer sample since the tick
+        self.swap: dict | None = None  # the navigator swap in progress or last done
+        self._swap_changed = False
 
     @property
     def history_rows(self) -> int:
@@ -133,19 +166,41 @@ class HmiCore:
 
     # ---- inputs -----------------------------------------------------------
     def on_message(self, stream: str, msg: dict, now_s: float):
-        """A validated message of ``stream`` (one of STREAMS) arrived at ``now_s``."""
+        """A validated message of ``stream`` (one of STREAMS, its kind) arrived at ``now_s``."""
         if stream not in STREAMS:
             raise ValueError(f"unknown stream {stream!r}")
+        msg = schema_fields(stream, msg, self.settings.max_text_chars)
         self.latest[stream] = msg
         self.arrival_s[stream] = now_s
         self._fresh.add(stream)
         if stream == "imu" and msg["mag"] is not None:
             self._mag_new_b_uT = msg["mag"]
         if stream == "nav_origin":
-            self._local = LocalFrame(msg["lat0"], msg["lon0"], msg["alt0"])
+            on_earth = abs(msg["lat0"]) <= 90.0 and abs(msg["lon0"]) <= 180.0 \
+                and abs(msg["alt0"]) < 1e5
+            self._local = LocalFrame(msg["lat0"], msg["lon0"], msg["alt0"]) if on_earth \
+                else None
 
-    def on_status(self, msg: dict, now_s: float):
-        self.status[msg["service"]] = (msg, now_s)
+    def on_status(self, msg: dict, now_s: float) -> bool:
+        """A validated status message; False when the table is full and it was dropped."""
+        msg = schema_fields("status", msg, self.settings.max_text_chars)
+        name = msg["service"]
+        if name not in self.status and len(self.status) >= self.settings.max_services:
+            self.expire_status(now_s)
+            if len(self.status) >= self.settings.max_services:
+                return False
+        self.status[name] = (msg, now_s)
+        return True
+
+    def expire_status(self, now_s: float):
+        """Forget the services silent for ``status_expire_s``."""
+        limit_s = self.settings.status_expire_s
+        self.status = {n: v for n, v in self.status.items() if now_s - v[1] <= limit_s}
+
+    def set_swap(self, state: dict):
+        """The navigator swap's state: ``{"to", "running", "ok", "text"}`` (shown on the page)."""
+        self.swap = state
+        self._swap_changed = True
 
     def set_calibration(self, msg: dict | None, error: str | None = None):
         """The calibration read from (or written to) the heading service.
@@ -238,7 +293,11 @@ class HmiCore:
         row["time_s"] = now_s - self.start_s
         for stream in STREAMS:
             if stream in self._fresh:
-                row |= self._columns(stream, self.latest[stream])
+                try:
+                    with np.errstate(all="ignore"):
+                        row |= self._columns(stream, self.latest[stream])
+                except (ValueError, ArithmeticError):  # a degenerate value: no columns
+                    pass
         if self._mag_new_b_uT is not None:
             # Not every imu sample carries a magnetometer sample: the newest that did.
             m = self._mag_new_b_uT
@@ -248,7 +307,9 @@ class HmiCore:
             if self.calibration is not None:
                 row["mag_cal_x_uT"], row["mag_cal_y_uT"] = self.calibration.apply_xy(m)
         self._fresh.clear()
+        row = {k: _finite(v) for k, v in row.items()}
         self.history.append(row)
+        self.expire_status(now_s)
         ages = self._ages(now_s)
         frame = {"type": "tick", "row": row, "latest": self.latest, "age_s": ages,
                  "stale": {s: a is None or a > self.settings.stale_after_s
@@ -257,21 +318,29 @@ class HmiCore:
         if self._calib_changed:
             self._calib_changed = False
             frame |= {"mag_all": self.mag_scatter(), **self._calib_view()}
+        if self._swap_changed:
+            self._swap_changed = False
+            frame["swap"] = self.swap
         return frame
 
     def mag_scatter(self) -> dict:
         """Raw and calibrated body x-y field (uT) of the kept history."""
         m = np.asarray(self.mag_b_uT, dtype=float).reshape(-1, 3)
+        m = m[np.isfinite(m).all(axis=1)]
         out = {"x_raw": m[:, 0].tolist(), "y_raw": m[:, 1].tolist(), "x_cal": [], "y_cal": []}
         c = self.calibration
         if c is not None and len(m):
-            m_cal = (m - c.hard_iron_b_uT) @ c.soft_iron.T
-            out |= {"x_cal": m_cal[:, 0].tolist(), "y_cal": m_cal[:, 1].tolist()}
+            with np.errstate(all="ignore"):
+                m_cal = (m - c.hard_iron_b_uT) @ c.soft_iron.T
+            # one point per raw point, so a non-finite result is a gap, never NaN
+            out |= {"x_cal": [_finite(x) for x in m_cal[:, 0].tolist()],
+                    "y_cal": [_finite(y) for y in m_cal[:, 1].tolist()]}
         return out
 
     def hello(self, now_s: float) -> dict:
         """What a newly connected page needs: settings, the whole history, calibration."""
-        return {"type": "hello", "columns": COLUMNS,
+        self.expire_status(now_s)
+        return {"type": "hello", "columns": COLUMNS, "swap": self.swap,
                 "history": {c: [r[c] for r in self.history] for c in COLUMNS},
                 "mag_all": self.mag_scatter(), **self._calib_view(),
                 "panel_rate_hz": self.settings.panel_rate_hz,

@@ -1,6 +1,7 @@
 // The HMI page: one WebSocket of JSON frames from the hmi service, Plotly panels.
-// Frames: "hello" (whole history, calibration) on connect, then "tick" at the panel
-// rate (one history row, the latest messages, stream ages, the status table).
+// Frames: "access" (who this page is: read-only or an operator) and "hello" (whole history,
+// calibration) on connect, then "tick" at the panel rate (one history row, the latest
+// messages, stream ages, the status table); "denied" when a command needs a login.
 "use strict";
 
 const $ = (id) => document.getElementById(id);
@@ -18,7 +19,7 @@ const S = {
   hist: {}, maxRows: 3000, tab: "acquisition", link: "connecting", lastFrameMs: 0,
   ages: {}, stale: {}, latest: {}, staleAfter: 3, mag: null, calib: null,
   mesh: Vehicle.BUILTIN, editedMs: -Infinity, ws: null, backoffMs: 500, pending: [], status: [],
-  magRedraw: false,
+  magRedraw: false, access: { mode: "read-only", operators: false, nav_swap: false },
 };
 
 // ---- line plots fed from history columns -----------------------------------------
@@ -319,9 +320,12 @@ function planarFromInputs() {
   return p;
 }
 
+const isOperator = () => S.access.mode === "operator";
+
 let putTimer = null;
 function schedulePut() {
   S.editedMs = performance.now();
+  if (!isOperator()) return;
   if (putTimer) return;
   putTimer = setTimeout(() => { putTimer = null; sendPut(); }, 250);
 }
@@ -334,6 +338,44 @@ function sendPut() {
 }
 function send(msg) { if (S.ws && S.ws.readyState === WebSocket.OPEN) S.ws.send(JSON.stringify(msg)); }
 
+// ---- who may change things ---------------------------------------------------------
+function setAccess(a) {
+  S.access = a;
+  const op = a.mode === "operator";
+  const m = $("mode");
+  m.dataset.mode = a.mode;
+  m.textContent = op ? `operator: ${a.user}` : "read-only";
+  $("login-form").hidden = op || !a.operators;
+  $("logout").hidden = !op;
+  if (!a.operators) setText("login-state", "no operators named: read-only for everyone");
+  for (const [id] of CALIB) { $(id).disabled = !op; $(id + "-range").disabled = !op; }
+  for (const e of document.querySelectorAll(".operator-only button, button.operator-only")) e.disabled = !op;
+  $("calib-who").hidden = op;
+  $("swap").hidden = !a.nav_swap;
+}
+
+function setSwap(sw) {
+  if (!sw) return;
+  let text;
+  if (sw.running) text = `swapping nav to ${sw.to}…`;
+  else if (sw.ok) text = `nav swapped to ${sw.to}`;
+  else text = `swap failed: ${sw.text}`;
+  setText("swap-state", text);
+  for (const b of document.querySelectorAll("button.swap")) b.disabled = !isOperator() || !!sw.running;
+}
+
+function reconnect() {
+  const old = S.ws;
+  S.ws = null;  // its onclose is then ignored
+  if (old) old.close();
+  connect();
+}
+
+async function postJson(path, body) {
+  return fetch(path, { method: "POST", headers: { "Content-Type": "application/json" },
+    body: JSON.stringify(body || {}), credentials: "same-origin" });
+}
+
 // ---- frames ----------------------------------------------------------------------
 function onHello(f) {
   S.maxRows = Math.max(1, Math.round(f.history_s * f.panel_rate_hz));
@@ -342,6 +384,7 @@ function onHello(f) {
   S.mag = f.mag_all;
   setCalib(f.calib, f.error);
   updateStatus(f.status);
+  setSwap(f.swap);
   S.pending = [];
   setLink("live", "live");
   drawTab(S.tab);
@@ -367,6 +410,7 @@ function onTick(f) {
     }
   }
   if ("calib" in f) setCalib(f.calib, f.error);
+  if ("swap" in f) setSwap(f.swap);
   if (S.link !== "live") setLink("live", "live");
 }
 
@@ -405,6 +449,8 @@ function connect() {
     const f = JSON.parse(ev.data);
     if (f.type === "hello") onHello(f);
     else if (f.type === "tick") onTick(f);
+    else if (f.type === "access") setAccess(f);
+    else if (f.type === "denied") setText("login-state", `${f.command}: ${f.reason}`);
   };
   ws.onclose = () => {
     if (S.ws !== ws) return;
@@ -438,6 +484,17 @@ for (const [id] of CALIB) {
   num.addEventListener("input", () => { range.value = num.value; schedulePut(); });
 }
 $("calib-apply").addEventListener("click", sendPut);
+for (const b of document.querySelectorAll("button.swap")) {
+  b.addEventListener("click", () => send({ type: "nav_swap", to: b.dataset.to }));
+}
+$("login-form").addEventListener("submit", async (ev) => {
+  ev.preventDefault();
+  const r = await postJson("/login", { user: $("login-user").value, password: $("login-password").value });
+  $("login-password").value = "";
+  if (r.ok) { setText("login-state", ""); reconnect(); }
+  else setText("login-state", r.status === 403 ? "wrong name or password" : `login failed (${r.status})`);
+});
+$("logout").addEventListener("click", async () => { await postJson("/logout"); reconnect(); });
 $("calib-read").addEventListener("click", () => send({ type: "calib_get" }));
 $("stl-file").addEventListener("change", async (ev) => {
   const file = ev.target.files[0];
