@@ -52,3 +52,17 @@ def test_parser_keeps_valid_input_and_never_raises_given_generated_garbage_when_
 
     run()
     assert max(slowest_s) < 1.0, f"an input took {max(slowest_s):.2f} s"
+
+
+# Inputs the coverage-guided run found (tests/fuzz/run.py), kept so they stay fixed.
+FOUND = {
+    # A frame of an unknown type whose CRC the fuzzer solved: its 31 bytes were
+    # consumed but not counted in skipped_bytes.
+    "frames": ["0102030405070408a55a190304070801a55a19030408a55a19010300000708a55a1901a55a19"
+               "049c5aa45a19010300000708a55a1901a55a1904a55a"],
+}
+
+
+@pytest.mark.parametrize("name, hex_input", [(n, h) for n, hs in FOUND.items() for h in hs])
+def test_parser_holds_its_properties_given_input_the_fuzzer_found_when_fed(name, hex_input):
+    TARGETS[name](bytes.fromhex(hex_input))

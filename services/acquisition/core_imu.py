@@ -117,6 +117,7 @@ class FrameParser:
             pos = search = i + FRAME_LEN
             if ftype != TYPE_IMU:
                 self._reject(out, UNKNOWN_TYPE)
+                self.skipped_bytes += FRAME_LEN  # not an IMU frame: skipped whole
                 continue
             self._sequence(out, seq)
             out.frames.append(ImuFrame(t_us, seq, (ax, ay, az), (gx, gy, gz), (mx, my, mz),

@@ -80,16 +80,18 @@ def worker(name: str, runs: int, timeout_s: float, corpus_dir: str):
     atheris.Fuzz()
 
 
-def _rerun_s(name: str, path: Path) -> float:
-    """Seconds one saved input takes on its own (uninstrumented)."""
-    from tests.fuzz.targets import TARGETS
-
-    t0 = time.perf_counter()
+def _rerun_s(name: str, path: Path, timeout_s: float) -> float:
+    """Seconds one saved input takes on its own, in a fresh process (inf: still hangs)."""
+    code = ("import sys, time; from tests.fuzz.targets import TARGETS; "
+            "data = open(sys.argv[2], 'rb').read(); t0 = time.perf_counter()\n"
+            "try:\n    TARGETS[sys.argv[1]](data)\nexcept Exception:\n    pass\n"
+            "print(time.perf_counter() - t0)")
     try:
-        TARGETS[name](path.read_bytes())
-    except Exception:  # noqa: BLE001 - timing only; a crash shows in its own artifact
-        pass
-    return time.perf_counter() - t0
+        done = subprocess.run([sys.executable, "-c", code, name, str(path)], cwd=REPO,
+                              capture_output=True, text=True, timeout=3 * timeout_s)
+        return float(done.stdout.strip().splitlines()[-1])
+    except (subprocess.TimeoutExpired, ValueError, IndexError):
+        return float("inf")
 
 
 def fuzz(name: str, runs: int, timeout_s: float) -> dict:
@@ -111,7 +113,7 @@ def fuzz(name: str, runs: int, timeout_s: float) -> dict:
     new = sorted(set(ARTIFACTS.glob(f"{name}-*")) - before) if ARTIFACTS.is_dir() else []
     crashes = [str(p.relative_to(REPO)) for p in new if "timeout-" not in p.name]
     timeouts = [p for p in new if "timeout-" in p.name]
-    hangs = [str(p.relative_to(REPO)) for p in timeouts if _rerun_s(name, p) > timeout_s]
+    hangs = [str(p.relative_to(REPO)) for p in timeouts if _rerun_s(name, p, timeout_s) > timeout_s]
     stalls = len(timeouts) - len(hangs)
     cov = re.findall(r"cov: (\d+) ft: (\d+)", log)
     return {"target": name, "inputs": int(executed.group(1)) if executed else
@@ -151,13 +153,17 @@ def main(argv=None) -> int:
         print(f"{name:<10} inputs {r['inputs']}  crashes {r['crashes']}  hangs {r['hangs']}  "
               f"{r['wall_s']} s ({r['inputs_per_s']}/s)  edges {r['coverage_edges']}"
               + ("" if r["completed"] else f"  STOPPED: {r['log_tail'][-1:]}"), flush=True)
-    doc = {"command": "python -m tests.fuzz.run --runs " + str(args.runs),
+    doc = {"command": f"python -m tests.fuzz.run --runs {args.runs}",
            "python": sys.version.split()[0], "timeout_s": args.timeout_s,
            "host": "2 cores shared with other developers' test runs", "targets": results}
-    if not args.target:
-        RESULTS.parent.mkdir(parents=True, exist_ok=True)
-        RESULTS.write_text(json.dumps(doc, indent=1) + "\n")
-        print(f"wrote {RESULTS.relative_to(REPO)}")
+    if RESULTS.is_file():  # a run of some targets keeps the others' last figures
+        kept = json.loads(RESULTS.read_text()).get("targets", [])
+        ran = {r["target"] for r in results}
+        doc["targets"] = sorted([r for r in kept if r["target"] not in ran] + results,
+                                key=lambda r: r["target"])
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(doc, indent=1) + "\n")
+    print(f"wrote {RESULTS.relative_to(REPO)}")
     return 0 if all(r["completed"] and not r["crashes"] and not r["hangs"]
                     for r in results) else 1
 
