@@ -76,6 +76,13 @@ class BusSettings:
     tls_cert_file, tls_key_file: the certificate and key this process shows
         when it connects to a router that requires mutual TLS.
     tls_mutual: a router requires a client certificate; a client shows its own.
+    slow_receiver: router: what it does with a sample for a receiver (client
+        or other router) whose link is full: "drop" it for that receiver only
+        (the default), or "block" until there is room.  Blocking stalls the
+        router for every other receiver and back to the publisher (measured
+        on loopback, zenoh 1.10: one client whose callback sleeps held a
+        1 kHz publisher for 0.8 s and another subscriber for 5 s, until the
+        router closed the slow link); dropping costs only the slow receiver.
     """
 
     router: str = DEFAULT_ROUTER
@@ -94,12 +101,15 @@ class BusSettings:
     tls_cert_file: str | None = None
     tls_key_file: str | None = None
     tls_mutual: bool = False
+    slow_receiver: str = "drop"
 
     def __post_init__(self):
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
         if self.status_period_s <= 0:
             raise ValueError("status_period_s must be > 0")
+        if self.slow_receiver not in ("drop", "block"):
+            raise ValueError(f"slow_receiver must be drop or block, not {self.slow_receiver!r}")
         if (self.tls_cert_file is None) != (self.tls_key_file is None):
             raise ValueError("tls_cert_file and tls_key_file go together")
         if (self.tls_listen_cert_file is None) != (self.tls_listen_key_file is None):
@@ -120,6 +130,11 @@ def zenoh_config(bus: BusSettings) -> zenoh.Config:
     if router:
         put("listen/endpoints", [bus.router])
         put("connect/endpoints", list(bus.uplink))
+        if bus.slow_receiver == "drop":
+            put("qos/network", [{"id": "never-wait-on-one-receiver", "messages": ["put", "delete"],
+                                 "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}])
+            # a full link drops at once: waiting for room would stall the router just the same
+            put("transport/link/tx/queue/congestion_control/drop/wait_before_drop", 10)
     else:
         put("connect/endpoints", [bus.router])
         put("listen/endpoints", [])
