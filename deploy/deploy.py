@@ -148,6 +148,7 @@ def apply_security(profile_name: str, sec: dict, doc: dict, services: list[str])
                         "router's certificate: give --tls DIR (made by deploy/certs)")
                 uplink_cn = security.ROUTER_CN
             bus["users_file"] = str(folder / "users.txt")
+            run_dir().mkdir(parents=True, exist_ok=True)
             bus["acl_file"] = str(security.write_acl(run_dir() / "acl.json", bus["vid"],
                                                      uplink_cn))
         told["credentials"] = folder

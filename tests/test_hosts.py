@@ -1,0 +1,229 @@
+"""Vehicle, ground station and laptop on separate hosts: three network namespaces.
+
+The test makes (and removes) three namespaces on this machine, joined by
+two veth pairs (vehicle -- ground -- laptop), and runs in them what a real
+deployment would: ``deploy/up`` of the vehicle's services from the
+simulated board (router, sim, acquisition, attitude, heading, dr) with an
+``ins record`` beside it; ``deploy/up ground`` (its own router linked to the
+vehicle's over TLS, smoother, recorder, HMI); an ``ins tap`` on the laptop,
+joined to the ground's router with the laptop's credentials.  Then it cuts
+the vehicle-ground link for 10 s and restores it, and moves the heading
+service from the vehicle to the ground while everything runs.
+
+Needs root and ``ip netns``; skipped, saying so, otherwise.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import secrets
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from shared import keys
+from shared.cli import read_recording
+from shared.messages import unpack
+from tests.conftest import REPO, wait_for
+
+pytestmark = pytest.mark.timeout(600)
+
+VEHICLE_IP, GROUND_UP_IP, GROUND_LAN_IP, LAPTOP_IP = "10.231.1.1", "10.231.1.2", "10.231.2.1", \
+    "10.231.2.2"
+PORT = 7447
+VID = "uav0"
+
+
+def _ip(*args, check=True):
+    return subprocess.run(["ip", *args], capture_output=True, text=True, check=check)
+
+
+def _netns_usable() -> str | None:
+    if os.geteuid() != 0:
+        return "not root: making network namespaces needs root"
+    if shutil.which("ip") is None:
+        return "no ip command (iproute2)"
+    probe = f"ins-probe-{secrets.token_hex(3)}"
+    made = _ip("netns", "add", probe, check=False)
+    if made.returncode != 0:
+        return f"ip netns add fails here: {made.stderr.strip()}"
+    _ip("netns", "del", probe, check=False)
+    return None
+
+
+@pytest.fixture(scope="module")
+def hosts():
+    reason = _netns_usable()
+    if reason:
+        pytest.skip(reason)
+    tag = secrets.token_hex(2)
+    ns = {h: f"ins-{h}-{tag}" for h in ("veh", "gnd", "lap")}
+    links = {"up": (f"iv{tag}", f"ig{tag}"), "lan": (f"jg{tag}", f"jl{tag}")}
+    try:
+        for name in ns.values():
+            _ip("netns", "add", name)
+            _ip("-n", name, "link", "set", "lo", "up")
+        for (a, b), (na, nb), (ipa, ipb) in (
+                (links["up"], (ns["veh"], ns["gnd"]), (VEHICLE_IP, GROUND_UP_IP)),
+                (links["lan"], (ns["gnd"], ns["lap"]), (GROUND_LAN_IP, LAPTOP_IP))):
+            _ip("link", "add", a, "type", "veth", "peer", "name", b)
+            _ip("link", "set", a, "netns", na)
+            _ip("link", "set", b, "netns", nb)
+            _ip("-n", na, "addr", "add", f"{ipa}/24", "dev", a)
+            _ip("-n", nb, "addr", "add", f"{ipb}/24", "dev", b)
+            _ip("-n", na, "link", "set", a, "up")
+            _ip("-n", nb, "link", "set", b, "up")
+        yield {"ns": ns, "uplink_dev": links["up"][0]}
+    finally:
+        for name in ns.values():
+            _ip("netns", "del", name, check=False)  # removes the veth pairs with them
+
+
+def _in(ns: str, args: list[str], env: dict, **kw):
+    return subprocess.run(["ip", "netns", "exec", ns, *args], env=env, cwd=REPO,
+                          capture_output=True, text=True, **kw)
+
+
+def _spawn(ns: str, args: list[str], env: dict, **kw) -> subprocess.Popen:
+    return subprocess.Popen(["ip", "netns", "exec", ns, *args], env=env, cwd=REPO, **kw)
+
+
+class Tap:
+    """``ins tap --json`` on a host: arrival time, key and message of every sample."""
+
+    def __init__(self, ns: str, env: dict, args: list[str]):
+        self.samples: list[tuple[float, str, dict]] = []
+        self.proc = _spawn(ns, [sys.executable, "-m", "shared.cli", "tap", *args, "--json"], env,
+                           stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            s = json.loads(line)
+            self.samples.append((time.monotonic(), s["key"], s["msg"] or {}))
+
+    def of(self, key: str, after: float = 0.0) -> list[tuple[float, dict]]:
+        return [(t, m) for t, k, m in list(self.samples) if k == key and t > after]
+
+    def stop(self):
+        self.proc.terminate()
+        self.proc.wait(timeout=10)
+
+
+def _pids(ns: str, env: dict) -> dict[str, str]:
+    out = _in(ns, [str(REPO / "deploy" / "status")], env, timeout=60).stdout
+    return {line.split()[0]: line.split()[3] for line in out.splitlines() if "RUNNING" in line}
+
+
+def _imu_seqs(path: Path) -> list[int]:
+    return [unpack(p)["seq"] for k, _, p in read_recording(str(path)) if k == keys.imu(VID)]
+
+
+def _missing(seqs: list[int]) -> int:
+    return sum((b - a - 1) % 65536 for a, b in zip(seqs, seqs[1:]))
+
+
+def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_path):
+    ns = hosts["ns"]
+    certs, creds = tmp_path / "certs", tmp_path / "credentials"
+    made = subprocess.run([str(REPO / "deploy" / "certs"), str(certs), "--host", VEHICLE_IP,
+                           "--host", GROUND_UP_IP, "--host", GROUND_LAN_IP], cwd=REPO,
+                          capture_output=True, text=True)
+    assert made.returncode == 0, made.stderr
+    profile = tmp_path / "vehicle-sim.toml"
+    profile.write_text(
+        '[profile]\nservices = ["router", "sim", "acquisition", "attitude", "heading", "dr"]\n'
+        'navigator = "dr"\n\n[bus]\nrouter = "tcp/0.0.0.0:7447"\n\n'
+        '[heading]\ndeclination_deg = -5.0\n\n[attitude]\nheading_aiding = true\n\n'
+        '[security]\nauth = true\nrole = "vehicle"\n')
+    base = os.environ | {"PYTHONUNBUFFERED": "1"}
+    env = {h: base | {"INS_RUN_DIR": str(tmp_path / f"run-{h}")} for h in ("veh", "gnd")}
+    secure = ["--credentials", str(creds), "--tls", str(certs)]
+    ca = str(certs / "ca.pem")
+    up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure], env["veh"],
+             timeout=180)
+    assert up.returncode == 0, up.stdout + up.stderr
+    taps: list[Tap] = []
+    record = None
+    try:
+        record_file = tmp_path / "vehicle.insrec"
+        record = _spawn(ns["veh"], [
+            sys.executable, "-m", "shared.cli", "record", str(record_file), keys.imu(VID),
+            "--router", f"tls/127.0.0.1:{PORT}", "--credentials", str(creds / "laptop.cred"),
+            "--tls-ca", ca], env["veh"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+            text=True)
+        ground = _in(ns["gnd"], [
+            str(REPO / "deploy" / "up", ), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
+            "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
+            env["gnd"], timeout=240)
+        assert ground.returncode == 0, ground.stdout + ground.stderr
+        laptop = Tap(ns["lap"], base, ["ins/**", "--router", f"tls/{GROUND_LAN_IP}:{PORT}",
+                                       "--credentials", str(creds / "laptop.cred"),
+                                       "--tls-ca", ca])
+        taps.append(laptop)
+        wait_for(lambda: laptop.of(keys.imu(VID)), timeout_s=60, what="imu on the laptop")
+        wait_for(lambda: any(m.get("source") == "smoother" for _, m in laptop.of(keys.nav(VID))),
+                 timeout_s=120, what="the ground's smoother publishing nav")
+        pids = {h: _pids(ns[h], env[h]) for h in ("veh", "gnd")}
+
+        # ---- the vehicle-ground link goes down for 10 s ----------------------------------
+        down_at = time.monotonic()
+        _ip("-n", ns["veh"], "link", "set", hosts["uplink_dev"], "down")
+        time.sleep(10.0)
+        _ip("-n", ns["veh"], "link", "set", hosts["uplink_dev"], "up")
+        up_at = time.monotonic()
+        back = wait_for(lambda: laptop.of(keys.imu(VID), up_at), timeout_s=60,
+                        what="imu on the laptop after the link came back")[0][0]
+        wait_for(lambda: laptop.of(keys.nav(VID), back), timeout_s=60, what="nav again")
+        time.sleep(3.0)
+        before = [m["seq"] for t, m in laptop.of(keys.imu(VID)) if t < down_at]
+        seqs = [m["seq"] for _, m in laptop.of(keys.imu(VID))]
+        lost_on_wire = _missing(seqs) - _missing(before)
+        assert _pids(ns["veh"], env["veh"]) == pids["veh"], "a vehicle service restarted"
+        assert _pids(ns["gnd"], env["gnd"]) == pids["gnd"], "a ground service restarted"
+
+        # ---- heading moves from the vehicle to the ground ---------------------------------
+        heading_key = keys.heading(VID)
+        stop = _in(ns["veh"], [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c",
+                               str(tmp_path / "run-veh" / "supervisord.conf"), "stop",
+                               "heading"], env["veh"], timeout=60)
+        assert "stopped" in stop.stdout, stop.stdout + stop.stderr
+        stopped_at = time.monotonic()
+        moved = _spawn(ns["gnd"], [sys.executable, "-m", "services.heading", "--config",
+                                   str(tmp_path / "run-gnd" / "config.toml"), "--router",
+                                   f"tls/127.0.0.1:{PORT}", "--vid", VID], env["gnd"],
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        try:
+            wait_for(lambda: laptop.of(heading_key, stopped_at + 0.01), timeout_s=60,
+                     what="heading from the ground")
+            time.sleep(3.0)
+            times = [t for t, _ in laptop.of(heading_key, stopped_at - 5.0)]
+            gap_s = max(b - a for a, b in zip(times, times[1:]))
+            rate_after = len(laptop.of(heading_key, time.monotonic() - 2.0)) / 2.0
+        finally:
+            moved.terminate()
+            moved.wait(timeout=20)
+        record.terminate()
+        record.wait(timeout=20)
+        vehicle_seqs = _imu_seqs(record_file)
+        print(f"link down 10.0 s: imu on the laptop again {back - up_at:.2f} s after it came "
+              f"back; lost on the wire {lost_on_wire} imu samples; the vehicle's recording: "
+              f"{len(vehicle_seqs)} imu, {_missing(vehicle_seqs)} missing; heading moved "
+              f"vehicle -> ground: gap {gap_s:.2f} s, then {rate_after:.0f} Hz")
+        assert _missing(vehicle_seqs) == 0, "the vehicle's own recording lost samples"
+        assert lost_on_wire > 0  # the link really was cut
+        assert gap_s < 30.0 and rate_after > 0
+    finally:
+        for tap in taps:
+            tap.stop()
+        if record is not None and record.poll() is None:
+            record.terminate()
+            record.wait(timeout=20)
+        for h in ("gnd", "veh"):
+            _in(h and ns[h], [str(REPO / "deploy" / "down")], env[h], timeout=120)
