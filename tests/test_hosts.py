@@ -159,13 +159,14 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
             "--tls-ca", ca], env["veh"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
             text=True)
         ground = _in(ns["gnd"], [
-            str(REPO / "deploy" / "up", ), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
+            str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
             "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
             env["gnd"], timeout=240)
         assert ground.returncode == 0, ground.stdout + ground.stderr
-        laptop = Tap(ns["lap"], base, ["ins/**", "--router", f"tls/{GROUND_LAN_IP}:{PORT}",
-                                       "--credentials", str(creds / "laptop.cred"),
-                                       "--tls-ca", ca])
+        # Under access control a subscription names its vehicle: ins/** reaches beyond it.
+        laptop = Tap(ns["lap"], base, [keys.all_keys(VID), "--router",
+                                       f"tls/{GROUND_LAN_IP}:{PORT}", "--credentials",
+                                       str(creds / "laptop.cred"), "--tls-ca", ca])
         taps.append(laptop)
         wait_for(lambda: laptop.of(keys.imu(VID)), timeout_s=60, what="imu on the laptop")
         wait_for(lambda: any(m.get("source") == "smoother" for _, m in laptop.of(keys.nav(VID))),
@@ -195,10 +196,11 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
                                "heading"], env["veh"], timeout=60)
         assert "stopped" in stop.stdout, stop.stdout + stop.stderr
         stopped_at = time.monotonic()
+        moved_log = open(tmp_path / "moved-heading.log", "w")
         moved = _spawn(ns["gnd"], [sys.executable, "-m", "services.heading", "--config",
                                    str(tmp_path / "run-gnd" / "config.toml"), "--router",
                                    f"tls/127.0.0.1:{PORT}", "--vid", VID], env["gnd"],
-                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                       stdout=moved_log, stderr=subprocess.STDOUT)
         try:
             wait_for(lambda: laptop.of(heading_key, stopped_at + 0.01), timeout_s=60,
                      what="heading from the ground")
@@ -209,6 +211,8 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
         finally:
             moved.terminate()
             moved.wait(timeout=20)
+            moved_log.close()
+            print((tmp_path / "moved-heading.log").read_text()[-2000:])
         record.terminate()
         record.wait(timeout=20)
         vehicle_seqs = _imu_seqs(record_file)
@@ -226,4 +230,4 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
             record.terminate()
             record.wait(timeout=20)
         for h in ("gnd", "veh"):
-            _in(h and ns[h], [str(REPO / "deploy" / "down")], env[h], timeout=120)
+            _in(ns[h], [str(REPO / "deploy" / "down")], env[h], timeout=120)
