@@ -204,10 +204,14 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
         try:
             wait_for(lambda: laptop.of(heading_key, stopped_at + 0.01), timeout_s=60,
                      what="heading from the ground")
-            time.sleep(3.0)
+            time.sleep(6.0)
             times = [t for t, _ in laptop.of(heading_key, stopped_at - 5.0)]
             gap_s = max(b - a for a, b in zip(times, times[1:]))
-            rate_after = len(laptop.of(heading_key, time.monotonic() - 2.0)) / 2.0
+            rate_after = len(laptop.of(heading_key, time.monotonic() - 3.0)) / 3.0
+            rates = {k: len(laptop.of(k, time.monotonic() - 3.0)) / 3.0
+                     for k in (keys.imu(VID), keys.attitude(VID), heading_key)}
+            status = laptop.of(keys.status(VID, "heading"))[-1:]
+            print(f"after the move: rates {rates}; heading status {status}")
         finally:
             moved.terminate()
             moved.wait(timeout=20)
