@@ -60,6 +60,10 @@ FOUND = {
     # consumed but not counted in skipped_bytes.
     "frames": ["0102030405070408a55a190304070801a55a19030408a55a19010300000708a55a1901a55a19"
                "049c5aa45a19010300000708a55a1901a55a1904a55a"],
+    # A valid GGA at the end of the garbage, its line ending lost: it ends where the
+    # next sentence begins and is data (the property, not the parser, was wrong).
+    "nmea": [(b"\x01\x00\x00\x00\x01\x02\x00\x00\x00\x03\x04\x05\x06\x07\x08$GPGGA,"
+              b"150001.000,0012.6000,S,07829.4000,W,1,08,0.90,2800.0,M,26.0,M,,*5C").hex()],
 }
 
 

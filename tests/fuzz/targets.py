@@ -160,12 +160,10 @@ def nmea_one(data: bytes) -> None:
     splitter, merger = NmeaSplitter(), GpsMerger()
     sentences: list[str] = []
     published: list[dict] = []
-    used_in_garbage = 0
     t_s = 100.0
 
-    def feed(stream: bytes) -> int:
+    def feed(stream: bytes):
         nonlocal t_s
-        used = merger.counts.used
         for chunk in _chunks(stream, params):
             for s in splitter.feed(chunk):
                 sentences.append(s)
@@ -176,17 +174,20 @@ def nmea_one(data: bytes) -> None:
                     assert m["lat"] is None or -90.0 <= m["lat"] <= 90.0
                     assert m["lon"] is None or -180.0 <= m["lon"] <= 180.0
                     published.append(m)
-        return merger.counts.used - used
 
     feed(b"".join(a_sent))
     assert len(published) == 1 and _same_fix(published[0], a_fields)
-    used_in_garbage = feed(garbage)
+    used_after_a = merger.counts.used
+    feed(garbage)
     n_before = len(published)
     feed(b"".join(b_sent))
     valid_after = [s.decode("ascii").rstrip("\r\n") for s in b_sent]
     assert sentences[-len(valid_after):] == valid_after, "sentences after garbage lost"
     assert _same_fix(published[0], a_fields), "the epoch published before garbage changed"
-    if used_in_garbage == 0:
+    # Sentences of the garbage that were valid (one may end only where the next
+    # sentence begins, when its line ending was lost) are data, not garbage.
+    valid_in_garbage = merger.counts.used - used_after_a - len(b_sent)
+    if valid_in_garbage == 0:
         # Nothing in the garbage was a valid sentence: the next epoch comes out exactly.
         assert len(published) == n_before + 1, published[n_before:]
         assert _same_fix(published[-1], b_fields)
