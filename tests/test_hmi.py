@@ -302,6 +302,8 @@ def test_page_is_read_only_and_refuses_writes_given_no_login_when_a_put_is_sent(
     assert not d.find_element(By.ID, "calib-a-range").is_enabled()
     assert not d.find_element(By.ID, "calib-apply").is_enabled()
     assert d.find_element(By.ID, "calib-who").is_displayed()
+    assert not d.find_element(By.ID, "logout").is_displayed()
+    assert not d.find_element(By.ID, "swap").is_displayed()  # no swap outside a deployment
     puts = len(heading.puts)
     # What a hand-made page (or the console) could send on this page's WebSocket:
     d.execute_script("send({type: 'calib_put', planar: {a_uT: 9, b_uT: 9, h_uT: 0, k_uT: 0}})")

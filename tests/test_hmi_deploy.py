@@ -61,6 +61,8 @@ def test_operator_swaps_to_smoother_given_deployed_hmi_when_button_pressed(tmp_p
             password_file.read_text().strip())
         driver.find_element(By.ID, "login").click()
         wait_for(lambda: text("mode") == "operator: operator", what="logged in")
+        assert not driver.find_element(By.ID, "login-form").is_displayed()
+        assert driver.find_element(By.ID, "logout").is_displayed()
         swap_button = driver.find_element(By.CSS_SELECTOR, 'button.swap[data-to="smoother"]')
         wait_for(swap_button.is_enabled, what="the swap button enabled")
         swap_button.click()
