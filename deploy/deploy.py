@@ -34,19 +34,21 @@ import signal
 import subprocess
 import sys
 import time
-import tomllib
 import xmlrpc.client
 from pathlib import Path
 
+from shared import profile
+
 REPO = Path(__file__).resolve().parents[1]
-PROFILES = REPO / "deploy" / "profiles"
+PROFILES = profile.PROFILES
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
 KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
-                  "recorder", "hmi")
-# Lower starts first; supervisord stops in the reverse order.
-PRIORITY = {"router": 10, "sim": 20, "acquisition": 30, "attitude": 40, "heading": 50,
-            "dr": 60, "smoother": 60, "recorder": 70, "hmi": 80}
+                  "recorder", "hmi", "foxglove_bridge")
+# Lower starts first; supervisord stops in the reverse order.  The recorder
+# starts right after the router and stops just before it: it sees everything.
+PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "attitude": 40,
+            "heading": 50, "dr": 60, "smoother": 60, "hmi": 80, "foxglove_bridge": 85}
 
 
 class DeployError(RuntimeError):
@@ -63,43 +65,13 @@ def local_endpoint(router: str) -> str:
 
 
 def load_profile(name: str) -> dict:
-    """A profile by name (``deploy/profiles/NAME.toml``) or by path to a ``.toml`` file."""
-    path = Path(name) if name.endswith(".toml") else PROFILES / f"{name}.toml"
-    if not path.is_file():
-        names = ", ".join(sorted(p.stem for p in PROFILES.glob("*.toml")))
-        raise DeployError(f"no profile {name!r} (profiles: {names})")
-    with open(path, "rb") as f:
-        return tomllib.load(f)
+    try:
+        return profile.load_profile(name)
+    except profile.ProfileError as exc:
+        raise DeployError(str(exc)) from None
 
 
-def _toml_value(v) -> str:
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, (int, float)):
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
-    raise DeployError(f"cannot write {v!r} to TOML")
-
-
-def dump_toml(doc: dict) -> str:
-    """TOML text of a document of tables of scalars, arrays and nested tables."""
-    out = []
-
-    def table(prefix: str, tbl: dict):
-        scalars = {k: v for k, v in tbl.items() if not isinstance(v, dict)}
-        out.append(f"[{prefix}]")
-        out.extend(f"{k} = {_toml_value(v)}" for k, v in scalars.items())
-        out.append("")
-        for k, v in tbl.items():
-            if isinstance(v, dict):
-                table(f"{prefix}.{k}", v)
-
-    for name, tbl in doc.items():
-        table(name, tbl)
-    return "\n".join(out)
+dump_toml = profile.dump_toml
 
 
 def _tls_endpoint(endpoint: str) -> str:
@@ -203,6 +175,8 @@ def plan(args) -> dict:
     rd = run_dir()
     if "heading" in services:  # the magnetometer calibration outlives a deploy/down
         doc.setdefault("heading", {}).setdefault("calib_path", str(rd / "mag_calib.json"))
+    if "recorder" in services:
+        doc.setdefault("recorder", {}).setdefault("folder", str(rd / "recordings"))
     links = {"imu": args.imu_port, "gps": args.gps_port}
     if meta.get("requires_ports") and "acquisition" in services and not all(links.values()):
         raise DeployError(f"profile {args.profile} reads real ports: give --imu-port and "
@@ -236,10 +210,6 @@ def command(p: dict, name: str) -> list[str]:
         return base + ["--imu-port", p["links"]["imu"], "--gps-port", p["links"]["gps"]]
     if name in NAVIGATORS:
         return base + ["--standby"]
-    if name == "recorder":
-        return [str(PYTHON), "-m", "shared.cli", "record", str(rd / "recordings"),
-                f"ins/{p['vid']}/**", "--config", str(rd / "config.toml"), "--router",
-                p["connect"]]
     return base
 
 
@@ -337,7 +307,6 @@ def cmd_up(args) -> int:
     if supervisord_pid():
         raise DeployError(f"already running (run dir {rd}); deploy/down first")
     (rd / "logs").mkdir(parents=True, exist_ok=True)
-    (rd / "recordings").mkdir(exist_ok=True)
     (rd / "config.toml").write_text(dump_toml(p["doc"]))
     (rd / "supervisord.conf").write_text(supervisord_conf(p))
     subprocess.run([str(REPO / ".venv" / "bin" / "supervisord"), "-c",
@@ -345,7 +314,7 @@ def cmd_up(args) -> int:
     write_state({"profile": p["profile"], "navigator": p["navigator"], "router": p["router"],
                  "connect": p["connect"], "vid": p["vid"], "services": p["services"]})
     try:
-        wait_alive(p["connect"], p["vid"], set(p["services"]) - {"recorder"}, args.timeout)
+        wait_alive(p["connect"], p["vid"], set(p["services"]), args.timeout)
     except DeployError:
         cmd_down(args)
         raise

@@ -17,12 +17,14 @@ services that take it as input, as the bus does.
 
 from __future__ import annotations
 
+import time
 from collections import defaultdict
 from dataclasses import dataclass, field
 from typing import Iterable
 
 from shared.core import Core, Result
 from shared.limits import Limits
+from shared.navigator import Handover, NavigatorCore
 from shared.pipeline import Pipeline
 from shared.schedule import ScheduleSettings
 
@@ -42,6 +44,7 @@ class Run:
     outputs: dict[str, list[dict]] = field(default_factory=lambda: defaultdict(list))
     dropped: list[str] = field(default_factory=list)
     counters: dict = field(default_factory=dict)
+    stamp_ns: dict[str, list[int]] = field(default_factory=lambda: defaultdict(list))
 
     def of(self, kind: str) -> list[dict]:
         return self.outputs.get(kind, [])
@@ -52,26 +55,41 @@ class Run:
         self.dropped += res.dropped
 
 
-def merge_by_time(**streams: Iterable[dict]) -> list[tuple[str, dict]]:
-    """``(kind, msg)`` of several streams in ``t`` order (ties: the order the
-    kinds are given in): the arrival order of inputs published at their own
-    time, for tests and benchmarks that build their inputs themselves."""
-    tagged = [(m["t"], rank, i, kind, m) for rank, (kind, msgs) in enumerate(streams.items())
-              for i, m in enumerate(msgs)]
+def merge_by_time(delays_s: dict[str, float] | None = None,
+                  **streams: Iterable[dict]) -> list[tuple[str, dict]]:
+    """``(kind, msg)`` of several streams in the order they would arrive: by ``t``
+    plus the kind's delay (``delays_s``, default 0: published at their own time),
+    ties in the order the kinds are given.  For tests and benchmarks that build
+    their inputs themselves."""
+    delays_s = delays_s or {}
+    tagged = [(m["t"] + delays_s.get(kind, 0.0), rank, i, kind, m)
+              for rank, (kind, msgs) in enumerate(streams.items()) for i, m in enumerate(msgs)]
     tagged.sort(key=lambda x: x[:3])
     return [(kind, m) for _, _, _, kind, m in tagged]
 
 
 def run_core(core: Core, messages: Iterable[tuple[str, dict]],
-             schedule: ScheduleSettings | None = None, limits: Limits | None = None) -> Run:
+             schedule: ScheduleSettings | None = None, limits: Limits | None = None,
+             cpu_s: list | None = None) -> Run:
     """Feed ``(kind, msg)`` in arrival order through a pipeline around ``core``, then flush.
 
-    ``schedule`` and ``limits`` default to the deployed profile's (``shared.profile``).
+    A navigator runs as the only one, started active (no standby).
+    ``cpu_s``, when given, receives the process CPU time (s) of each push of a
+    driving (IMU) sample: the cost of a step as the service pays it.
     """
-    pipeline = Pipeline(core, schedule, limits)
+    handover = Handover(core, standby=False) if isinstance(core, NavigatorCore) else None
+    pipeline = Pipeline(core, schedule, limits, handover)
     run = Run()
+    drive = core.inputs.drive
     for kind, msg in messages:
-        if kind in core.inputs.kinds:
+        if kind not in core.inputs.kinds:
+            continue
+        if cpu_s is not None and kind == drive:
+            start = time.process_time()
+            res = pipeline.push(kind, msg)
+            cpu_s.append(time.process_time() - start)
+            run.add(res)
+        else:
             run.add(pipeline.push(kind, msg))
     run.add(pipeline.flush())
     run.counters = pipeline.counters()
@@ -79,32 +97,50 @@ def run_core(core: Core, messages: Iterable[tuple[str, dict]],
 
 
 def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, dict]],
-                 flush: bool = True) -> dict[str, Run]:
+                 flush: bool = True, stamp: list[int] | None = None) -> dict[str, Run]:
     """Run several services' pipelines over source messages, routing outputs as the bus does.
 
     ``pipelines`` maps service names to their pipelines, in the order a
     message is delivered to them.  ``messages`` are ``(kind, msg)`` of the
     source kinds in arrival order (a recording's order).  Each output is
-    delivered at once to every other pipeline that takes its kind.
+    delivered at once to every other pipeline that takes its kind; a
+    navigator's ``nav``, ``nav_origin`` and ``nav_claim`` also reach the
+    other navigators' handovers.  ``stamp``, when given, is a receive time
+    (ns) per message; each output's is the one of the message that produced
+    it (``Run.stamp_ns``).
     """
     runs = {name: Run() for name in pipelines}
     takers: dict[str, list[str]] = defaultdict(list)
     for name, p in pipelines.items():
         for kind in p.core.inputs.kinds:
             takers[kind].append(name)
+    navigators = [name for name, p in pipelines.items() if p.handover is not None]
+    for name in navigators:
+        for other in navigators:
+            if other != name:
+                pipelines[name].handover.on_alive(pipelines[other].core.source, True)
+    now_ns = 0
 
     def deliver(kind: str, msg: dict, sender: str | None):
         for name in takers.get(kind, ()):
             if name != sender:
                 publish(name, pipelines[name].push(kind, msg))
+        if kind in ("nav", "nav_origin", "nav_claim"):
+            for name in navigators:
+                if name != sender:
+                    publish(name, pipelines[name].bus_input(kind, msg))
 
     def publish(name: str, res: Result):
-        runs[name].dropped += res.dropped
+        run = runs[name]
+        run.dropped += res.dropped
         for kind, msg in res.out:
-            runs[name].outputs[kind].append(msg)
+            run.outputs[kind].append(msg)
+            run.stamp_ns[kind].append(now_ns)
             deliver(kind, msg, name)
 
-    for kind, msg in messages:
+    for i, (kind, msg) in enumerate(messages):
+        if stamp is not None:
+            now_ns = stamp[i]
         deliver(kind, msg, None)
     if flush:
         for name, p in pipelines.items():

@@ -238,18 +238,21 @@ class Service:
         self._status_extras: list[Callable[[], dict]] = []
         self._owns_session = session is None
         self.session = session if session is not None else open_session(bus, stop=self._stop)
-        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, name))
+        self._token = None  # declared when the loop starts: alive means subscribed and running
         self._status_pub = Publisher(self, keys.status(self.vid, name), "status",
                                      sensor_stream=False)
         self.every(bus.status_period_s, self.publish_status)
 
     # ---- inputs -------------------------------------------------------
-    def subscribe(self, key: str, kind: str | None, handler: Callable, latest: bool = False):
+    def subscribe(self, key: str, kind: str | None, handler: Callable, latest: bool = False,
+                  accept: Callable[[str], bool] | None = None):
         """Call ``handler(msg)`` from the loop for each valid sample on ``key``.
 
         kind: message kind to validate against (see ``shared.messages``), or
             None to let the handler take the raw ``(key, payload)`` itself.
         latest: one-slot mailbox instead of FIFO (see module docstring).
+        accept: for a key expression with wildcards, which concrete keys to
+            take (tested in the callback: the others are not even queued).
         """
         item = (kind, handler)
         if latest:
@@ -262,6 +265,11 @@ class Service:
                     box.pending = True
                 if notify:
                     self._enqueue((item, box))
+        elif accept is not None:
+            def on_sample(sample):
+                key_s = str(sample.key_expr)
+                if accept(key_s):
+                    self._enqueue((item, (key_s, sample.payload.to_bytes())))
         else:
             def on_sample(sample):
                 self._enqueue((item, (str(sample.key_expr), sample.payload.to_bytes())))
@@ -275,6 +283,16 @@ class Service:
                                                                               query)))
         self._declared.append(q)
         return q
+
+    def liveliness(self, keyexpr: str, handler: Callable[[str, bool], None]):
+        """Call ``handler(name, alive)`` from the loop as liveliness tokens under ``keyexpr``
+        appear and vanish (``name``: the token key's last part), those already held included."""
+        def on_sample(sample):
+            name = str(sample.key_expr).rsplit("/", 1)[-1]
+            self._enqueue(("call", handler, (name, sample.kind == zenoh.SampleKind.PUT)))
+        sub = self.session.liveliness().declare_subscriber(keyexpr, on_sample, history=True)
+        self._declared.append(sub)
+        return sub
 
     def post(self, handler: Callable, *args):
         """Run ``handler(*args)`` on the loop (for I/O threads such as a serial reader)."""
@@ -381,6 +399,7 @@ class Service:
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGTERM, signal.SIGINT):
                 signal.signal(sig, lambda *_: self._stop.set())
+        self._token = self.session.liveliness().declare_token(keys.alive(self.vid, self.name))
         try:
             while not self._stop.is_set():
                 self.run_once(0.1)
@@ -394,10 +413,12 @@ class Service:
             except zenoh.ZError:
                 pass
         self._declared.clear()
-        try:
-            self._token.undeclare()
-        except zenoh.ZError:
-            pass
+        if self._token is not None:
+            try:
+                self._token.undeclare()
+            except zenoh.ZError:
+                pass
+            self._token = None
         if self._owns_session:
             self.session.close()
 

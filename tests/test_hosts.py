@@ -3,9 +3,9 @@
 The test makes (and removes) three namespaces on this machine, joined by
 two veth pairs (vehicle -- ground -- laptop), and runs in them what a real
 deployment would: ``deploy/up`` of the vehicle's services from the
-simulated board (router, sim, acquisition, attitude, heading, dr) with an
-``ins record`` beside it; ``deploy/up ground`` (its own router linked to the
-vehicle's over TLS, smoother, recorder, HMI); an ``ins tap`` on the laptop,
+simulated board (router, recorder, sim, acquisition, attitude, heading,
+dr); ``deploy/up ground`` (its own router linked to the vehicle's over TLS,
+smoother, recorder, HMI); an ``ins tap`` on the laptop,
 joined to the ground's router with the laptop's credentials.  Then it cuts
 the vehicle-ground link for 10 s and restores it, and moves the heading
 service from the vehicle to the ground while everything runs.
@@ -28,8 +28,8 @@ from pathlib import Path
 import pytest
 
 from shared import keys
-from shared.cli import read_recording
 from shared.messages import unpack
+from shared.recording import read_recording
 from tests.conftest import REPO, wait_for
 
 pytestmark = pytest.mark.timeout(600)
@@ -121,8 +121,10 @@ def _pids(ns: str, env: dict) -> dict[str, str]:
     return {line.split()[0]: line.split()[3] for line in out.splitlines() if "RUNNING" in line}
 
 
-def _imu_seqs(path: Path) -> list[int]:
-    return [unpack(p)["seq"] for k, _, p in read_recording(str(path)) if k == keys.imu(VID)]
+def _imu_seqs(folder: Path) -> list[int]:
+    """The imu sequence numbers of every recording in ``folder``, in order."""
+    return [unpack(p)["seq"] for path in sorted(folder.glob("*.mcap"))
+            for k, _, p in read_recording(path, only=keys.imu(VID))]
 
 
 def _missing(seqs: list[int]) -> int:
@@ -138,7 +140,8 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
     assert made.returncode == 0, made.stderr
     profile = tmp_path / "vehicle-sim.toml"
     profile.write_text(
-        '[profile]\nservices = ["router", "sim", "acquisition", "attitude", "heading", "dr"]\n'
+        '[profile]\nservices = ["router", "recorder", "sim", "acquisition", "attitude", '
+        '"heading", "dr"]\n'
         'navigator = "dr"\n\n[bus]\nrouter = "tcp/0.0.0.0:7447"\n\n'
         '[heading]\ndeclination_deg = -5.0\n\n[attitude]\nheading_aiding = true\n\n'
         '[security]\nauth = true\nrole = "vehicle"\n')
@@ -150,14 +153,8 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
              timeout=180)
     assert up.returncode == 0, up.stdout + up.stderr
     taps: list[Tap] = []
-    record = None
+    supervisorctl = [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c"]
     try:
-        record_file = tmp_path / "vehicle.insrec"
-        record = _spawn(ns["veh"], [
-            sys.executable, "-m", "shared.cli", "record", str(record_file), keys.imu(VID),
-            "--router", f"tls/127.0.0.1:{PORT}", "--credentials", str(creds / "laptop.cred"),
-            "--tls-ca", ca], env["veh"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-            text=True)
         ground = _in(ns["gnd"], [
             str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
             "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
@@ -191,9 +188,8 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
 
         # ---- heading moves from the vehicle to the ground ---------------------------------
         heading_key = keys.heading(VID)
-        stop = _in(ns["veh"], [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c",
-                               str(tmp_path / "run-veh" / "supervisord.conf"), "stop",
-                               "heading"], env["veh"], timeout=60)
+        stop = _in(ns["veh"], supervisorctl + [str(tmp_path / "run-veh" / "supervisord.conf"),
+                                               "stop", "heading"], env["veh"], timeout=60)
         assert "stopped" in stop.stdout, stop.stdout + stop.stderr
         stopped_at = time.monotonic()
         moved_log = open(tmp_path / "moved-heading.log", "w")
@@ -217,9 +213,10 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
             moved.wait(timeout=20)
             moved_log.close()
             print((tmp_path / "moved-heading.log").read_text()[-2000:])
-        record.terminate()
-        record.wait(timeout=20)
-        vehicle_seqs = _imu_seqs(record_file)
+        stop = _in(ns["veh"], supervisorctl + [str(tmp_path / "run-veh" / "supervisord.conf"),
+                                               "stop", "recorder"], env["veh"], timeout=60)
+        assert "stopped" in stop.stdout, stop.stdout + stop.stderr  # its files closed
+        vehicle_seqs = _imu_seqs(tmp_path / "run-veh" / "recordings")
         print(f"link down 10.0 s: imu on the laptop again {back - up_at:.2f} s after it came "
               f"back; lost on the wire {lost_on_wire} imu samples; the vehicle's recording: "
               f"{len(vehicle_seqs)} imu, {_missing(vehicle_seqs)} missing; heading moved "
@@ -230,8 +227,5 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
     finally:
         for tap in taps:
             tap.stop()
-        if record is not None and record.poll() is None:
-            record.terminate()
-            record.wait(timeout=20)
         for h in ("gnd", "veh"):
             _in(ns[h], [str(REPO / "deploy" / "down")], env[h], timeout=120)

@@ -37,21 +37,16 @@ ARTIFACTS = REPO / "tests" / "fuzz" / "artifacts"
 
 def seed_corpus(name: str) -> list[bytes]:
     """Valid input of each target, so the fuzzer starts from what a link carries."""
-    from services.sim.nmea import nmea_sentences
-    from shared import messages
     from shared.board import ImuFrame, encode_frame
-    from tests.fuzz.targets import KINDS, _base_message
+    from tests.fuzz.targets import KINDS, _base_message, _epoch_bytes
 
     params = bytes(range(1, 9))
     if name == "frames":
         f = ImuFrame(1000, 7, (1, 2, 3), (4, 5, 6), (7, 8, 9), 1)
         return [params, params + encode_frame(f), params + encode_frame(f)[:17] + b"\xa5\x5a"]
-    if name == "nmea":
-        gps = messages.make("gps", t=0.0, src_ns=0, utc="2026-03-20T15:00:01.000Z", lat=-0.21,
-                            lon=-78.49, alt=2800.0, geoid_sep=26.0, fix=1, sats=8, hdop=0.9,
-                            speed=1.5, course=1.0)
-        text = "".join(s + "\r\n" for s in nmea_sentences(gps)).encode()
-        return [params, params + text, params + text[:40] + b"\n" + text[40:]]
+    if name in ("nmea", "ubx"):
+        wire, _ = _epoch_bytes(name, 5, -0.3)
+        return [params, params + wire, params + wire[:40] + b"\n" + wire[40:]]
     if name == "messages":
         import msgpack
         out = []
@@ -67,8 +62,8 @@ def worker(name: str, runs: int, timeout_s: float, corpus_dir: str):
     import atheris
 
     with atheris.instrument_imports():
-        import services.acquisition.core_gps  # noqa: F401
         import services.acquisition.core_imu  # noqa: F401
+        import services.acquisition.core_port  # noqa: F401 - splitter, NMEA, UBX
         import shared.board  # noqa: F401
         import shared.messages  # noqa: F401
     from tests.fuzz import targets  # the harness itself is not instrumented

@@ -14,8 +14,7 @@ No hang is checked by the caller (it times every input): the test suite
 fuzzing script (``tests/fuzz/run.py``, atheris, a million inputs or more).
 
 ``TARGETS`` names every target; both callers iterate over it, so a new
-parser (the UBX parser, once it lands in acquisition) is fuzzed by both as
-soon as its target is added here.
+parser is fuzzed by both as soon as its target is added here.
 """
 
 from __future__ import annotations
@@ -25,7 +24,6 @@ import math
 
 import msgpack
 
-from services.acquisition.core_gps import GpsMerger, NmeaSplitter
 from services.acquisition.core_imu import FrameParser
 from shared import messages
 from shared.board import (
@@ -123,74 +121,77 @@ def frames_one(data: bytes) -> None:
     assert 0 <= len(stream) - consumed < FRAME_LEN, "bytes unaccounted for"
 
 
-# ---- NMEA (services/acquisition/core_gps.py) ----------------------------------------
+# ---- the GPS link: NMEA and UBX (services/acquisition/core_port.py) ---------------------
 
-def _nmea(body: str) -> bytes:
-    x = 0
-    for ch in body.encode("ascii"):
-        x ^= ch
-    return f"${body}*{x:02X}\r\n".encode("ascii")
+def _fix(second: int, lat_deg: float) -> dict:
+    """A fix as the simulated receiver has it (``services.sim``'s encoders take it)."""
+    return {"utc": f"2026-03-20T12:00:{second:02d}.000+00:00", "fix": 1, "sats": 8,
+            "lat": lat_deg, "lon": -78.49, "alt": 2800.0, "geoid_sep": 26.0, "hdop": 0.91,
+            "speed": 1.0, "course": math.radians(90.0), "vel_ned": [0.0, 1.0, 0.0],
+            "h_acc_m": 1.5, "v_acc_m": 3.0, "speed_acc_m_s": 0.3, "course_acc_rad": 0.1}
 
 
 @functools.cache
-def _epoch(second: int, lat_min: float) -> tuple[tuple[bytes, ...], dict]:
-    """GGA + RMC of one epoch at 12:00:SS on 2026-03-20, and the fields acquisition gives."""
-    tod = f"1200{second:02d}.000"
-    sentences = (
-        _nmea(f"GPGGA,{tod},00{lat_min:07.4f},S,07829.4000,W,1,08,0.91,2800.0,M,26.0,M,,"),
-        _nmea(f"GPRMC,{tod},A,00{lat_min:07.4f},S,07829.4000,W,1.00,90.00,200326,,,A"),
-    )
-    fields = {"utc": f"2026-03-20T12:00:{second:02d}.000Z", "fix": 1, "sats": 8,
-              "lat": -lat_min / 60.0, "lon": -(78 + 29.4 / 60.0), "alt": 2800.0,
-              "geoid_sep": 26.0, "hdop": 0.91, "speed": 1852.0 / 3600.0,
-              "course": math.radians(90.0)}
-    return sentences, fields
+def _epoch_bytes(protocol: str, second: int, lat_deg: float) -> tuple[bytes, int]:
+    """The bytes of one epoch on the wire, and how many sentences or frames they hold."""
+    from services.sim.nmea import nmea_sentences
+    from services.sim.ubx import ubx_frames
+
+    fix = _fix(second, lat_deg)
+    if protocol == "nmea":
+        pieces = [(s + "\r\n").encode("ascii") for s in nmea_sentences(fix)]
+    else:
+        pieces = ubx_frames(fix)
+    return b"".join(pieces), len(pieces)
 
 
-def _same_fix(msg: dict, fields: dict) -> bool:
-    return all(msg[k] == v if not isinstance(v, float) else abs(msg[k] - v) < 1e-9
-               for k, v in fields.items())
+def _gps_one(protocol: str, data: bytes) -> None:
+    """GPS link core: an epoch, the input as garbage, an epoch (the last two in chunks)."""
+    from services.acquisition.core_port import GpsPort
+
+    params, garbage = data[:PARAM_BYTES], data[PARAM_BYTES:]
+    a, n_a = _epoch_bytes(protocol, 0, -0.21)
+    b, n_b = _epoch_bytes(protocol, 1, -0.2101)
+    port = GpsPort(protocol, uart=False)
+    published: list[dict] = []
+    arrival_ns = 100_000_000_000
+
+    def feed(stream: bytes, chunked: bool = True) -> int:
+        nonlocal arrival_ns
+        used = 0
+        for chunk in _chunks(stream, params) if chunked else [stream]:
+            arrival_ns += 10_000_000
+            result = port.feed(chunk, arrival_ns)
+            assert all(isinstance(e, str) for e in result.errors)
+            used += result.used
+            for m in result.messages:
+                messages.validate("gps", m)
+                assert m["lat"] is None or -90.0 <= m["lat"] <= 90.0
+                assert m["lon"] is None or -180.0 <= m["lon"] <= 180.0
+                assert not published or m["t"] > published[-1]["t"], "time went back"
+                published.append(m)
+        return used
+
+    assert feed(a, chunked=False) == n_a
+    assert [m["lat"] for m in published] == [-0.21], "the first epoch was not published"
+    first = dict(published[0])
+    used = feed(garbage) + feed(b)
+    assert published[0] == first, "the epoch published before garbage changed"
+    # A valid piece in the garbage is data (an NMEA sentence whose line ending was
+    # lost ends where the next begins); with none, the next epoch comes out exactly.
+    if used == n_b:
+        assert [m["lat"] for m in published[1:]] == [-0.2101], published[1:]
+        assert published[-1]["utc"].startswith("2026-03-20T12:00:01")
 
 
 def nmea_one(data: bytes) -> None:
-    """Splitter and epoch merger: an epoch, the input as garbage, an epoch."""
-    params, garbage = data[:PARAM_BYTES], data[PARAM_BYTES:]
-    a_sent, a_fields = _epoch(0, 12.6)
-    b_sent, b_fields = _epoch(1, 12.7)
-    splitter, merger = NmeaSplitter(), GpsMerger()
-    sentences: list[str] = []
-    published: list[dict] = []
-    t_s = 100.0
+    """NMEA link: splitter, sentence merger, fix checks, time mapping."""
+    _gps_one("nmea", data)
 
-    def feed(stream: bytes):
-        nonlocal t_s
-        for chunk in _chunks(stream, params):
-            for s in splitter.feed(chunk):
-                sentences.append(s)
-                t_s += 0.01
-                msgs, reason = merger.feed(s, t_s, int(t_s * 1e9))
-                assert reason is None or isinstance(reason, str)
-                for m in msgs:  # messages.make validated each already
-                    assert m["lat"] is None or -90.0 <= m["lat"] <= 90.0
-                    assert m["lon"] is None or -180.0 <= m["lon"] <= 180.0
-                    published.append(m)
 
-    feed(b"".join(a_sent))
-    assert len(published) == 1 and _same_fix(published[0], a_fields)
-    used_after_a = merger.counts.used
-    feed(garbage)
-    n_before = len(published)
-    feed(b"".join(b_sent))
-    valid_after = [s.decode("ascii").rstrip("\r\n") for s in b_sent]
-    assert sentences[-len(valid_after):] == valid_after, "sentences after garbage lost"
-    assert _same_fix(published[0], a_fields), "the epoch published before garbage changed"
-    # Sentences of the garbage that were valid (one may end only where the next
-    # sentence begins, when its line ending was lost) are data, not garbage.
-    valid_in_garbage = merger.counts.used - used_after_a - len(b_sent)
-    if valid_in_garbage == 0:
-        # Nothing in the garbage was a valid sentence: the next epoch comes out exactly.
-        assert len(published) == n_before + 1, published[n_before:]
-        assert _same_fix(published[-1], b_fields)
+def ubx_one(data: bytes) -> None:
+    """UBX link: frame splitter (sync, class, length, checksum), NAV-PVT epochs, checks."""
+    _gps_one("ubx", data)
 
 
 # ---- bus messages (shared/messages.py) ------------------------------------------------
@@ -306,4 +307,4 @@ def messages_one(data: bytes) -> None:
     assert messages.encode(kind, messages.decode(kind, again)) == again  # ... stably
 
 
-TARGETS = {"frames": frames_one, "nmea": nmea_one, "messages": messages_one}
+TARGETS = {"frames": frames_one, "nmea": nmea_one, "ubx": ubx_one, "messages": messages_one}

@@ -1,4 +1,5 @@
-"""Mapping the MCU microsecond counter onto the host monotonic timeline.
+"""Mapping a device's clock (the MCU counter, a receiver's fix time, a flight
+controller's boot time) onto the host monotonic timeline.
 
 The board stamps each frame with ``t_us`` (uint32, wraps every 71.6 min) from
 its own oscillator, which drifts by tens of ppm against the host's.  The host
@@ -14,16 +15,26 @@ latency only adds, so the smallest delays are the ones closest to the true
 send time (the convex-hull / minimum-delay idea of Moon, Skelly and Towsley,
 "Estimation and removal of clock skew from network delay measurements",
 INFOCOM 1999).  The smallest ``d`` of each block of ``block_s`` MCU seconds is
-one envelope point; a least-squares line through the last ``window_blocks``
-points gives offset ``a`` and skew ``b``.  The mapped time is capped at the
+one envelope point; the line under the last ``window_blocks`` points that
+lies closest to them (an edge of their lower convex hull, the linear
+programme of that paper) gives offset ``a`` and skew ``b``.  The mapped time is capped at the
 arrival time (a sample cannot be sent after it was received) and forced
 strictly increasing.
 
-A wrap of ``t_us`` is unwrapped.  A step backwards, a sample that would have
-been sent more than ``reanchor_s`` after it arrived, or ``reanchor_blocks``
-consecutive blocks whose smallest delay is ``reanchor_s`` beyond the fit,
-mean the MCU clock jumped (board reset, reconnect): the fit starts over
-from that sample (counted in ``reanchors``).
+A wrap of ``t_us`` (at ``wrap_us``) is unwrapped.  A step backwards, a
+sample that would have been sent more than ``reanchor_s`` after it arrived
+by the fit, or ``reanchor_blocks`` consecutive blocks whose smallest delay
+is ``reanchor_s`` beyond the fit, mean the clock jumped (board reset,
+reconnect): the fit starts over from that sample (counted in
+``reanchors``).  Before the first fit the smallest delay so far stands in
+for the envelope; a sample far below it just lowers it.
+
+The same mapping serves every device clock that stamps what it sends: a
+GNSS receiver's time of its fix (NMEA's UTC time of day wraps daily, UBX's
+GPS time of week weekly; ``services.acquisition.core_port``) and a flight
+controller's boot time (``services.mavlink``).  The arrival given is then
+the best host estimate of when the message's first byte arrived, less the
+device's known output latency, so that the envelope is the transport delay.
 
 Pure code: arrival times are inputs.
 """
@@ -34,7 +45,7 @@ import math
 from collections import deque
 from dataclasses import dataclass
 
-_WRAP_US = 1 << 32
+MCU_WRAP_US = 1 << 32  # the board's uint32 microsecond counter
 _MIN_STEP_S = 1e-6  # strict increase of the mapped time
 
 
@@ -48,25 +59,33 @@ class ClockSettings:
     reanchor_s: size of an offset jump taken as an MCU clock jump.
     reanchor_blocks: consecutive blocks late by more than ``reanchor_s``
         taken as an MCU clock jump forwards of less than the elapsed time.
+    max_skew: the largest rate difference of the two clocks the fit may
+        find (0.01: a ceramic resonator's 1 %); a steeper fit of a few
+        noisy blocks is cut to it.
     """
 
     block_s: float = 0.5
     window_blocks: int = 40
     reanchor_s: float = 0.5
     reanchor_blocks: int = 3
+    max_skew: float = 0.01
 
     def __post_init__(self):
-        if self.block_s <= 0 or self.reanchor_s <= 0:
-            raise ValueError("block_s and reanchor_s must be > 0")
+        if self.block_s <= 0 or self.reanchor_s <= 0 or self.max_skew < 0:
+            raise ValueError("block_s and reanchor_s must be > 0, max_skew >= 0")
         if self.window_blocks < 2 or self.reanchor_blocks < 1:
             raise ValueError("window_blocks must be >= 2 and reanchor_blocks >= 1")
 
 
 class ClockMapper:
-    """Online map from MCU ``t_us`` to host monotonic seconds (module docstring)."""
+    """Online map from a device's ``t_us`` to host monotonic seconds (module docstring).
 
-    def __init__(self, settings: ClockSettings = ClockSettings()):
+    wrap_us: the device counter wraps at this many microseconds.
+    """
+
+    def __init__(self, settings: ClockSettings = ClockSettings(), wrap_us: int = MCU_WRAP_US):
         self.settings = settings
+        self.wrap_us = wrap_us
         self.reanchors = 0
         self._last_raw_us: int | None = None
         self._last_t_s = -math.inf
@@ -100,8 +119,8 @@ class ClockMapper:
         s = self.settings
         jumped = False
         if self._last_raw_us is not None:
-            step_us = (t_us - self._last_raw_us) % _WRAP_US
-            jumped = step_us >= _WRAP_US // 2  # a step backwards
+            step_us = (t_us - self._last_raw_us) % self.wrap_us
+            jumped = step_us >= self.wrap_us // 2  # a step backwards
             self._x_us += step_us
         self._last_raw_us = t_us
         x_s = self._x_us * 1e-6
@@ -109,7 +128,10 @@ class ClockMapper:
         if not jumped and self._block_start_s is not None:
             if x_s - self._block_start_s >= s.block_s:
                 jumped = self._close_block()
-            jumped = jumped or d_s - self._envelope(x_s) < -s.reanchor_s
+            # Before the first fit the floor is the smallest delay so far: a
+            # much smaller one lowers it (the first samples came late), which
+            # is what a re-anchor would do too.
+            jumped = jumped or (self._fitted and d_s - self._envelope(x_s) < -s.reanchor_s)
         if jumped:
             self.reanchors += 1
             self._anchor()
@@ -123,6 +145,20 @@ class ClockMapper:
         t_s = max(t_s, self._last_t_s + _MIN_STEP_S)
         self._last_t_s = t_s
         return t_s
+
+    def peek(self, t_us: int) -> float | None:
+        """Host monotonic time, s, of a stamp of the same clock, without taking
+        it into the fit (a stamp older than the latest, such as a flight
+        controller's GPS fix time beside its IMU stream); None before the
+        first ``map``.  Not capped at any arrival, not forced increasing.
+        """
+        if self._last_raw_us is None:
+            return None
+        back_us = (self._last_raw_us - t_us) % self.wrap_us
+        if back_us >= self.wrap_us // 2:  # ahead of the latest stamp
+            back_us -= self.wrap_us
+        x_s = (self._x_us - back_us) * 1e-6
+        return x_s + self._envelope(x_s)
 
     def _close_block(self) -> bool:
         """Fold the finished block into the fit; True when the clock jumped forwards."""
@@ -138,12 +174,28 @@ class ClockMapper:
         return False
 
     def _fit(self):
-        """Least-squares line ``d = a + b * x`` through the envelope points."""
-        n = len(self._points)
-        mx = sum(p[0] for p in self._points) / n
-        md = sum(p[1] for p in self._points) / n
-        sxx = sum((p[0] - mx) ** 2 for p in self._points)
-        sxd = sum((p[0] - mx) * (p[1] - md) for p in self._points)
-        self._b = sxd / sxx if sxx > 0 else 0.0
-        self._a = md - self._b * mx
+        """Line ``d = a + b * x`` under every envelope point that lies closest
+        to them in the mean (Moon et al.'s linear programme): the edge of
+        their lower convex hull above their mean ``x``.  Latency only adds,
+        so the points nearest the true line are the ones that shape it, and
+        a few late blocks (a 1 Hz GPS has 4 fixes a block) do not tilt it as
+        a least-squares line would.  The skew is cut to ``max_skew``."""
+        hull: list[tuple[float, float]] = []
+        for p in self._points:  # in x order
+            while len(hull) >= 2 and _turn(hull[-2], hull[-1], p) <= 0.0:
+                hull.pop()
+            hull.append(p)
+        mx = sum(p[0] for p in self._points) / len(self._points)
+        # two points only give the skew of their noise: level until a third
+        b = 0.0 if len(self._points) < 3 else next(
+            ((q[1] - p[1]) / (q[0] - p[0]) for p, q in zip(hull, hull[1:])
+             if p[0] <= mx <= q[0] and q[0] > p[0]), 0.0)
+        skew = self.settings.max_skew
+        self._b = min(skew, max(-skew, b))
+        self._a = min(p[1] - self._b * p[0] for p in self._points)
         self._fitted = True
+
+
+def _turn(o, a, b) -> float:
+    """> 0 when o, a, b turn left (counter-clockwise)."""
+    return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
