@@ -25,6 +25,9 @@ import math
 import msgpack
 
 from services.acquisition.core_imu import FrameParser
+from services.acquisition.core_port import GpsPort
+from services.sim.nmea import nmea_sentences
+from services.sim.ubx import ubx_frames
 from shared import messages
 from shared.board import (
     FRAME_LEN,
@@ -134,9 +137,6 @@ def _fix(second: int, lat_deg: float) -> dict:
 @functools.cache
 def _epoch_bytes(protocol: str, second: int, lat_deg: float) -> tuple[bytes, int]:
     """The bytes of one epoch on the wire, and how many sentences or frames they hold."""
-    from services.sim.nmea import nmea_sentences
-    from services.sim.ubx import ubx_frames
-
     fix = _fix(second, lat_deg)
     if protocol == "nmea":
         pieces = [(s + "\r\n").encode("ascii") for s in nmea_sentences(fix)]
@@ -147,8 +147,6 @@ def _epoch_bytes(protocol: str, second: int, lat_deg: float) -> tuple[bytes, int
 
 def _gps_one(protocol: str, data: bytes) -> None:
     """GPS link core: an epoch, the input as garbage, an epoch (the last two in chunks)."""
-    from services.acquisition.core_port import GpsPort
-
     params, garbage = data[:PARAM_BYTES], data[PARAM_BYTES:]
     a, n_a = _epoch_bytes(protocol, 0, -0.21)
     b, n_b = _epoch_bytes(protocol, 1, -0.2101)
