@@ -139,14 +139,14 @@ def apply_security(profile_name: str, sec: dict, doc: dict, services: list[str])
 
 def plan(args) -> dict:
     """What to run: services, the navigator, the generated config, endpoints."""
-    profile = load_profile(args.profile)
-    meta = profile.get("profile", {})
+    prof = load_profile(args.profile)
+    meta = prof.get("profile", {})
     services = [s for s in meta.get("services", []) if s not in args.without]
     unknown = sorted(set(services) - set(KNOWN_SERVICES))
     if unknown:
         raise DeployError(f"profile {args.profile}: unknown services {unknown}")
-    doc = {k: dict(v) for k, v in profile.items() if k not in ("profile", "security")}
-    sec = dict(profile.get("security", {}))
+    doc = profile.config_doc(prof)
+    sec = dict(prof.get("security", {}))
     bus = doc.setdefault("bus", {})
     if args.router:
         bus["router"] = args.router

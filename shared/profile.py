@@ -70,8 +70,9 @@ def dump_toml(doc: dict) -> str:
 
 
 def config_doc(profile: dict) -> dict:
-    """The config the services of ``profile`` read: every table but ``[profile]``."""
-    return {k: dict(v) for k, v in profile.items() if k != "profile"}
+    """The config the services of ``profile`` read: every table but ``[profile]`` and
+    ``[security]`` (deploy's: credentials, ACL, HMI operators)."""
+    return {k: dict(v) for k, v in profile.items() if k not in ("profile", "security")}
 
 
 @dataclass(frozen=True)
