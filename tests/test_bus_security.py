@@ -270,14 +270,15 @@ def test_ground_router_relays_both_ways_given_acl_on_both_and_tls_uplink(tmp_pat
         ground = _session(g_ep, creds["ground"], **ca)
         laptop = _session(g_ep, creds["laptop"], **ca)  # a laptop on the ground's router
         on_vehicle, on_ground, on_laptop = Inbox(vehicle), Inbox(ground), Inbox(laptop)
-        deadline = time.monotonic() + 15
-        while not on_ground.has(keys.imu(VID)) and time.monotonic() < deadline:
+        deadline = time.monotonic() + 30
+        while not (on_ground.has(keys.imu(VID)) and on_laptop.has(keys.imu(VID))) \
+                and time.monotonic() < deadline:
             vehicle.put(keys.imu(VID), _imu_payload(1))  # until the routers have linked
             time.sleep(0.2)
         assert on_ground.has(keys.imu(VID)), "vehicle -> ground relay"
+        assert on_laptop.has(keys.imu(VID)), "the laptop reading via the ground's router"
         ground.put(keys.nav(VID), b"smoother")
         wait_for(lambda: on_vehicle.has(keys.nav(VID)), what="ground -> vehicle relay")
-        wait_for(lambda: on_laptop.has(keys.imu(VID)), what="the laptop reading via ground")
         laptop.put(keys.attitude(VID), b"forged")
         laptop.put(keys.nav_claim(VID), b"forged")
         ground.put(keys.heading(VID), b"marker")

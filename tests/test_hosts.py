@@ -23,12 +23,14 @@ import subprocess
 import sys
 import threading
 import time
+import tomllib
 from pathlib import Path
 
 import pytest
 
 from shared import keys
 from shared.messages import unpack
+from shared.profile import dump_toml
 from shared.recording import read_recording
 from tests.conftest import REPO, wait_for
 
@@ -121,6 +123,12 @@ def _pids(ns: str, env: dict) -> dict[str, str]:
     return {line.split()[0]: line.split()[3] for line in out.splitlines() if "RUNNING" in line}
 
 
+def _logs(run_dir: Path) -> str:
+    """The last lines of every service's log: what a failed deploy says."""
+    return "".join(f"\n== {p.name}\n" + "\n".join(p.read_text().splitlines()[-15:])
+                   for p in sorted((run_dir / "logs").glob("*.log")))
+
+
 def _imu_seqs(folder: Path) -> list[int]:
     """The imu sequence numbers of every recording in ``folder``, in order."""
     return [unpack(p)["seq"] for path in sorted(folder.glob("*.mcap"))
@@ -138,20 +146,21 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
                            "--host", GROUND_UP_IP, "--host", GROUND_LAN_IP], cwd=REPO,
                           capture_output=True, text=True)
     assert made.returncode == 0, made.stderr
+    # The default profile's services but the ground's (the simulated board stands in
+    # for the vehicle's ports), as the vehicle: on every interface, with access control.
+    doc = tomllib.loads((REPO / "deploy" / "profiles" / "default.toml").read_text())
+    doc["profile"]["services"] = [s for s in doc["profile"]["services"] if s != "hmi"]
+    doc["bus"]["router"] = f"tcp/0.0.0.0:{PORT}"
+    doc["security"] = {"auth": True, "role": "vehicle"}
     profile = tmp_path / "vehicle-sim.toml"
-    profile.write_text(
-        '[profile]\nservices = ["router", "recorder", "sim", "acquisition", "attitude", '
-        '"heading", "dr"]\n'
-        'navigator = "dr"\n\n[bus]\nrouter = "tcp/0.0.0.0:7447"\n\n'
-        '[heading]\ndeclination_deg = -5.0\n\n[attitude]\nheading_aiding = true\n\n'
-        '[security]\nauth = true\nrole = "vehicle"\n')
+    profile.write_text(dump_toml(doc))
     base = os.environ | {"PYTHONUNBUFFERED": "1"}
     env = {h: base | {"INS_RUN_DIR": str(tmp_path / f"run-{h}")} for h in ("veh", "gnd")}
     secure = ["--credentials", str(creds), "--tls", str(certs)]
     ca = str(certs / "ca.pem")
     up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure], env["veh"],
              timeout=180)
-    assert up.returncode == 0, up.stdout + up.stderr
+    assert up.returncode == 0, up.stdout + up.stderr + _logs(tmp_path / "run-veh")
     taps: list[Tap] = []
     supervisorctl = [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c"]
     try:
@@ -159,35 +168,40 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
             str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
             "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
             env["gnd"], timeout=240)
-        assert ground.returncode == 0, ground.stdout + ground.stderr
+        assert ground.returncode == 0, ground.stdout + ground.stderr + _logs(tmp_path / "run-gnd")
         # Under access control a subscription names its vehicle: ins/** reaches beyond it.
-        laptop = Tap(ns["lap"], base, [keys.all_keys(VID), "--router",
-                                       f"tls/{GROUND_LAN_IP}:{PORT}", "--credentials",
-                                       str(creds / "laptop.cred"), "--tls-ca", ca])
-        taps.append(laptop)
-        wait_for(lambda: laptop.of(keys.imu(VID)), timeout_s=60, what="imu on the laptop")
-        wait_for(lambda: any(m.get("source") == "smoother" for _, m in laptop.of(keys.nav(VID))),
+        # One tap per key: a tap of everything falls behind on a loaded host.
+        join = ["--router", f"tls/{GROUND_LAN_IP}:{PORT}", "--credentials",
+                str(creds / "laptop.cred"), "--tls-ca", ca]
+        imu_key, heading_key, nav_key = keys.imu(VID), keys.heading(VID), keys.nav(VID)
+        laptop = {k: Tap(ns["lap"], base, [k, *join]) for k in (imu_key, heading_key, nav_key)}
+        taps.extend(laptop.values())
+        wait_for(lambda: laptop[imu_key].of(imu_key), timeout_s=60, what="imu on the laptop")
+        wait_for(lambda: any(m.get("source") == "smoother" for _, m in
+                             laptop[nav_key].of(nav_key)),
                  timeout_s=120, what="the ground's smoother publishing nav")
         pids = {h: _pids(ns[h], env[h]) for h in ("veh", "gnd")}
 
         # ---- the vehicle-ground link goes down for 10 s ----------------------------------
+        # Times are the messages' own t (every host here shares one monotonic clock).
         down_at = time.monotonic()
         _ip("-n", ns["veh"], "link", "set", hosts["uplink_dev"], "down")
         time.sleep(10.0)
         _ip("-n", ns["veh"], "link", "set", hosts["uplink_dev"], "up")
         up_at = time.monotonic()
-        back = wait_for(lambda: laptop.of(keys.imu(VID), up_at), timeout_s=60,
-                        what="imu on the laptop after the link came back")[0][0]
-        wait_for(lambda: laptop.of(keys.nav(VID), back), timeout_s=60, what="nav again")
-        time.sleep(3.0)
-        before = [m["seq"] for t, m in laptop.of(keys.imu(VID)) if t < down_at]
-        seqs = [m["seq"] for _, m in laptop.of(keys.imu(VID))]
+        imu = lambda: [m for _, m in laptop[imu_key].of(imu_key)]  # noqa: E731
+        wait_for(lambda: any(m["t"] > up_at for m in imu()), timeout_s=60,
+                 what="imu on the laptop after the link came back")
+        wait_for(lambda: any(m["t"] > up_at for _, m in laptop[nav_key].of(nav_key)),
+                 timeout_s=60, what="nav on the laptop after the link came back")
+        first_back = min(m["t"] for m in imu() if m["t"] > down_at + 1.0)
+        seqs = [m["seq"] for m in imu()]
+        before = [m["seq"] for m in imu() if m["t"] < down_at]
         lost_on_wire = _missing(seqs) - _missing(before)
         assert _pids(ns["veh"], env["veh"]) == pids["veh"], "a vehicle service restarted"
         assert _pids(ns["gnd"], env["gnd"]) == pids["gnd"], "a ground service restarted"
 
         # ---- heading moves from the vehicle to the ground ---------------------------------
-        heading_key = keys.heading(VID)
         stop = _in(ns["veh"], supervisorctl + [str(tmp_path / "run-veh" / "supervisord.conf"),
                                                "stop", "heading"], env["veh"], timeout=60)
         assert "stopped" in stop.stdout, stop.stdout + stop.stderr
@@ -197,33 +211,33 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
                                    str(tmp_path / "run-gnd" / "config.toml"), "--router",
                                    f"tls/127.0.0.1:{PORT}", "--vid", VID], env["gnd"],
                        stdout=moved_log, stderr=subprocess.STDOUT)
+        heading = lambda: sorted(m["t"] for _, m in laptop[heading_key].of(heading_key))  # noqa
         try:
-            wait_for(lambda: laptop.of(heading_key, stopped_at + 0.01), timeout_s=60,
+            wait_for(lambda: any(t > stopped_at + 1.0 for t in heading()), timeout_s=60,
                      what="heading from the ground")
-            time.sleep(6.0)
-            times = [t for t, _ in laptop.of(heading_key, stopped_at - 5.0)]
-            gap_s = max(b - a for a, b in zip(times, times[1:]))
-            rate_after = len(laptop.of(heading_key, time.monotonic() - 3.0)) / 3.0
-            rates = {k: len(laptop.of(k, time.monotonic() - 3.0)) / 3.0
-                     for k in (keys.imu(VID), keys.attitude(VID), heading_key)}
-            status = laptop.of(keys.status(VID, "heading"))[-1:]
-            print(f"after the move: rates {rates}; heading status {status}")
+            wait_for(lambda: heading()[-1] > stopped_at + 8.0, timeout_s=60,
+                     what="8 s of heading from the ground")
         finally:
             moved.terminate()
             moved.wait(timeout=20)
             moved_log.close()
-            print((tmp_path / "moved-heading.log").read_text()[-2000:])
+        times = [t for t in heading() if t > stopped_at - 5.0]
+        gap_s = max(b - a for a, b in zip(times, times[1:]))
+        last_s = times[-1]
+        rate_after = sum(1 for t in times if t > last_s - 3.0) / 3.0
         stop = _in(ns["veh"], supervisorctl + [str(tmp_path / "run-veh" / "supervisord.conf"),
                                                "stop", "recorder"], env["veh"], timeout=60)
         assert "stopped" in stop.stdout, stop.stdout + stop.stderr  # its files closed
         vehicle_seqs = _imu_seqs(tmp_path / "run-veh" / "recordings")
-        print(f"link down 10.0 s: imu on the laptop again {back - up_at:.2f} s after it came "
-              f"back; lost on the wire {lost_on_wire} imu samples; the vehicle's recording: "
-              f"{len(vehicle_seqs)} imu, {_missing(vehicle_seqs)} missing; heading moved "
-              f"vehicle -> ground: gap {gap_s:.2f} s, then {rate_after:.0f} Hz")
+        print(f"link down 10.0 s: the first imu the laptop got after it was sampled "
+              f"{first_back - up_at:+.2f} s from the link's return; lost on the wire "
+              f"{lost_on_wire} imu samples; the vehicle's recording: {len(vehicle_seqs)} imu, "
+              f"{_missing(vehicle_seqs)} missing; heading moved vehicle -> ground: gap "
+              f"{gap_s:.2f} s in its sample times, then {rate_after:.0f} Hz")
         assert _missing(vehicle_seqs) == 0, "the vehicle's own recording lost samples"
         assert lost_on_wire > 0  # the link really was cut
-        assert gap_s < 30.0 and rate_after > 0
+        assert gap_s < 30.0 and 80.0 < rate_after < 120.0, (gap_s, rate_after,
+                                                             moved_log.name)
     finally:
         for tap in taps:
             tap.stop()
