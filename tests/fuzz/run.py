@@ -1,6 +1,6 @@
 """Coverage-guided fuzzing of every target in ``tests/fuzz/targets.py`` with atheris.
 
-    python -m tests.fuzz.run [--runs N] [--target NAME]... [--timeout-s S]
+    python -m tests.fuzz.run [--runs N] [--max-time-s S] [--target NAME]... [--timeout-s S]
 
 Each target runs in its own process under atheris (libFuzzer): our parsers
 and their libraries are instrumented so the fuzzer steers towards new
@@ -57,7 +57,7 @@ def seed_corpus(name: str) -> list[bytes]:
     return [params]
 
 
-def worker(name: str, runs: int, timeout_s: float, corpus_dir: str):
+def worker(name: str, runs: int, timeout_s: float, corpus_dir: str, max_time_s: int):
     """Runs inside the child process: atheris over one target; never returns."""
     import atheris
 
@@ -69,7 +69,8 @@ def worker(name: str, runs: int, timeout_s: float, corpus_dir: str):
     from tests.fuzz import targets  # the harness itself is not instrumented
     target = targets.TARGETS[name]
     ARTIFACTS.mkdir(parents=True, exist_ok=True)
-    atheris.Setup([sys.argv[0], f"-runs={runs}", f"-timeout={max(1, int(timeout_s))}",
+    atheris.Setup([sys.argv[0], f"-runs={runs}", f"-max_total_time={max_time_s}",
+                   f"-timeout={max(1, int(timeout_s))}",
                    "-rss_limit_mb=4096", "-max_len=4096", "-print_final_stats=1",
                    f"-artifact_prefix={ARTIFACTS}/{name}-", corpus_dir], target)
     atheris.Fuzz()
@@ -89,7 +90,7 @@ def _rerun_s(name: str, path: Path, timeout_s: float) -> float:
         return float("inf")
 
 
-def fuzz(name: str, runs: int, timeout_s: float) -> dict:
+def fuzz(name: str, runs: int, timeout_s: float, max_time_s: int) -> dict:
     with tempfile.TemporaryDirectory() as corpus:
         for i, data in enumerate(seed_corpus(name)):
             Path(corpus, f"seed{i}").write_bytes(data)
@@ -97,7 +98,8 @@ def fuzz(name: str, runs: int, timeout_s: float) -> dict:
         t0 = time.monotonic()
         proc = subprocess.run(
             [sys.executable, "-m", "tests.fuzz.run", "--worker", name, "--runs", str(runs),
-             "--timeout-s", str(timeout_s), "--corpus", corpus],
+             "--timeout-s", str(timeout_s), "--corpus", corpus, "--max-time-s",
+             str(max_time_s)],
             cwd=REPO, env=os.environ | {"PYTHONHASHSEED": "0"}, capture_output=True,
             text=True)
         wall_s = time.monotonic() - t0
@@ -130,11 +132,14 @@ def main(argv=None) -> int:
                     help="only these targets (repeatable; default all)")
     ap.add_argument("--timeout-s", type=float, default=10.0,
                     help="an input slower than this is a hang")
+    ap.add_argument("--max-time-s", type=int, default=0,
+                    help="stop a target after this long even short of --runs (0: no limit)")
     ap.add_argument("--worker", help=argparse.SUPPRESS)
     ap.add_argument("--corpus", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.worker:
-        worker(args.worker, args.runs, args.timeout_s, args.corpus)  # before any import
+        worker(args.worker, args.runs, args.timeout_s, args.corpus,
+               args.max_time_s)  # before any import
         return 0
     from tests.fuzz.targets import TARGETS  # noqa: E402 - the worker instruments it first
 
@@ -143,12 +148,13 @@ def main(argv=None) -> int:
         ap.error(f"unknown targets {unknown} (targets: {', '.join(sorted(TARGETS))})")
     results = []
     for name in args.target or sorted(TARGETS):
-        r = fuzz(name, args.runs, args.timeout_s)
+        r = fuzz(name, args.runs, args.timeout_s, args.max_time_s)
         results.append(r)
         print(f"{name:<10} inputs {r['inputs']}  crashes {r['crashes']}  hangs {r['hangs']}  "
               f"{r['wall_s']} s ({r['inputs_per_s']}/s)  edges {r['coverage_edges']}"
               + ("" if r["completed"] else f"  STOPPED: {r['log_tail'][-1:]}"), flush=True)
-    doc = {"command": f"python -m tests.fuzz.run --runs {args.runs}",
+    doc = {"command": f"python -m tests.fuzz.run --runs {args.runs}"
+           + (f" --max-time-s {args.max_time_s}" if args.max_time_s else ""),
            "python": sys.version.split()[0], "timeout_s": args.timeout_s,
            "host": "2 cores shared with other developers' test runs", "targets": results}
     if RESULTS.is_file():  # a run of some targets keeps the others' last figures
