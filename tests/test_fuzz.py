@@ -67,6 +67,11 @@ FOUND = {
     # next sentence begins and is data (the property, not the parser, was wrong).
     "nmea": [(b"\x01\x00\x00\x00\x01\x02\x00\x00\x00\x03\x04\x05\x06\x07\x08$GPGGA,"
               b"150001.000,0012.6000,S,07829.4000,W,1,08,0.90,2800.0,M,26.0,M,,*5C").hex()],
+    # A false UBX sync (class NAV, claimed length 256) at the end of the garbage holds the
+    # next epoch until 256 bytes have come: the end of the stream must release it.
+    "ubx": ["0102030405060708b56201000000010412d4d853531cb4101f2b0001020304050607080203"
+            "0405060708b56201000000010412d4d853531eb4101f2b000102030000000000000000000000"
+            "0000000000000000000000000405060708b56201000001041280b92a000400000000d400"],
 }
 
 

@@ -174,6 +174,13 @@ def _gps_one(protocol: str, data: bytes) -> None:
     assert [m["lat"] for m in published] == [-0.21], "the first epoch was not published"
     first = dict(published[0])
     used = feed(garbage) + feed(b)
+    # A false UBX sync with a plausible header in the garbage holds the bytes after it
+    # until its claimed length has arrived (then they are scanned); the end of the
+    # stream releases them.
+    arrival_ns += 10_000_000
+    end = port.feed(b"", arrival_ns, final=True)
+    used += end.used
+    published.extend(end.messages)
     assert published[0] == first, "the epoch published before garbage changed"
     # A valid piece in the garbage is data (an NMEA sentence whose line ending was
     # lost ends where the next begins); with none, the next epoch comes out exactly.
