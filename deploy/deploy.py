@@ -1,4 +1,4 @@
-"""deploy/up, down, swap, status and systemd: the INS's processes under supervisord.
+"""deploy/up, down, swap, status, systemd and extras: the INS's processes under supervisord.
 
 Each service runs as its own process, supervised by supervisord (restarted
 when it dies, logs in ``<run dir>/logs``).  The run dir is ``.run`` in the
@@ -22,6 +22,9 @@ operators, and put the paths in the generated config's ``[bus]`` and
 ``[hmi]`` tables.  ``certs DIR --host H...`` makes the TLS certificates.
 A profile with ``requires_uplink`` (the ground station) runs its own router,
 which connects to the vehicle's (``--uplink ENDPOINT``).
+
+``extras PROFILE`` prints the pyproject extras the profile's services need
+beyond the base install (``services.profile_extras``), comma-separated.
 """
 
 from __future__ import annotations
@@ -43,12 +46,13 @@ REPO = Path(__file__).resolve().parents[1]
 PROFILES = profile.PROFILES
 PYTHON = REPO / ".venv" / "bin" / "python"
 NAVIGATORS = ("dr", "smoother")
-KNOWN_SERVICES = ("router", "sim", "acquisition", "attitude", "heading", "dr", "smoother",
-                  "recorder", "hmi", "foxglove_bridge")
+KNOWN_SERVICES = ("router", "sim", "acquisition", "mavlink", "attitude", "heading", "dr",
+                  "smoother", "recorder", "hmi", "foxglove_bridge")
 # Lower starts first; supervisord stops in the reverse order.  The recorder
 # starts right after the router and stops just before it: it sees everything.
-PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "attitude": 40,
-            "heading": 50, "dr": 60, "smoother": 60, "hmi": 80, "foxglove_bridge": 85}
+PRIORITY = {"router": 10, "recorder": 15, "sim": 20, "acquisition": 30, "mavlink": 30,
+            "attitude": 40, "heading": 50, "dr": 60, "smoother": 60, "hmi": 80,
+            "foxglove_bridge": 85}
 
 
 class DeployError(RuntimeError):
@@ -165,6 +169,10 @@ def plan(args) -> dict:
         sec["tls_mutual"] = True
     if args.vid:
         bus["vid"] = args.vid
+    if args.mavlink:
+        if "mavlink" not in services:
+            raise DeployError(f"profile {args.profile} runs no mavlink service (--mavlink)")
+        doc.setdefault("mavlink", {})["connection"] = args.mavlink
     if args.hmi:
         host, _, port = args.hmi.rpartition(":")
         if not host or not port.isdigit():
@@ -174,7 +182,8 @@ def plan(args) -> dict:
     bus.setdefault("vid", "uav0")
     rd = run_dir()
     if "heading" in services:  # the magnetometer calibration outlives a deploy/down
-        doc.setdefault("heading", {}).setdefault("calib_path", str(rd / "mag_calib.json"))
+        doc.setdefault("heading", {}).setdefault(
+            "calib_path", str(rd / "mag_calib-{vid}-{sensor_id}.json"))
     if "recorder" in services:
         doc.setdefault("recorder", {}).setdefault("folder", str(rd / "recordings"))
     links = {"imu": args.imu_port, "gps": args.gps_port}
@@ -301,8 +310,19 @@ def wait_alive(connect: str, vid: str, names: set[str], timeout_s: float) -> set
                       f"(logs in {run_dir() / 'logs'})")
 
 
+def check_installed(services: list[str], profile: str):
+    """Each of ``services`` has its extra installed (``deploy/setup PROFILE``)."""
+    from services import EXTRAS, missing
+    lacking = {EXTRAS[s][0]: missing(s) for s in services if missing(s)}
+    if lacking:
+        what = "; ".join(f"'{extra}' ({', '.join(mods)})" for extra, mods in lacking.items())
+        raise DeployError(f"{' '.join(services)} of profile {profile} need(s) the extra(s) "
+                          f"{what}: run deploy/setup (everything) or pip install the extra")
+
+
 def cmd_up(args) -> int:
     p = plan(args)
+    check_installed(p["services"], p["profile"])
     rd = run_dir()
     if supervisord_pid():
         raise DeployError(f"already running (run dir {rd}); deploy/down first")
@@ -363,6 +383,7 @@ def cmd_swap(args) -> int:
     if old == args.to:
         print(f"{args.to} is already the navigator")
         return 0
+    check_installed([args.to], state.get("profile", "?"))
     from shared import keys, messages
     from shared.runtime import open_session
     session = open_session(bus_settings(state["connect"], state["vid"]))
@@ -444,6 +465,13 @@ def cmd_certs(args) -> int:
     return 0
 
 
+def cmd_extras(args) -> int:
+    from services import profile_extras
+    load_profile(args.profile)  # an unknown profile is an error naming the profiles
+    print(",".join(profile_extras(args.profile)))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="deploy")
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -468,6 +496,9 @@ def main(argv: list[str] | None = None) -> int:
                                                     "deploy/certs DIR")
         p.add_argument("--mtls", action="store_true",
                        help="mutual TLS: every client shows the deployment's client certificate")
+        p.add_argument("--mavlink", metavar="CONNECTION",
+                       help="pymavlink connection string of the flight controller "
+                            "(udpin:0.0.0.0:14550, /dev/ttyACM0,57600, ...; mavlink profile)")
 
     up = sub.add_parser("up")
     profile_opts(up)
@@ -490,6 +521,9 @@ def main(argv: list[str] | None = None) -> int:
     profile_opts(sd)
     sd.add_argument("--out", required=True, help="folder for the unit files")
     sd.set_defaults(func=cmd_systemd)
+    ex = sub.add_parser("extras")
+    ex.add_argument("profile", nargs="?", default="default")
+    ex.set_defaults(func=cmd_extras)
     args = ap.parse_args(argv)
     sys.path.insert(0, str(REPO))
     try:
