@@ -58,6 +58,9 @@ class BusSettings:
     status_period_s: period of ``status/{service}``.
     queue_len: bound of the inbound queue (samples beyond it are dropped and
         counted, never blocked on inside a Zenoh callback).
+    max_payload_bytes: a larger sample is dropped and counted in the Zenoh
+        callback, before it is copied or queued (no message of ours comes
+        near it; a 10 MB one is a fault or a forgery).
 
     Access control and TLS (project extension; ``shared/security.py`` and
     ``deploy/`` make the files):
@@ -91,6 +94,7 @@ class BusSettings:
     vid: str = keys.DEFAULT_VID
     status_period_s: float = 1.0
     queue_len: int = 20000
+    max_payload_bytes: int = 1 << 20
     credentials_file: str | None = None
     users_file: str | None = None
     acl_file: str | None = None
@@ -108,6 +112,8 @@ class BusSettings:
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
         if self.status_period_s <= 0:
             raise ValueError("status_period_s must be > 0")
+        if self.max_payload_bytes < 1:
+            raise ValueError("max_payload_bytes must be >= 1")
         if self.slow_receiver not in ("drop", "block"):
             raise ValueError(f"slow_receiver must be drop or block, not {self.slow_receiver!r}")
         if (self.tls_cert_file is None) != (self.tls_key_file is None):
@@ -255,24 +261,24 @@ class Service:
             take (tested in the callback: the others are not even queued).
         """
         item = (kind, handler)
+        limit = self.bus.max_payload_bytes
         if latest:
             box = _Latest()
 
             def on_sample(sample, box=box):
+                if self._too_big(sample, limit):
+                    return
                 with box.lock:
                     box.payload = (str(sample.key_expr), sample.payload.to_bytes())
                     notify = not box.pending
                     box.pending = True
                 if notify:
                     self._enqueue((item, box))
-        elif accept is not None:
-            def on_sample(sample):
-                key_s = str(sample.key_expr)
-                if accept(key_s):
-                    self._enqueue((item, (key_s, sample.payload.to_bytes())))
         else:
             def on_sample(sample):
-                self._enqueue((item, (str(sample.key_expr), sample.payload.to_bytes())))
+                key_s = str(sample.key_expr)
+                if (accept is None or accept(key_s)) and not self._too_big(sample, limit):
+                    self._enqueue((item, (key_s, sample.payload.to_bytes())))
         sub = self.session.declare_subscriber(key, on_sample)
         self._declared.append(sub)
         return sub
@@ -297,6 +303,14 @@ class Service:
     def post(self, handler: Callable, *args):
         """Run ``handler(*args)`` on the loop (for I/O threads such as a serial reader)."""
         self._enqueue(("call", handler, args))
+
+    def _too_big(self, sample, limit: int) -> bool:
+        n = len(sample.payload)
+        if n <= limit:
+            return False
+        self.count_dropped(f"{sample.key_expr}: payload of {n} bytes beyond "
+                           f"max_payload_bytes {limit}")
+        return True
 
     def _enqueue(self, item):
         try:
