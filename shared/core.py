@@ -34,10 +34,13 @@ class Result:
     out: ``(kind, message)`` to publish, in order (``attitude``, ``heading``,
         ``nav``, ``nav_origin``, ``diag``, ``calib_mag``).
     dropped: reasons of inputs the core dropped (each counted once).
+    notes: what the input path did that drops nothing but the shell must say
+        in ``last_error`` (a time reset; ``shared.pipeline``).
     """
 
     out: list[tuple[str, dict]] = field(default_factory=list)
     dropped: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
 
     def emit(self, kind: str, msg: dict | None):
         """Publish ``msg`` as ``kind`` (None: nothing)."""
@@ -50,6 +53,7 @@ class Result:
     def extend(self, other: "Result"):
         self.out += other.out
         self.dropped += other.dropped
+        self.notes += other.notes
 
 
 class Core:

@@ -225,6 +225,23 @@ class Handover:
                 res.emit("nav_claim", claim_message(t, 0, self.source, "claim", t))
         return self.filter(res)
 
+    def time_reset(self, t: float):
+        """The IMU clock jumped to ``t`` (either way): every data time held is of the old base.
+
+        Nothing it published is compared with the new base (a jump back would
+        otherwise silence it until the new clock caught up: a latch); a
+        claim under way is dropped (ours is made again at the next ``nav``),
+        and a silenced navigator's claim timeout starts again from ``t``.
+        """
+        self.counters["time_resets"] += 1
+        self._t_now = self._t_first = None
+        self._t_published = -math.inf
+        self._other_nav = self._other_nav_heard_t = None
+        self._t_cut = self._claimer = None
+        self._held = []
+        if self.role == SILENCED:
+            self._silenced_at_t = t
+
     # ---- the core's outputs --------------------------------------------
     def filter(self, res: Result) -> Result:
         """What of the core's result to publish now."""

@@ -19,7 +19,7 @@ from shared import limits as limits_mod
 from shared.core import Core, Result
 from shared.limits import Limits
 from shared.navigator import Handover
-from shared.schedule import InputSchedule, ScheduleSettings
+from shared.schedule import TIME_RESET, InputSchedule, ScheduleSettings
 
 
 class Pipeline:
@@ -55,6 +55,10 @@ class Pipeline:
         total = Result(dropped=self.schedule.take_dropped())
         handover, drive = self.handover, self.core.inputs.drive
         for kind, msg in events:
+            if kind == TIME_RESET:
+                total.notes.append(f"time reset: {msg['reason']}")
+                if handover is not None:
+                    handover.time_reset(msg["t"])
             if handover is None:
                 total.extend(self.core.step(kind, msg))
                 continue

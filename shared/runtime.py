@@ -15,7 +15,10 @@ Two kinds of subscription:
   one-slot mailbox; a newer sample replaces one not yet handled.
 
 Every service holds the liveliness token ``ins/{vid}/alive/{service}``,
-publishes ``ins/{vid}/status/{service}`` once a second, and shuts down cleanly
+publishes ``ins/{vid}/status/{service}`` once a second (beyond the
+contract's fields, ``recent_errors``: the last ``RECENT_ERRORS`` distinct
+reasons given to ``last_error``, oldest first, so that a later one does not
+hide it), and shuts down cleanly
 on SIGTERM or SIGINT (the session is closed: a session left open hangs the
 interpreter at exit).
 """
@@ -31,6 +34,7 @@ import socket
 import threading
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
@@ -38,6 +42,8 @@ import zenoh
 
 from shared import keys, messages, security
 from shared.config import load_toml, section
+
+RECENT_ERRORS = 8
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
@@ -237,6 +243,7 @@ class Service:
         self.started_monotonic_s = time.monotonic()
         self.rx = self.tx = self.dropped = self.errors = 0
         self.last_error: str | None = None
+        self.recent_errors: deque = deque(maxlen=RECENT_ERRORS)
         self._queue: queue.Queue = queue.Queue(maxsize=bus.queue_len)
         self._stop = threading.Event()
         self._timers: list[list] = []  # [period_s, next_s, fn]
@@ -316,8 +323,7 @@ class Service:
         try:
             self._queue.put_nowait(item)
         except queue.Full:
-            self.dropped += 1
-            self.last_error = "inbound queue full"
+            self.count_dropped("inbound queue full")
 
     # ---- outputs ------------------------------------------------------
     def publisher(self, key: str, kind: str, sensor_stream: bool = True) -> Publisher:
@@ -331,11 +337,19 @@ class Service:
 
     def count_error(self, reason: str):
         self.errors += 1
-        self.last_error = reason
+        self.note(reason)
 
     def count_dropped(self, reason: str, n: int = 1):
         self.dropped += n
+        self.note(reason)
+
+    def note(self, reason: str):
+        """Say ``reason`` in ``last_error`` without counting it (a time reset)."""
         self.last_error = reason
+        recent = self.recent_errors
+        if reason in recent:  # a flood of one reason must not push the others out
+            recent.remove(reason)
+        recent.append(reason)
 
     def add_status(self, fn: Callable[[], dict]):
         """Merge the fields ``fn()`` returns into every status message (extensions)."""
@@ -350,7 +364,8 @@ class Service:
             "status", t=now_s, src_ns=time.monotonic_ns(), service=self.name,
             host=socket.gethostname(), pid=os.getpid(),
             uptime_s=now_s - self.started_monotonic_s, rx=self.rx, tx=self.tx,
-            dropped=self.dropped, errors=self.errors, last_error=self.last_error, **extras)
+            dropped=self.dropped, errors=self.errors, last_error=self.last_error,
+            recent_errors=list(self.recent_errors), **extras)
 
     def publish_status(self):
         self._status_pub.put(self.status_message())

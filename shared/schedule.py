@@ -46,7 +46,9 @@ aiding (GPS, odometry, heading, nav, attitude for the smoother)
     reproduces, so it is held only ``source_hold_s`` (default 0: applied as
     soon as it is there, the fix's information not delayed).
     Messages more than ``max_lead_s`` ahead of the driving stream or
-    ``max_age_s`` behind it are dropped, counted by reason.
+    ``max_age_s`` behind it are dropped, counted by reason; so is a source
+    message whose ``t`` is not after the last of its kind (a repeated fix
+    would be fused twice; a receiver's fixes come in the order of their ``t``).
 
 For every driving sample the core sees, in this order: the aiding messages
 now due (by ``t``, then by the order of their kinds in ``Inputs.aiding``),
@@ -146,6 +148,7 @@ class InputSchedule:
         self._partner_t_max = -float("inf")
         self._partner_absent = False  # the deriving service is silent: do not wait for it
         self._aiding: list = []  # heap of (due t, t, rank, n, kind, msg)
+        self._t_source: dict[str, float] = {}  # t of the last source message taken, by kind
         self._n = 0
 
     # ---- input --------------------------------------------------------
@@ -268,6 +271,16 @@ class InputSchedule:
             if t < t_drive - s.max_age_s:
                 self._drop(f"{kind}_stale", f"{kind} t more than max_age_s behind imu")
                 return
+        last = self._t_source.get(kind, -math.inf) if kind in SOURCE_AIDING else None
+        if last is not None and t <= last:
+            if t == last:
+                self._drop(f"{kind}_duplicate", f"{kind} t repeated")
+            else:
+                self._drop(f"{kind}_backwards", f"{kind} t before the last {kind}'s")
+            return
+        if last is not None:
+            self._t_source[kind] = t
+        if t_drive is not None:
             released = self._t_released
             if released is not None and t + hold <= released and kind not in SOURCE_AIDING:
                 self.counters["late"] += 1
@@ -286,6 +299,7 @@ class InputSchedule:
         for entry in self._aiding:
             self._drop(f"{entry[4]}_time_reset", f"{entry[4]} from before the imu clock jumped")
         self._aiding.clear()
+        self._t_source.clear()
 
     def _drop(self, counter: str, reason: str):
         self.counters[f"dropped_{counter}"] += 1

@@ -4,8 +4,9 @@
 message to the service's ``shared.pipeline.Pipeline`` (limits, schedule,
 core: the same object the offline runner uses) and publishes what the core
 returns on the keys of its output kinds; dropped inputs are counted in
-``status`` with their reason, and the pipeline's counters ride along in
-``status`` (field ``counters``).  What stays per service is wiring: which
+``status`` with their reason, a time reset is said in its ``last_error``
+(and counted in ``schedule_time_resets``), and the pipeline's counters
+ride along in ``status`` (field ``counters``).  What stays per service is wiring: which
 core, and anything beyond publishing (the heading service's calibration
 queryable and file).
 
@@ -91,9 +92,11 @@ class CoreShell:
         self._after.setdefault(kind, []).append(fn)
 
     def handle(self, res: Result):
-        """Count what the core dropped, publish what it produced."""
+        """Count what the core dropped, say what the input path did, publish the output."""
         for reason in res.dropped:
             self.service.count_dropped(reason)
+        for note in res.notes:
+            self.service.note(note)
         for kind, msg in res.out:
             self.publish(kind, msg)
 

@@ -5,7 +5,9 @@ deployed (default profile) settings; vehicle ``badsm`` runs the smoother
 alone.  The test is their acquisition: a level board at rest at 100 Hz and
 a fix a second, on both vehicles, with every kind of bad message mixed in
 (issue "Trusted in the field").  Each one must be counted in ``status``
-with a ``last_error`` that says what happened (dropped, or a time reset),
+and said in its ``last_error`` (dropped, and why, or a time reset; the
+test reads ``recent_errors``, the last few of them, as a drop that follows
+may replace it within the status period),
 while every estimate keeps coming, finite, the navigators' positions stay
 put and their origin is the first good fix.
 """
@@ -131,6 +133,7 @@ class Feeder:
         self.k = 0
         self.t = T0_S
         self.fixes = fixes
+        self.t_fix = None  # t of the last good fix
         self.stop = threading.Event()
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
@@ -156,6 +159,7 @@ class Feeder:
                 todo, self.pending = self.pending, []
             for vid in (VID, VID_SM):
                 if self.fixes and self.k % 100 == 0:
+                    self.t_fix = t
                     self.put(keys.gps(vid), messages.encode("gps", gps(t)))
                 self.put(keys.imu(vid), messages.encode("imu", imu(t, self.k)))
             for fn in todo:
@@ -269,7 +273,7 @@ class Checker:
         def told(who) -> bool:
             later = self.bus.of(keys.status(*who))[n_status[who]:]
             return any(self._count_in(s, count) >= before[who] + takers[who]
-                       and re.search(reason, s["last_error"] or "") for s in later)
+                       and any(re.search(reason, e) for e in s["recent_errors"]) for s in later)
 
         sent_s = [time.monotonic()]
 
@@ -283,8 +287,8 @@ class Checker:
             wait_for(all_told, timeout_s=10, what=what)
         except AssertionError:
             now = {who: (self._count(who, count) - before[who],
-                         self.bus.status(*who)["last_error"]) for who in takers}
-            raise AssertionError(f"{what}: expected {reason!r}; (counted, last_error): {now}"
+                         self.bus.status(*who)["recent_errors"]) for who in takers}
+            raise AssertionError(f"{what}: expected {reason!r}; (counted, recent_errors): {now}"
                                  ) from None
 
     def _count(self, who, count: str) -> int:
@@ -351,3 +355,46 @@ def test_every_service_counts_says_and_survives_given_bad_input_on_its_keys(vehi
     # A fix's t: duplicated, backwards, hours ahead.
     check.expect("a gps t hours ahead", on_both("gps", lambda t: messages.encode(
         "gps", gps(t + 3 * 3600.0))), gps_takers, r"gps t more than max_lead_s ahead")
+    check.expect("a duplicated gps t", on_both("gps", lambda t: messages.encode(
+        "gps", gps(feeder.t_fix))), gps_takers, r"gps t repeated")
+    check.expect("a gps t backwards", on_both("gps", lambda t: messages.encode(
+        "gps", gps(feeder.t_fix - 5.0))), gps_takers, r"gps t before")
+
+    # The sensor clock really jumps, forwards and back: one counted reset each.
+    resets = {who: 1 for who in ESTIMATORS}
+    for name, dt_s in (("imu clock 3 h ahead", 3 * 3600.0), ("imu clock 3 h back", -3 * 3600.0)):
+        check.expect(name, lambda t, dt_s=dt_s: feeder.jump(dt_s) or [], resets,
+                     rf"time reset: imu t jumped by {dt_s:g} s", count="schedule_time_resets")
+
+    # Claims of nav from what is not a live navigator change nothing.
+    for source in ("intruder", "smoother"):  # no smoother lives on this vehicle
+        check.expect(f"nav/claim from {source}", lambda t, source=source: [
+            (keys.nav_claim(VID), messages.encode("nav_claim", messages.make(
+                "nav_claim", t=t, src_ns=0, source=source, phase="claim", t_cut=t)))],
+            {(VID, "dr"): 1}, rf"nav/claim from '{source}': not a live navigator")
+    n_nav = len(bus.of(keys.nav(VID)))
+    wait_for(lambda: len(bus.of(keys.nav(VID))) > n_nav + 100, what="dr nav after the claims")
+
+    # Everything still runs, counted no error, and kept publishing.
+    time.sleep(1.0)
+    for who, (proc, _log) in procs.items():
+        assert proc.poll() is None, f"{who} died"
+        assert bus.status(*who)["errors"] == 0, (who, bus.status(*who)["last_error"])
+    assert bus.status(VID, "dr")["navigator_role"] == "active"
+    assert bus.status(VID_SM, "smoother")["navigator_role"] == "active"
+    for key in (keys.attitude(VID), keys.heading(VID), keys.nav(VID), keys.nav(VID_SM)):
+        arrivals = bus.arrivals(key)
+        gap_s = max(b - a for a, b in zip(arrivals, arrivals[1:]))
+        assert gap_s < 3.0 and time.monotonic() - arrivals[-1] < 1.0, (key, gap_s)
+    for att in bus.of(keys.attitude(VID))[100:]:  # level all along, once converged
+        assert abs(att["roll"]) < 0.05 and abs(att["pitch"]) < 0.05, att
+    for vid, source in ((VID, "dr"), (VID_SM, "smoother")):
+        navs = bus.of(keys.nav(vid))
+        assert {m["source"] for m in navs} == {source}
+        # at rest: no sample moved the position (|acc| 1e9 once moved dr by 22 km)
+        worst_m = max(max(abs(p) for p in m["pos_ned"]) for m in navs)
+        assert worst_m < 5.0, (vid, worst_m)
+        # t increases but where the clock really went back
+        assert sum(b["t"] <= a["t"] for a, b in zip(navs, navs[1:])) <= 1, vid
+        origins = {(o["lat0"], o["lon0"], o["alt0"]) for o in bus.of(keys.nav_origin(vid))}
+        assert origins == {ORIGIN}, (vid, origins)

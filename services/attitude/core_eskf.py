@@ -234,6 +234,8 @@ class EskfCore(Core):
             res.emit("attitude", self._start(imu, acc, gyr, res))
             return
         self._rest_update(imu, acc, gyr, res)
+        if dt is None:  # the first sample after a time reset: nothing to integrate over
+            dt = 0.0
         bx, by, bz = self.bias_b_rad_s
         wx = gyr[0] - bx
         wy = gyr[1] - by

@@ -146,6 +146,8 @@ class SeedCore(Core):
         if not self.aligned:
             res.emit("attitude", self._calibrate(imu, acc, gyr))
             return
+        if dt is None:  # the first sample after a time reset: nothing to integrate over
+            dt = 0.0
         # Thesis fig. 3.3: subtract the bias, accelerometer in g; map FRD
         # specific force onto the thesis's observation signs.
         a_g = (np.asarray(acc) - self.acc_bias_b_m_s2) / G0_M_S2
