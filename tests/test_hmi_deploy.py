@@ -38,7 +38,9 @@ def test_operator_swaps_to_smoother_given_deployed_hmi_when_button_pressed(tmp_p
     run_dir = tmp_path / "run"
     env = os.environ | {"INS_RUN_DIR": str(run_dir)}
     hmi = f"127.0.0.1:{free_tcp_port()}"
-    up = _deploy(env, "up", "--router", f"tcp/127.0.0.1:{free_tcp_port()}", "--hmi", hmi)
+    # the recorder plays no part here (one process less on a loaded host)
+    up = _deploy(env, "up", "--router", f"tcp/127.0.0.1:{free_tcp_port()}", "--hmi", hmi,
+                 "--without", "recorder")
     assert up.returncode == 0, up.stdout + up.stderr
     password_file = run_dir / "credentials" / "hmi-operator.password"
     assert f"hmi operator operator: password in {password_file}" in up.stdout
@@ -71,9 +73,10 @@ def test_operator_swaps_to_smoother_given_deployed_hmi_when_button_pressed(tmp_p
                  what="the swap done")
         wait_for(lambda: text("nav-source") == "smoother", what="nav from the smoother")
         driver.save_screenshot(str(tmp_path / "swapped.png"))
-        status = _deploy(env, "status").stdout
-        states = {w[0]: w[1] for w in map(str.split, status.splitlines())
-                  if len(w) > 1 and w[0] in ("dr", "smoother") and w[1].isupper()}
+        status = subprocess.run([str(REPO / ".venv" / "bin" / "supervisorctl"), "-c",
+                                 str(run_dir / "supervisord.conf"), "status", "dr", "smoother"],
+                                capture_output=True, text=True, timeout=60).stdout
+        states = {w[0]: w[1] for w in map(str.split, status.splitlines()) if len(w) > 1}
         assert states == {"dr": "STOPPED", "smoother": "RUNNING"}, status
     finally:
         driver.quit()

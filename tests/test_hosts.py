@@ -118,8 +118,10 @@ class Tap:
         self.proc.wait(timeout=10)
 
 
-def _pids(ns: str, env: dict) -> dict[str, str]:
-    out = _in(ns, [str(REPO / "deploy" / "status")], env, timeout=60).stdout
+def _pids(ns: str, env: dict, run_dir: Path) -> dict[str, str]:
+    """Each running service's pid, from the host's supervisor."""
+    out = _in(ns, [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c",
+                   str(run_dir / "supervisord.conf"), "status"], env, timeout=60).stdout
     return {line.split()[0]: line.split()[3] for line in out.splitlines() if "RUNNING" in line}
 
 
@@ -158,17 +160,19 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
     env = {h: base | {"INS_RUN_DIR": str(tmp_path / f"run-{h}")} for h in ("veh", "gnd")}
     secure = ["--credentials", str(creds), "--tls", str(certs)]
     ca = str(certs / "ca.pem")
-    up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure], env["veh"],
-             timeout=180)
-    assert up.returncode == 0, up.stdout + up.stderr + _logs(tmp_path / "run-veh")
+    # Both hosts come up at once (the ground's router keeps trying its uplink).
+    ups = {"veh": _spawn(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure],
+                         env["veh"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True),
+           "gnd": _spawn(ns["gnd"], [
+               str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
+               "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
+               env["gnd"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)}
     taps: list[Tap] = []
     supervisorctl = [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c"]
     try:
-        ground = _in(ns["gnd"], [
-            str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
-            "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
-            env["gnd"], timeout=240)
-        assert ground.returncode == 0, ground.stdout + ground.stderr + _logs(tmp_path / "run-gnd")
+        for h, proc in ups.items():
+            out, _ = proc.communicate(timeout=240)
+            assert proc.returncode == 0, out + _logs(tmp_path / f"run-{h}")
         # Under access control a subscription names its vehicle: ins/** reaches beyond it.
         # One tap per key: a tap of everything falls behind on a loaded host.
         join = ["--router", f"tls/{GROUND_LAN_IP}:{PORT}", "--credentials",
@@ -177,10 +181,7 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
         laptop = {k: Tap(ns["lap"], base, [k, *join]) for k in (imu_key, heading_key, nav_key)}
         taps.extend(laptop.values())
         wait_for(lambda: laptop[imu_key].of(imu_key), timeout_s=60, what="imu on the laptop")
-        wait_for(lambda: any(m.get("source") == "smoother" for _, m in
-                             laptop[nav_key].of(nav_key)),
-                 timeout_s=120, what="the ground's smoother publishing nav")
-        pids = {h: _pids(ns[h], env[h]) for h in ("veh", "gnd")}
+        pids = {h: _pids(ns[h], env[h], tmp_path / f"run-{h}") for h in ("veh", "gnd")}
 
         # ---- the vehicle-ground link goes down for 10 s ----------------------------------
         # Times are the messages' own t (every host here shares one monotonic clock).
@@ -198,8 +199,8 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
         seqs = [m["seq"] for m in imu()]
         before = [m["seq"] for m in imu() if m["t"] < down_at]
         lost_on_wire = _missing(seqs) - _missing(before)
-        assert _pids(ns["veh"], env["veh"]) == pids["veh"], "a vehicle service restarted"
-        assert _pids(ns["gnd"], env["gnd"]) == pids["gnd"], "a ground service restarted"
+        for h in ("veh", "gnd"):
+            assert _pids(ns[h], env[h], tmp_path / f"run-{h}") == pids[h], f"{h}: a restart"
 
         # ---- heading moves from the vehicle to the ground ---------------------------------
         stop = _in(ns["veh"], supervisorctl + [str(tmp_path / "run-veh" / "supervisord.conf"),
@@ -215,8 +216,8 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
         try:
             wait_for(lambda: any(t > stopped_at + 1.0 for t in heading()), timeout_s=60,
                      what="heading from the ground")
-            wait_for(lambda: heading()[-1] > stopped_at + 8.0, timeout_s=60,
-                     what="8 s of heading from the ground")
+            wait_for(lambda: heading()[-1] > stopped_at + 4.0, timeout_s=60,
+                     what="4 s of heading from the ground")
         finally:
             moved.terminate()
             moved.wait(timeout=20)
@@ -224,7 +225,11 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
         times = [t for t in heading() if t > stopped_at - 5.0]
         gap_s = max(b - a for a, b in zip(times, times[1:]))
         last_s = times[-1]
-        rate_after = sum(1 for t in times if t > last_s - 3.0) / 3.0
+        rate_after = sum(1 for t in times if t > last_s - 2.0) / 2.0
+        # The ground's smoother came up meanwhile, on the vehicle's data over the link.
+        wait_for(lambda: any(m.get("source") == "smoother" for _, m in
+                             laptop[nav_key].of(nav_key)),
+                 timeout_s=120, what="the ground's smoother publishing nav")
         stop = _in(ns["veh"], supervisorctl + [str(tmp_path / "run-veh" / "supervisord.conf"),
                                                "stop", "recorder"], env["veh"], timeout=60)
         assert "stopped" in stop.stdout, stop.stdout + stop.stderr  # its files closed

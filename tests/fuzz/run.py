@@ -60,6 +60,7 @@ def seed_corpus(name: str) -> list[bytes]:
 def worker(name: str, runs: int, timeout_s: float, corpus_dir: str, max_time_s: int):
     """Runs inside the child process: atheris over one target; never returns."""
     import atheris
+    import numpy  # noqa: F401 - imported first: numpy's own code is not worth steering into
 
     with atheris.instrument_imports():
         import services.acquisition.core_imu  # noqa: F401
