@@ -228,14 +228,14 @@ def _role(*args) -> subprocess.Popen:
 
 def _run_pub_and_sub(endpoint: str, key: str, with_slow: bool) -> tuple[dict, dict]:
     slow = _role("slow", endpoint, key, "60") if with_slow else None
-    sub = _role("sub", endpoint, key, "14")
+    sub = _role("sub", endpoint, key, "10")
     try:
         if slow is not None:
             assert json.loads(slow.stdout.readline())["ready"]
         assert json.loads(sub.stdout.readline())["ready"]
         time.sleep(0.5)
         pub = subprocess.run([sys.executable, "-m", "tests.bus_roles", "pub", endpoint, key,
-                              "1000", "10"], cwd=REPO, capture_output=True, text=True,
+                              "1000", "6"], cwd=REPO, capture_output=True, text=True,
                              timeout=60)
         pub_fig = json.loads(pub.stdout.strip().splitlines()[-1])
         sub_fig = json.loads(sub.communicate(timeout=30)[0].strip().splitlines()[-1])

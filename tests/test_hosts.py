@@ -160,19 +160,21 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
     env = {h: base | {"INS_RUN_DIR": str(tmp_path / f"run-{h}")} for h in ("veh", "gnd")}
     secure = ["--credentials", str(creds), "--tls", str(certs)]
     ca = str(certs / "ca.pem")
-    # Both hosts come up at once (the ground's router keeps trying its uplink).
-    ups = {"veh": _spawn(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure],
-                         env["veh"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True),
-           "gnd": _spawn(ns["gnd"], [
-               str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
-               "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
-               env["gnd"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)}
+    # The vehicle first, then the ground: its smoother (standby) then hears dead
+    # reckoning and takes nav over from it.  (Both at once, each started alone, both
+    # claimed at the same t, and dead reckoning kept nav: a ground started first
+    # runs its smoother silenced.)
+    up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure], env["veh"],
+             timeout=180)
+    assert up.returncode == 0, up.stdout + up.stderr + _logs(tmp_path / "run-veh")
     taps: list[Tap] = []
     supervisorctl = [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c"]
     try:
-        for h, proc in ups.items():
-            out, _ = proc.communicate(timeout=240)
-            assert proc.returncode == 0, out + _logs(tmp_path / f"run-{h}")
+        ground = _in(ns["gnd"], [
+            str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
+            "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
+            env["gnd"], timeout=240)
+        assert ground.returncode == 0, ground.stdout + ground.stderr + _logs(tmp_path / "run-gnd")
         # Under access control a subscription names its vehicle: ins/** reaches beyond it.
         # One tap per key: a tap of everything falls behind on a loaded host.
         join = ["--router", f"tls/{GROUND_LAN_IP}:{PORT}", "--credentials",
