@@ -161,9 +161,9 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
     secure = ["--credentials", str(creds), "--tls", str(certs)]
     ca = str(certs / "ca.pem")
     # The vehicle first, then the ground: its smoother (standby) then hears dead
-    # reckoning and takes nav over from it.  (Both at once, each started alone, both
-    # claimed at the same t, and dead reckoning kept nav: a ground started first
-    # runs its smoother silenced.)
+    # reckoning and takes nav over from it.  (Brought up both at once, each
+    # navigator started alone, both claimed at the same t, and dead reckoning kept
+    # nav with the smoother silenced.)
     up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure], env["veh"],
              timeout=180)
     assert up.returncode == 0, up.stdout + up.stderr + _logs(tmp_path / "run-veh")
