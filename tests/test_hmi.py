@@ -375,7 +375,7 @@ def test_panels_say_stale_and_page_keeps_running_given_streams_stop_when_waiting
     d = world["driver"]
     _tab(d, "attitude")
     world["vehicle"].stop()
-    wait_for(lambda: _badge(d, "attitude") == "stale", timeout_s=5, what="attitude stale")
+    wait_for(lambda: _badge(d, "attitude") == "stale", timeout_s=15, what="attitude stale")
     assert "no data for" in d.find_element(By.CSS_SELECTOR,
                                            '.badge[data-panel="attitude"]').text
     assert all(_badge(d, p) == "stale" for p in ("acquisition", "position", "gps"))

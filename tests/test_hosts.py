@@ -216,10 +216,10 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
                        stdout=moved_log, stderr=subprocess.STDOUT)
         heading = lambda: sorted(m["t"] for _, m in laptop[heading_key].of(heading_key))  # noqa
         try:
-            wait_for(lambda: any(t > stopped_at + 1.0 for t in heading()), timeout_s=60,
-                     what="heading from the ground")
-            wait_for(lambda: heading()[-1] > stopped_at + 4.0, timeout_s=60,
-                     what="4 s of heading from the ground")
+            first_s = wait_for(lambda: [t for t in heading() if t > stopped_at + 1.0],
+                               timeout_s=60, what="heading from the ground")[0]
+            wait_for(lambda: heading()[-1] > first_s + 3.0, timeout_s=60,
+                     what="3 s of heading from the ground")
         finally:
             moved.terminate()
             moved.wait(timeout=20)
