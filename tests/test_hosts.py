@@ -164,16 +164,17 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
     # reckoning and takes nav over from it.  (Brought up both at once, each
     # navigator started alone, both claimed at the same t, and dead reckoning kept
     # nav with the smoother silenced.)
-    up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure], env["veh"],
-             timeout=180)
+    # (--timeout: on a loaded host a service may take over a minute to come alive)
+    up = _in(ns["veh"], [str(REPO / "deploy" / "up"), str(profile), *secure, "--timeout", "150"],
+             env["veh"], timeout=240)
     assert up.returncode == 0, up.stdout + up.stderr + _logs(tmp_path / "run-veh")
     taps: list[Tap] = []
     supervisorctl = [str(REPO / ".venv" / "bin" / "supervisorctl"), "-c"]
     try:
         ground = _in(ns["gnd"], [
             str(REPO / "deploy" / "up"), "ground", "--uplink", f"tcp/{VEHICLE_IP}:{PORT}",
-            "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure],
-            env["gnd"], timeout=240)
+            "--router", f"tcp/0.0.0.0:{PORT}", "--hmi", f"0.0.0.0:{8080}", *secure,
+            "--timeout", "150"], env["gnd"], timeout=240)
         assert ground.returncode == 0, ground.stdout + ground.stderr + _logs(tmp_path / "run-gnd")
         # Under access control a subscription names its vehicle: ins/** reaches beyond it.
         # One tap per key: a tap of everything falls behind on a loaded host.
