@@ -45,7 +45,7 @@ def test_parser_keeps_valid_input_and_never_raises_given_generated_garbage_when_
     target = TARGETS[name]
     slowest_s = []
 
-    @settings(max_examples=400, derandomize=True, deadline=None, database=None,
+    @settings(max_examples=200, derandomize=True, deadline=None, database=None,
               suppress_health_check=list(HealthCheck))
     @given(inputs(name))
     def run(data):

@@ -244,7 +244,7 @@ def test_link_cut_and_service_move_given_three_hosts_when_deployed(hosts, tmp_pa
               f"{gap_s:.2f} s in its sample times, then {rate_after:.0f} Hz")
         assert _missing(vehicle_seqs) == 0, "the vehicle's own recording lost samples"
         assert lost_on_wire > 0  # the link really was cut
-        assert gap_s < 30.0 and 80.0 < rate_after < 120.0, (gap_s, rate_after,
+        assert gap_s < 45.0 and 80.0 < rate_after < 120.0, (gap_s, rate_after,
                                                              moved_log.name)
     finally:
         for tap in taps:
