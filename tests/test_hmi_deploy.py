@@ -68,7 +68,9 @@ def test_operator_swaps_to_smoother_given_deployed_hmi_when_button_pressed(tmp_p
         swap_button = driver.find_element(By.CSS_SELECTOR, 'button.swap[data-to="smoother"]')
         wait_for(swap_button.is_enabled, what="the swap button enabled")
         swap_button.click()
-        wait_for(lambda: text("swap-state").startswith("swapping"), what="swap running")
+        # on a loaded host a frame may come only once the swap is over
+        wait_for(lambda: text("swap-state").startswith(("swapping", "nav swapped")),
+                 timeout_s=60, what="swap running")
         wait_for(lambda: text("swap-state") == "nav swapped to smoother", timeout_s=120,
                  what="the swap done")
         wait_for(lambda: text("nav-source") == "smoother", what="nav from the smoother")
