@@ -250,10 +250,11 @@ class Handover:
         self._t_now = self._t_first = None
         self._t_published = -math.inf
         self._other_nav = self._other_nav_heard_t = None
-        self._t_cut = self._claimer = None
-        self._held = []
-        if self.role == SILENCED:
+        if self.role == SILENCED:  # still silenced by the same claimer
             self._silenced_at_t = t
+        else:
+            self._t_cut = self._claimer = None
+            self._held = []
 
     # ---- the core's outputs --------------------------------------------
     def filter(self, res: Result) -> Result:
