@@ -239,14 +239,19 @@ class Handover:
         return self.filter(res)
 
     def time_reset(self, t: float):
-        """The IMU clock jumped to ``t`` (either way): every data time held is of the old base.
+        """The IMU clock jumped to ``t``.
 
-        Nothing it published is compared with the new base (a jump back would
-        otherwise silence it until the new clock caught up: a latch); a
-        claim under way is dropped (ours is made again at the next ``nav``),
-        and a silenced navigator's claim timeout starts again from ``t``.
+        Forwards (a stall, a gap) every time held is earlier than ``t`` and
+        every comparison still holds: nothing changes.  Back, every data time
+        held is of the old base: nothing it published is compared with the
+        new base (it would be silent until the new clock caught up: a
+        latch); a claim under way is dropped (ours is made again at the next
+        ``nav``), and a silenced navigator's claim timeout starts again
+        from ``t``.
         """
         self.counters["time_resets"] += 1
+        if self._t_now is None or t > self._t_now:
+            return
         self._t_now = self._t_first = None
         self._t_published = -math.inf
         self._other_nav = self._other_nav_heard_t = None
