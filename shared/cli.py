@@ -10,7 +10,11 @@
     ins report FILE [-o OUT.html] [--vid ID]
 
 Connecting to the router endpoint is all any of them needs, so they work
-from a laptop on the ground as well as on the vehicle.  Zenoh callbacks only
+from a laptop on the ground as well as on the vehicle.  On a bus with access
+control every command also takes the credentials it joins with and the TLS
+files (``--credentials FILE --tls-ca FILE [--tls-cert FILE --tls-key FILE]``,
+see ``shared/security.py``), or ``--config FILE`` whose ``[bus]`` table has
+them (``deploy/`` writes one into its run dir).  Zenoh callbacks only
 enqueue; the main thread decodes and prints.
 
 A recording is an MCAP file, one channel per key, the payloads exactly as
@@ -34,6 +38,7 @@ from pathlib import Path
 import zenoh
 
 from shared import keys, messages, recording
+from shared.config import load_toml, section
 from shared.runtime import DEFAULT_ROUTER, BusSettings, open_session
 
 
@@ -77,8 +82,24 @@ def _fmt(value) -> str:
     return json.dumps(value) if isinstance(value, str) else str(value)
 
 
-def _session(router: str) -> zenoh.Session:
-    return open_session(BusSettings(router=router))
+def bus_of(args) -> BusSettings:
+    """The bus settings of a command: ``--config``'s ``[bus]``, then the options."""
+    table = dict(load_toml(args.config).get("bus", {}))
+    for option, name in (("router", "router"), ("credentials", "credentials_file"),
+                         ("tls_ca", "tls_ca_file"), ("tls_cert", "tls_cert_file"),
+                         ("tls_key", "tls_key_file")):
+        if getattr(args, option) is not None:
+            table[name] = getattr(args, option)
+    if args.tls_cert is not None:
+        table["tls_mutual"] = True
+    table.pop("mode", None)  # a tool is always a client, whatever the services are
+    if getattr(args, "vid", None) is not None:
+        table["vid"] = args.vid
+    return section({"bus": table}, "bus", BusSettings)
+
+
+def _session(args) -> zenoh.Session:
+    return open_session(bus_of(args))
 
 
 def _stop_event() -> threading.Event:
@@ -91,7 +112,7 @@ def _stop_event() -> threading.Event:
 def cmd_tap(args) -> int:
     stop = _stop_event()
     inbox: queue.Queue = queue.Queue()
-    session = _session(args.router)
+    session = _session(args)
     sub = session.declare_subscriber(
         args.keyexpr, lambda s: inbox.put((str(s.key_expr), s.payload.to_bytes(),
                                            time.monotonic_ns())))
@@ -130,7 +151,9 @@ def cmd_tap(args) -> int:
 
 
 def cmd_status(args) -> int:
-    session = _session(args.router)
+    bus = bus_of(args)
+    args.vid, args.router = bus.vid, bus.router
+    session = open_session(bus)
     inbox: queue.Queue = queue.Queue()
     sub = session.declare_subscriber(keys.status(args.vid, "*"),
                                      lambda s: inbox.put(s.payload.to_bytes()))
@@ -169,7 +192,7 @@ def cmd_status(args) -> int:
 
 def cmd_record(args) -> int:
     stop = _stop_event()
-    session = _session(args.router)
+    session = _session(args)
     try:
         path, n = recording.record(session, args.keyexpr, args.file, stop, args.duration)
     finally:
@@ -228,7 +251,7 @@ def cmd_replay(args) -> int:
         print(f"ins replay: {e}", file=sys.stderr)
         return 2
     stop = _stop_event()
-    session = _session(args.router)
+    session = _session(args)
     try:
         n = replay.replay_live(session, args.file, speed, only=args.only or None,
                                window_s=args.window, stop=stop, progress=sys.stderr.isatty())
@@ -243,7 +266,12 @@ def main(argv: list[str] | None = None) -> int:
     sub = parser.add_subparsers(dest="cmd", required=True)
 
     def common(p):
-        p.add_argument("--router", default=DEFAULT_ROUTER, help="router endpoint")
+        p.add_argument("--router", help=f"router endpoint (default {DEFAULT_ROUTER})")
+        p.add_argument("--config", help="TOML file whose [bus] table says how to join")
+        p.add_argument("--credentials", metavar="FILE", help="file holding user:password")
+        p.add_argument("--tls-ca", metavar="FILE", help="CA certificate of the routers (TLS)")
+        p.add_argument("--tls-cert", metavar="FILE", help="own certificate (mutual TLS)")
+        p.add_argument("--tls-key", metavar="FILE", help="own private key (mutual TLS)")
         return p
 
     tap = common(sub.add_parser("tap", help="print samples of a key expression live"))
@@ -254,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     tap.set_defaults(func=cmd_tap)
 
     st = common(sub.add_parser("status", help="health of every service of a vehicle"))
-    st.add_argument("--vid", default=keys.DEFAULT_VID)
+    st.add_argument("--vid", help=f"vehicle id (default {keys.DEFAULT_VID})")
     st.add_argument("--wait", type=float, default=1.5, help="seconds to collect status")
     st.set_defaults(func=cmd_status)
 
@@ -305,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     try:
         return args.func(args)
-    except (zenoh.ZError, OSError, ValueError) as exc:
+    except (zenoh.ZError, OSError, ValueError) as exc:  # ConfigError, SecurityError too
         print(f"ins {args.cmd}: {exc}", file=sys.stderr)
         return 1
 
