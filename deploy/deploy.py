@@ -99,6 +99,10 @@ def plan(args) -> dict:
     if "heading" in services:  # the magnetometer calibration outlives a deploy/down
         doc.setdefault("heading", {}).setdefault(
             "calib_path", str(rd / "mag_calib-{vid}-{sensor_id}.json"))
+    for name in ("attitude", "dr", "smoother"):  # restarts resume from them (shared.state)
+        if name in services or name in NAVIGATORS:
+            doc.setdefault(name, {}).setdefault("state", {}).setdefault(
+                "path", str(rd / "state" / "{service}-{vid}-{sensor_id}.json"))
     if "recorder" in services:
         doc.setdefault("recorder", {}).setdefault("folder", str(rd / "recordings"))
     links = {"imu": args.imu_port, "gps": args.gps_port}

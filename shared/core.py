@@ -73,6 +73,14 @@ class Core:
     def counters(self) -> dict:
         return {}
 
+    def snapshot(self) -> dict | None:
+        """The state to keep in the service's state file (``shared.state``), or None."""
+        return None
+
+    def restore(self, state: dict):
+        """A state read from the state file at start; the core checks it at its first
+        sample and uses it only when fresh (``shared.state``)."""
+
 
 def run(core: Core, events) -> Result:
     """Feed ``(kind, msg)`` events to ``core`` in order; everything they produced."""

@@ -25,6 +25,7 @@ from shared.navigator import Handover
 from shared.pipeline import Pipeline
 from shared.profile import ServiceConfig, service_config
 from shared.runtime import Service, service_args
+from shared.state import StateFileSettings, StateKeeper
 
 # Published on change, not per sample: they may drop under congestion.
 LATEST_VALUE_KINDS = ("calib_mag", "nav_origin", "nav_claim")
@@ -139,4 +140,7 @@ def serve(name: str, description: str, settings_cls, make_core: Callable,
         CoreShell(service, core, config)
     else:
         wire(service, core, config, args)
+    state = getattr(config.settings, "state", None)
+    if isinstance(state, StateFileSettings):
+        StateKeeper(service, core, state)
     service.run()

@@ -49,6 +49,7 @@ from shared.core import Core, Result
 from shared.frames import level_from_specific_force
 from shared.rest import MOTION, REST, RestSegment, RestWindow
 from shared.schedule import Inputs
+from shared.state import age_reason, state_record
 
 from .common import SampleRejected, TimeGuard, attitude_message
 from .heading_aid import HeadingAid, YawObservation
@@ -60,6 +61,7 @@ EPS = slice(0, 3)  # attitude error in NED, rad
 BG = slice(3, 6)   # gyro bias error, rad/s
 _EPS0 = EPS.start
 _BG0 = BG.start
+UNCOMPENSATED_TILT_STD_RAD = 0.5  # a level from specific force with no omega x v (rad)
 
 
 class VelocityInput:
@@ -156,10 +158,52 @@ class EskfCore(Core):
         self._gate_failed_s = 0.0  # time since the last fused correction, all gated
         self._innov_excess_var = 0.0  # running mean of the innovation power beyond S, rad^2
         self._innov_mean = [0.0, 0.0]  # slow running mean of the innovation, rad
+        self._restored: dict | None = None  # a state file's state, checked at the first sample
+        self._restart: RestartLevelling | None = None
         self._reset_window()
 
     def counters(self) -> dict:
         return dict(self.counters_)
+
+    # ---- state file (shared.state) ------------------------------------
+    def snapshot(self) -> dict | None:
+        """Gyro bias (and its covariance block) and the levelling's accelerometer bias."""
+        if not self.aligned or self._time.t_s is None:
+            return None
+        return state_record("attitude", self._time.t_s, gyro_bias=list(self.bias_b_rad_s),
+                            gyro_bias_var=[row[BG] for row in self.P[BG]],
+                            acc_bias=list(self.acc_bias_b_m_s2))
+
+    def restore(self, state: dict):
+        self._restored = state
+
+    def _check_restored(self, t_s: float):
+        """At the first sample: a fresh state starts the restart levelling, else why not."""
+        state, self._restored = self._restored, None
+        s = self.settings
+        reason = age_reason(state, "attitude", t_s, s.state.max_age_s)
+        if reason is None:
+            try:
+                bias = tuple(float(v) for v in state["gyro_bias"])
+                acc_bias = tuple(float(v) for v in state["acc_bias"])
+                var = [[float(v) for v in row] for row in state["gyro_bias_var"]]
+                if len(bias) != 3 or len(acc_bias) != 3 or [len(r) for r in var] != [3, 3, 3]:
+                    raise ValueError
+                if not all(map(math.isfinite, bias + acc_bias + tuple(sum(var, [])))):
+                    raise ValueError
+            except (KeyError, TypeError, ValueError):
+                reason = "malformed"
+        if reason is not None:
+            self.counters_[f"state_ignored_{reason}"] = (
+                self.counters_.get(f"state_ignored_{reason}", 0) + 1)
+            return
+        age_s = t_s - state["t"]
+        for i in range(3):  # the bias walked on while the service was down
+            var[i][i] += self._qb * age_s
+        self.bias_b_rad_s = bias
+        self.acc_bias_b_m_s2 = acc_bias
+        self._restart = RestartLevelling(var)
+        self.counters_["state_restored"] = self.counters_.get("state_restored", 0) + 1
 
     # ---- inputs -------------------------------------------------------
     def on_gps(self, gps: dict, res: Result):
@@ -231,7 +275,10 @@ class EskfCore(Core):
         acc = imu["acc"]
         gyr = imu["gyr"]
         if not self.aligned:
-            res.emit("attitude", self._start(imu, acc, gyr, res))
+            if self._restored is not None:
+                self._check_restored(imu["t"])
+            start = self._restart_levelling if self._restart is not None else self._start
+            res.emit("attitude", start(imu, acc, gyr, dt, res))
             return
         self._rest_update(imu, acc, gyr, res)
         bx, by, bz = self.bias_b_rad_s
@@ -272,11 +319,66 @@ class EskfCore(Core):
             self.heading_aid.record_yaw(imu["t"], yaw)
         q_out = (qw, qx, qy, qz) if qw >= 0.0 else (-qw, -qx, -qy, -qz)
         res.emit("attitude", attitude_message(imu, roll, pitch, yaw, q_out, self.std,
-                                              self.bias_b_rad_s, True))
+                                              self.bias_b_rad_s, self._tilt_known()))
         res.emit("diag", diag)
 
+    def _tilt_known(self) -> bool:
+        """``aligned`` as published: the filter runs and roll and pitch are known."""
+        return max(self.std[0], self.std[1]) <= self.settings.aligned_max_tilt_std_rad
+
     # ---- start-up -----------------------------------------------------
-    def _start(self, imu: dict, acc, gyr, res: Result) -> dict:
+    def _restart_levelling(self, imu: dict, acc, gyr, dt, res: Result) -> dict:
+        """Restart with a fresh state file: level in motion with the known gyro bias.
+
+        From the first sample the body's turn relative to its attitude then
+        is integrated with the known bias, and the specific force less the
+        kinematic acceleration ``omega x v`` (thesis eq. 2.20, ``v_b = [V,
+        0, 0]``) is summed in that first body frame.  ``omega x v`` is summed
+        without V (V is taken as constant over the window) so that the first
+        velocity at hand, however late within the window, compensates all of
+        it.  After ``restart_window_s`` with a velocity at hand (or
+        ``restart_wait_s`` without), the tilt of the first frame is the
+        average's, the attitude now that tilt carried by the turn since;
+        yaw unknown until the heading (``heading_aiding``).
+        """
+        s, lev, vel = self.settings, self._restart, self.velocity
+        ab = self.acc_bias_b_m_s2
+        lev.add(acc[0] - ab[0], acc[1] - ab[1], acc[2] - ab[2], gyr, self.bias_b_rad_s, dt)
+        fresh = imu["t"] - vel.t_s <= vel.stale_s
+        speed = vel.speed_m_s if fresh and s.centripetal else 0.0
+        q = lev.attitude(speed)
+        lev_s = lev.span_s
+        if lev_s < s.restart_window_s or (not fresh and lev_s < s.restart_wait_s):
+            roll, pitch, _ = quat_euler(*q)
+            # Honest meanwhile: without a velocity a turn's centripetal
+            # acceleration tilts the average by the bank angle.
+            tilt_std = s.motion_tilt_std_rad if fresh else UNCOMPENSATED_TILT_STD_RAD
+            return attitude_message(imu, roll, pitch, 0.0, q, (tilt_std, tilt_std, math.pi),
+                                    self.bias_b_rad_s, False)
+        self._restart = None
+        self.q = q
+        tilt_var = s.motion_tilt_std_rad ** 2
+        P = [[0.0] * N_STATES for _ in range(N_STATES)]
+        P[_EPS0][_EPS0] = P[_EPS0 + 1][_EPS0 + 1] = tilt_var
+        if s.heading_aiding:  # yaw unknown until the heading speaks
+            P[_EPS0 + 2][_EPS0 + 2] = math.pi ** 2
+        for i in range(3):
+            for j in range(3):
+                P[_BG0 + i][_BG0 + j] = lev.bias_var[i][j]
+        self.P = P
+        self.aligned = True
+        self.start_verdict = "restart"
+        self._refresh_std()
+        self._reset_window()
+        roll, pitch, yaw = quat_euler(*self.q)
+        res.emit("diag", diag_record(
+            imu["t"], imu["src_ns"], "start", fused=True, attempt=False,
+            reason=f"restart from the state file: levelled in motion over {lev_s:.2f} s, "
+                   + (f"omega x v at {speed:.1f} m/s" if fresh else "no velocity at hand")))
+        return attitude_message(imu, roll, pitch, yaw, self.q, self.std, self.bias_b_rad_s,
+                                self._tilt_known())
+
+    def _start(self, imu: dict, acc, gyr, dt, res: Result) -> dict:
         """Start-up: the first ``rest.window_s`` of samples decides how to align.
 
         At rest (the field fixed in the body: ``shared.rest``) the window's
@@ -341,7 +443,8 @@ class EskfCore(Core):
         res.emit("diag", diag_record(imu["t"], imu["src_ns"], "start", fused=True,
                                      reason=f"aligned {'at rest' if verdict == REST else verdict}"
                                             f": {why}", attempt=False))
-        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s, True)
+        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s,
+                                self._tilt_known())
 
     def _rest_update(self, imu: dict, acc, gyr, res: Result):
         """Zero-rate update of the gyro bias at the end of every window judged at rest."""
@@ -553,3 +656,42 @@ class EskfCore(Core):
     def _refresh_std(self):
         _, pitch, yaw = quat_euler(*self.q)
         self.std = euler_std(self.P, pitch, yaw)
+
+
+class RestartLevelling:
+    """Running sums of a restart's levelling in motion (``EskfCore._restart_levelling``).
+
+    ``q_rel``: the body now relative to the body at the first sample (the
+    known bias removed from the rates); ``f0``: the sum of the specific force
+    rotated into that first frame; ``w0``: the same of ``omega x e_x``
+    (``omega x v = V omega x e_x`` with ``v_b = [V, 0, 0]``).
+    ``bias_var``: the restored gyro bias covariance (3x3, rad^2/s^2).
+    """
+
+    __slots__ = ("q_rel", "f0", "w0", "n", "span_s", "bias_var")
+
+    def __init__(self, bias_var):
+        self.q_rel = (1.0, 0.0, 0.0, 0.0)
+        self.f0 = [0.0, 0.0, 0.0]
+        self.w0 = [0.0, 0.0, 0.0]
+        self.n = 0
+        self.span_s = 0.0
+        self.bias_var = bias_var
+
+    def add(self, fx, fy, fz, gyr, bias, dt):
+        wx, wy, wz = gyr[0] - bias[0], gyr[1] - bias[1], gyr[2] - bias[2]
+        if dt is not None:
+            self.q_rel = unit_product(self.q_rel, rotvec_quat(wx * dt, wy * dt, wz * dt))
+            self.span_s += dt
+        C = quat_to_dcm(*self.q_rel)
+        for i in range(3):
+            r = C[3 * i: 3 * i + 3]
+            self.f0[i] += r[0] * fx + r[1] * fy + r[2] * fz
+            self.w0[i] += r[1] * wz - r[2] * wy  # C (omega x e_x), omega x e_x = [0, wz, -wy]
+        self.n += 1
+
+    def attitude(self, speed_m_s: float):
+        """q_nb now, yaw of the first frame taken as 0, for the velocity ``speed_m_s``."""
+        f = [(a - speed_m_s * w) / self.n for a, w in zip(self.f0, self.w0)]
+        roll0, pitch0 = level_from_specific_force(f)
+        return unit_product(euler_quat(roll0, pitch0, 0.0), self.q_rel)

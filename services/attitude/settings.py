@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from shared.rest import RestSettings
+from shared.state import StateFileSettings
 
 MODES = ("eskf", "seed")
 
@@ -55,7 +56,25 @@ class AttitudeSettings:
             ambiguous one (the ITG-3200's zero-rate offset reaches 40 deg/s:
             nothing is assumed about it).
         motion_tilt_std_rad: roll/pitch 1 sigma after a start in motion (the
-            window's mean specific force less the centripetal term).
+            window's mean specific force less the centripetal term), and
+            after a restart from the state file.
+        aligned_max_tilt_std_rad: ``attitude.aligned`` is true once the
+            filter runs and its roll and pitch std are both below this.
+        state: the state file (``shared.state``, table ``[attitude.state]``):
+            gyro bias and its covariance, the accelerometer bias of the
+            levelling at rest.  A restart with a fresh one (``max_age_s``,
+            600 s by default: a bias is still good minutes later, its
+            variance grown by the random walk over the age) levels in
+            motion at once, without the start-up window's verdict: the body
+            turns are integrated with the known bias from the first sample,
+            the specific force less ``omega x v`` is averaged in that
+            rotating frame over ``restart_window_s`` (longer, up to
+            ``restart_wait_s``, until a velocity is at hand), the tilt is
+            that average's (``motion_tilt_std_rad``); the yaw comes from
+            the heading service (``heading_aiding``).  The attitude itself
+            is not taken from the file: it is stale by the time of the
+            restart.
+        restart_window_s, restart_wait_s: see ``state``.
         gyr_scale_std: gyro scale-factor and misalignment error (fraction):
             attitude variance grows by ``(gyr_scale_std * angle turned)^2``
             per window.  Keeps S honest in fast rotations, where the
@@ -139,6 +158,10 @@ class AttitudeSettings:
     rest: RestSettings = RestSettings()
     gyr_bias_unknown_std_rad_s: float = math.radians(15.0)
     motion_tilt_std_rad: float = 0.1
+    aligned_max_tilt_std_rad: float = 0.05
+    state: StateFileSettings = StateFileSettings(max_age_s=600.0)
+    restart_window_s: float = 0.5
+    restart_wait_s: float = 1.5
     gyr_scale_std: float = 0.005
     tilt_init_std_rad: float = 0.02
     acc_vrw_m_s_rt_s: float = 0.0055
@@ -174,7 +197,8 @@ class AttitudeSettings:
             raise ValueError("need 0 < dt_min_s < dt_max_s")
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_unknown_std_rad_s",
-                    "motion_tilt_std_rad", "tilt_init_std_rad",
+                    "motion_tilt_std_rad", "tilt_init_std_rad", "aligned_max_tilt_std_rad",
+                    "restart_window_s", "restart_wait_s",
                     "acc_vrw_m_s_rt_s",
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",

@@ -14,9 +14,28 @@ Attitude per sample
     ``attitude_coast_std_rate_rad_s``: seconds of a missing attitude cost a
     little accuracy, not the navigation.  Beyond that the samples are
     dropped (counted) until the attitude comes back.
+    Once integrating, a paired attitude that is not aligned, or whose std
+    is more than twice the coasted one's (a restarted attitude service
+    whose yaw is not referenced yet), is not taken either: the coasted
+    attitude is better, for up to ``attitude_coast_s``.
 Start
     Integration starts once the attitude is aligned and its roll and pitch
     std are below ``start_max_tilt_std_rad``.
+Restart (``shared.state``)
+    The state file keeps the origin, the last position and velocity with
+    their std (and the filter's accelerometer bias).  Restarted with a
+    fresh one (``state.max_age_s`` of data time) the navigator keeps that
+    origin (it is the one subscribers use) and resumes from that state:
+    across the gap the position is carried by the mean of the saved velocity
+    and the first GPS velocity after the restart (exact for a constant
+    acceleration, and through a steady turn to a fraction of a metre),
+    waited for up to ``resume_wait_s``; without one by then, by the saved
+    velocity alone.  Either way the position std grows honestly
+    (``resume_acc_std_m_s2`` over the gap).  A state too old to resume
+    from but whose origin is younger than ``state.origin_max_age_s`` keeps
+    the origin and resumes from the first good GPS fix
+    (``resume_gps_std_m``).  An active navigator heard on the bus
+    overrides both (``adopt``).
 Origin
     The configured one, the one adopted from the active navigator, or (once
     the handover permits it: this navigator is alone) the first good fix:
@@ -35,6 +54,7 @@ from shared.earth import LocalFrame
 from shared.frames import quat_mult, quat_to_dcm, rotvec_to_quat
 from shared.navigator import NavigatorCore, nav_message
 from shared.schedule import Inputs
+from shared.state import age_reason, state_record
 
 from .mechanisation import mid_quat
 
@@ -72,6 +92,8 @@ class DrBase(NavigatorCore):
         self._origin_to_announce = False
         self._may_pick_origin = False
         self.counters_: dict[str, int] = {"attitude_coasted": 0, "imu_without_attitude": 0}
+        self._restored: dict | None = None  # a state file's state, checked at the first sample
+        self._resume: dict | None = None  # what a restart resumes from (module docstring)
         if s.configured_origin is not None:
             self._set_origin(s.configured_origin)
         keep_s = max(s.max_obs_lag_s, s.zupt_rollback_s)
@@ -79,6 +101,110 @@ class DrBase(NavigatorCore):
 
     def counters(self) -> dict:
         return dict(self.counters_)
+
+    # ---- state file (shared.state) ------------------------------------
+    def snapshot(self) -> dict | None:
+        if not self.started or self.origin is None or self.t_s is None:
+            return None
+        pos_std, vel_std = self.pos_std_m, self.vel_std_m_s
+        if pos_std is None or vel_std is None:
+            return None  # a core without a covariance has nothing honest to resume from
+        return state_record(
+            SOURCE, self.t_s, origin=list(self.origin),
+            pos_ned=[float(v) for v in self.pos_n_m], vel_ned=[float(v) for v in self.vel_n_m_s],
+            pos_std=[float(v) for v in pos_std], vel_std=[float(v) for v in vel_std],
+            filter=self._snapshot_filter())
+
+    def restore(self, state: dict):
+        self._restored = state
+
+    def _snapshot_filter(self) -> dict:
+        """What the subclass's filter keeps beyond position and velocity."""
+        return {}
+
+    def _restore_filter(self, fields: dict):
+        """The subclass's part of a restored state (``_snapshot_filter``)."""
+
+    def _check_restored(self, t_s: float):
+        state, self._restored = self._restored, None
+        st = self.settings.state
+        reason = age_reason(state, SOURCE, t_s, st.max_age_s)
+        try:
+            origin = tuple(float(v) for v in state["origin"])
+            pos, vel = (np.array(state[k], dtype=float) for k in ("pos_ned", "vel_ned"))
+            pos_std, vel_std = (np.array(state[k], dtype=float) for k in ("pos_std", "vel_std"))
+            arrays = (np.array(origin), pos, vel, pos_std, vel_std)
+            if len(origin) != 3 or any(a.shape != (3,) or not np.isfinite(a).all()
+                                       for a in arrays):
+                raise ValueError
+        except (KeyError, TypeError, ValueError):
+            reason = "malformed"
+        if reason in (None, "stale") and t_s - state["t"] <= st.origin_max_age_s \
+                and self.settings.configured_origin is None:
+            self._set_origin(origin)  # the origin in force: never a new one over it
+            self.counters_["state_origin_kept"] = 1
+        if reason is not None:
+            self.counters_[f"state_ignored_{reason}"] = (
+                self.counters_.get(f"state_ignored_{reason}", 0) + 1)
+            if self.origin is not None and not self.started:
+                self._resume = {"from_gps": True, "t_first": t_s, "fix": None}
+            return
+        self.counters_["state_restored"] = 1
+        self._resume = {"from_gps": False, "t_first": t_s, "fix": None, "t": state["t"],
+                        "pos": pos, "vel": vel, "pos_std": pos_std, "vel_std": vel_std}
+        try:
+            self._restore_filter(state.get("filter") or {})
+        except (KeyError, TypeError, ValueError):
+            self.counters_["state_filter_malformed"] = 1
+
+    def _resume_fix(self, msg: dict):
+        """A fix for the pending resume: its NED velocity (and position), or nothing."""
+        s = self.settings
+        resume = self._resume
+        vel = msg.get("vel_ned")
+        if vel is None and msg["speed"] is not None:
+            if msg["course"] is not None and msg["speed"] >= s.gps_min_course_speed_m_s:
+                v_down = 0.0 if resume["from_gps"] else float(resume["vel"][2])
+                vel = [msg["speed"] * np.cos(msg["course"]), msg["speed"] * np.sin(msg["course"]),
+                       v_down]
+            elif msg["speed"] < s.gps_min_course_speed_m_s:
+                vel = [0.0, 0.0, 0.0]
+        if vel is None:
+            return
+        fix = {"t": msg["t"], "vel": np.array(vel, dtype=float), "pos": None}
+        if resume["from_gps"]:
+            if None in (msg["lat"], msg["lon"], msg["alt"]) or msg["hdop"] is None \
+                    or msg["hdop"] > s.origin_max_hdop:
+                return
+            fix["pos"] = self._frame.to_ned(msg["lat"], msg["lon"], msg["alt"])
+            fix["pos_std"] = msg.get("h_acc_m") or s.resume_gps_std_m
+        resume["fix"] = fix
+
+    def _resumed_state(self, t_s: float):
+        """(pos (3,), vel (3,), pos_std (3,), vel_std (3,)) at ``t_s`` to resume from."""
+        s, r = self.settings, self._resume
+        fix = r["fix"]
+        a_std = s.resume_acc_std_m_s2
+        if r["from_gps"]:
+            lag = t_s - fix["t"]
+            pos = np.asarray(fix["pos"]) + fix["vel"] * lag
+            pos_std = np.full(3, float(fix["pos_std"])) + a_std * lag ** 2 / 2
+            return pos, fix["vel"], pos_std, np.full(3, s.gps_speed_std_m_s)
+        if fix is not None:  # the gap bridged by the mean of the velocities at its ends
+            gap = fix["t"] - r["t"]
+            lag = t_s - fix["t"]
+            pos = r["pos"] + 0.5 * (r["vel"] + fix["vel"]) * gap + fix["vel"] * lag
+            # what a varying acceleration leaves of the trapezoid (a_std gap^2 / 8), the
+            # two velocities' errors over half the gap each
+            gap_std = np.hypot(a_std * gap ** 2 / 8.0,
+                               0.5 * gap * np.hypot(r["vel_std"], s.gps_speed_std_m_s))
+            pos_std = np.hypot(r["pos_std"], gap_std) + a_std * lag ** 2 / 2
+            vel_std = np.full(3, s.gps_speed_std_m_s)
+            return pos, fix["vel"], pos_std, vel_std
+        gap = t_s - r["t"]
+        pos = r["pos"] + r["vel"] * gap
+        pos_std = np.hypot(r["pos_std"], np.hypot(a_std * gap ** 2 / 2.0, r["vel_std"] * gap))
+        return pos, r["vel"], pos_std, np.hypot(r["vel_std"], a_std * gap)
 
     # ---- inputs -------------------------------------------------------
     def on_attitude(self, msg: dict, res: Result):
@@ -89,7 +215,10 @@ class DrBase(NavigatorCore):
         s = self.settings
         if msg["fix"] < 1:
             return
-        if (self.origin is None and self._may_pick_origin and msg["hdop"] is not None
+        if self._resume is not None and not self.started:
+            self._resume_fix(msg)
+        if (self.origin is None and self._may_pick_origin and self._restored is None
+                and msg["hdop"] is not None
                 and msg["hdop"] <= s.origin_max_hdop
                 and None not in (msg["lat"], msg["lon"], msg["alt"])):
             self._origin_from_fix(msg, res)
@@ -116,6 +245,7 @@ class DrBase(NavigatorCore):
         Position is carried from the nav message's ``t`` to the current time
         with its velocity, so the output is continuous across the swap.
         """
+        self._restored = self._resume = None  # the active navigator's origin is the one in force
         self._set_origin(origin)
         self._origin_to_announce = False  # the other navigator published it already
         lag_s = 0.0 if self.t_s is None else self.t_s - nav["t"]
@@ -127,6 +257,8 @@ class DrBase(NavigatorCore):
     def on_imu(self, imu: dict, res: Result):
         s = self.settings
         t = imu["t"]
+        if self._restored is not None:
+            self._check_restored(t)
         att = self._attitude_of(imu)
         if att is None:
             self.counters_["imu_without_attitude"] += 1
@@ -136,6 +268,15 @@ class DrBase(NavigatorCore):
         if not self.started:
             if not aligned or max(att_std[0], att_std[1]) > s.start_max_tilt_std_rad:
                 return  # attitude not yet levelled: integrating it would only add error
+            if self._resume is not None:
+                r = self._resume
+                waited_s = t - r["t_first"]
+                if r["fix"] is None and (r["from_gps"] or waited_s < s.resume_wait_s):
+                    return  # a restart waits for the GPS velocity (or fix) to bridge the gap
+                pos, vel, pos_std, vel_std = self._resumed_state(t)
+                self._continue_from(pos, vel, pos_std, vel_std)
+                self.counters_["resumed_from_gps" if r["from_gps"] else "resumed_from_state"] = 1
+                self._resume = None
             self.started = True
             self.t0_s = self.t_s = t
             self._q_prev = q
@@ -161,7 +302,8 @@ class DrBase(NavigatorCore):
     def _attitude_of(self, imu: dict):
         """(q_nb (4,), std (3,) rad, aligned) for this sample, or None (module docstring)."""
         att = self._att
-        if att is not None and att["seq"] == imu["seq"] and abs(att["t"] - imu["t"]) < 1e-6:
+        if (att is not None and att["seq"] == imu["seq"] and abs(att["t"] - imu["t"]) < 1e-6
+                and self._attitude_usable(att, imu["t"])):
             self._coast_since_t = None
             self._coast_std_rad = 0.0
             self._gyro_bias = np.asarray(att["gyro_bias"], dtype=float)
@@ -182,6 +324,19 @@ class DrBase(NavigatorCore):
         self.counters_["attitude_coasted"] += 1
         std = np.hypot(self._att_std, self._coast_std_rad)
         return q / np.linalg.norm(q), std, True
+
+    def _attitude_usable(self, att: dict, t_s: float) -> bool:
+        """Take this paired attitude, or coast on (module docstring, attitude per sample)?"""
+        if not self.started or self._q_prev is None:
+            return True
+        aligned = att.get("aligned", True)
+        if self._coast_since_t is not None and t_s - self._coast_since_t > \
+                self.settings.attitude_coast_s:
+            return aligned  # coasted as long as allowed: the attitude at hand, if levelled
+        if not aligned:
+            return False
+        coast_std = float(np.max(np.hypot(self._att_std, self._coast_std_rad)))
+        return max(att["std"]) <= max(2.0 * coast_std, coast_std + 0.01)
 
     def _on_gap(self):
         """A gap in the IMU stream (subclasses restart what depends on continuity)."""

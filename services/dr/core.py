@@ -85,13 +85,28 @@ class DrCore(DrBase):
     def _shift(self, shift_n_m: np.ndarray):
         self.x[POS] -= shift_n_m
 
-    def _continue_from(self, pos_n_m, vel_n_m_s, pos_std_m):
+    def _continue_from(self, pos_n_m, vel_n_m_s, pos_std_m, vel_std_m_s=None):
         self.x[POS], self.x[VEL] = pos_n_m, vel_n_m_s
         pos_std = pos_std_m if pos_std_m is not None else [1.0, 1.0, 1.0]
+        vel_std = (vel_std_m_s if vel_std_m_s is not None
+                   else [self.settings.handover_vel_std_m_s] * 3)
         self.P[POS, :] = self.P[:, POS] = 0.0
         self.P[VEL, :] = self.P[:, VEL] = 0.0
         self.P[POS, POS] = np.diag(np.square(pos_std))
-        self.P[VEL, VEL] = np.eye(3) * self.settings.handover_vel_std_m_s ** 2
+        self.P[VEL, VEL] = np.diag(np.square(vel_std))
+
+    def _snapshot_filter(self) -> dict:
+        return {"acc_bias": self.x[BIAS].tolist(), "acc_bias_cov": self.P[BIAS, BIAS].tolist()}
+
+    def _restore_filter(self, fields: dict):
+        bias = np.array(fields["acc_bias"], dtype=float)
+        cov = np.array(fields["acc_bias_cov"], dtype=float)
+        if bias.shape != (3,) or cov.shape != (3, 3) or not (
+                np.isfinite(bias).all() and np.isfinite(cov).all()):
+            raise ValueError("acc bias")
+        self.x[BIAS] = bias
+        self.P[BIAS, :] = self.P[:, BIAS] = 0.0
+        self.P[BIAS, BIAS] = cov
 
     def _on_gap(self):
         self.detector.reset()

@@ -192,7 +192,7 @@ class SeedDrCore(DrBase):
     def _shift(self, shift_n_m: np.ndarray):
         self.seed.pos_n_m = self.seed.pos_n_m - shift_n_m
 
-    def _continue_from(self, pos_n_m, vel_n_m_s, pos_std_m):
+    def _continue_from(self, pos_n_m, vel_n_m_s, pos_std_m, vel_std_m_s=None):
         self.seed.seed(pos_n_m, vel_n_m_s)
 
     def _gps_speed(self, msg: dict, res: Result):

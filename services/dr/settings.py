@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from shared.state import StateFileSettings
+
 MODES = ("default", "seed")
 ZUPT_POSITION = ("hold", "onset", "always")
 
@@ -90,6 +92,16 @@ class DrSettings:
             ``nhc_period_s`` observe zero lateral and vertical body velocity
             (no sideslip, no leaving the ground).  Off for aircraft.
         nhc_vel_std_m_s: 1 sigma of those zero observations.
+    Restart (``services/dr/base.py``, "Restart")
+        state: the state file (``shared.state``, table ``[dr.state]``): the
+            origin, position, velocity and their std, the accelerometer bias.
+        resume_wait_s: a restart from a fresh state waits this long (data
+            time) for a GPS velocity to bridge the gap with.
+        resume_acc_std_m_s2: 1 sigma of the acceleration the gap's bridge
+            cannot see: the position std grows by ``a gap^2 / 8`` across a gap
+            bridged by two velocities, ``a gap^2 / 2`` by one.
+        resume_gps_std_m: position 1 sigma of a fix resumed from (per
+            axis) when the fix gives no ``h_acc_m``.
         handover_vel_std_m_s: velocity 1 sigma taken over from the other
             navigator at a handover (nav carries no velocity std).
     Seed mode (thesis section 5.4)
@@ -142,6 +154,10 @@ class DrSettings:
     nhc_period_s: float = 0.1
     nhc_vel_std_m_s: float = 0.1
     handover_vel_std_m_s: float = 0.2
+    state: StateFileSettings = StateFileSettings()
+    resume_wait_s: float = 1.5
+    resume_acc_std_m_s2: float = 1.0
+    resume_gps_std_m: float = 3.0
     seed_calibration_s: float = 2.0
     seed_lowpass_hz: float = 5.0
     seed_highpass_hz: float = 0.05
@@ -166,7 +182,8 @@ class DrSettings:
                     "zupt_vel_std_m_s", "zupt_reset_after_s", "speed_reset_after_s",
                     "gps_speed_std_m_s",
                     "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
-                    "handover_vel_std_m_s", "imu_rate_hz", "seed_lowpass_hz",
+                    "handover_vel_std_m_s", "resume_wait_s", "resume_acc_std_m_s2",
+                    "resume_gps_std_m", "imu_rate_hz", "seed_lowpass_hz",
                     "seed_highpass_hz", "seed_band_m_s")
         for name in positive:
             if not getattr(self, name) > 0:

@@ -63,6 +63,7 @@ from shared.earth import LocalFrame
 from shared.frames import level_from_specific_force, skew, wrap_pi
 from shared.navigator import NavigatorCore, nav_message
 from shared.schedule import Inputs
+from shared.state import age_reason, state_record
 
 SOURCE = "smoother"
 COUNTERS = (
@@ -117,6 +118,7 @@ class SmootherCore(NavigatorCore):
         self._unmodelled_cov_n_m2 = np.diag(
             (unmodelled_m * np.array([1.0, 1.0, settings.gps_vertical_factor])) ** 2)
         self._imu_t: float | None = None
+        self._restored: dict | None = None  # a state file's state, checked at the first sample
         self._attitude: dict | None = None
         self._heading: dict | None = None
         self._reset_graph()
@@ -128,6 +130,32 @@ class SmootherCore(NavigatorCore):
 
     def counters(self) -> dict:
         return dict(self.counters_)
+
+    def snapshot(self) -> dict | None:
+        """The origin (``shared.state``): a restart keeps the one in force."""
+        if self.origin is None or self._imu_t is None:
+            return None
+        return state_record(SOURCE, self._imu_t, origin=list(self.origin))
+
+    def restore(self, state: dict):
+        self._restored = state
+
+    def _check_restored(self, t_s: float):
+        state, self._restored = self._restored, None
+        reason = age_reason(state, SOURCE, t_s, self.settings.state.origin_max_age_s)
+        try:
+            origin = tuple(float(v) for v in state["origin"])
+            if len(origin) != 3 or not all(np.isfinite(origin)):
+                raise ValueError
+        except (KeyError, TypeError, ValueError):
+            reason = reason or "malformed"
+        if reason is not None:
+            key = f"state_ignored_{reason}"
+            self.counters_[key] = self.counters_.get(key, 0) + 1
+            return
+        if self.frame is None:
+            self.set_origin(*origin)
+            self.counters_["state_origin_kept"] = 1
 
     def set_origin(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
         """Fix the NED origin (WGS-84 deg, m MSL); only before initialisation."""
@@ -141,6 +169,7 @@ class SmootherCore(NavigatorCore):
 
     def adopt(self, origin: tuple[float, float, float], nav: dict, res: Result):
         """The active navigator's origin (the smoother initialises on its next good fix)."""
+        self._restored = None  # the active navigator's origin is the one in force
         if tuple(origin) == self.origin:
             return
         if self.initialised:
@@ -175,6 +204,8 @@ class SmootherCore(NavigatorCore):
 
     def on_imu(self, msg: dict, res: Result):
         t = msg["t"]
+        if self._restored is not None:
+            self._check_restored(t)
         acc_b = np.asarray(msg["acc"], float)
         gyr_b = np.asarray(msg["gyr"], float)
         dt = None if self._imu_t is None else t - self._imu_t
@@ -219,7 +250,7 @@ class SmootherCore(NavigatorCore):
             out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="no fix", attempt=False))
             return
         if self.frame is None:
-            if not self._may_pick_origin:
+            if not self._may_pick_origin or self._restored is not None:
                 self.counters_["gps_waiting"] += 1
                 out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="waiting for the "
                                              "active navigator's origin", attempt=False))

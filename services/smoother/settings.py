@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from shared import G0_M_S2
+from shared.state import StateFileSettings
 
 
 @dataclass(frozen=True)
@@ -121,6 +122,10 @@ class SmootherSettings:
         gps_vel_down_std_m_s: the velocity factor's sigma in down (loose: GPS
             speed and course say nothing about it).
         lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
+        state: the state file (``shared.state``, table ``[smoother.state]``):
+            the NED origin.  A restarted smoother keeps an origin younger
+            than ``state.origin_max_age_s`` (the one subscribers use) and
+            initialises from the next good fix in it, as at any start.
 
     Heading (``ins/{vid}/heading``: calibrated, true north; once the yaw is aligned)
         heading_factor_period_s: at most one heading factor per this period
@@ -194,6 +199,7 @@ class SmootherSettings:
     gps_vel_gate_chi2: float = 13.82
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    state: StateFileSettings = StateFileSettings()
 
     origin_lat_deg: float | None = None
     origin_lon_deg: float | None = None

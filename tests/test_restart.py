@@ -1,0 +1,104 @@
+"""Restarts from a state file (``shared.state``), core by core, against known truth.
+
+The deployed system's restarts (kill -9 while driving and flying) are
+``tests/test_restart_deploy.py``; here the cores alone: a state taken from a
+run, a new core restored from it in the middle of a manoeuvre.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+
+from services.attitude.core_eskf import EskfCore
+from shared import G0_M_S2, frames, state
+from tests.helpers import replay_attitude as replay
+from tests.test_attitude_eskf import NOISY, REST_S, SETTINGS, synthetic
+
+SPEED_M_S, TURN_RAD_S = 12.0, 0.3  # bank atan(V w / g) = 20 deg
+BANK_RAD = math.atan(SPEED_M_S * TURN_RAD_S / G0_M_S2)
+
+
+def _turn(t):
+    ramp = min(max((t - REST_S) / 4.0, 0.0), 1.0)
+    return ramp * BANK_RAD, TURN_RAD_S * max(t - REST_S - 2.0, 0.0) * ramp
+
+
+def _rate(t, q):
+    h = 1e-4
+    (r0, y0), (r1, y1) = _turn(t - h), _turn(t + h)
+    roll, yaw_rate, roll_rate = 0.5 * (r0 + r1), (y1 - y0) / (2 * h), (r1 - r0) / (2 * h)
+    return (roll_rate, yaw_rate * math.sin(roll), yaw_rate * math.cos(roll))
+
+
+def _accel(t):
+    roll, yaw = _turn(t)
+    ramp = math.tan(roll) / math.tan(BANK_RAD)
+    return G0_M_S2 * math.tan(BANK_RAD) * ramp * np.array([-math.sin(yaw), math.cos(yaw), 0.0])
+
+
+def _gps(times):
+    return [{"v": 1, "t": 100.0 + t, "src_ns": 0, "utc": None, "lat": 0.0, "lon": 0.0,
+             "alt": 0.0, "geoid_sep": None, "fix": 1, "sats": 8, "hdop": 1.0,
+             "speed": SPEED_M_S if t >= REST_S else 0.0, "course": None} for t in times]
+
+
+def _coordinated_turn():
+    return synthetic(_rate, 40.0, accel_n_m_s2=_accel, **NOISY)
+
+
+def test_roll_within_1_deg_in_2_s_given_fresh_state_when_restarted_in_a_banked_turn():
+    msgs, q_true = _coordinated_turn()
+    first = EskfCore(SETTINGS)
+    replay(first, msgs[:2000], _gps(np.arange(20.0)))
+    saved = first.snapshot()
+    assert saved["kind"] == "attitude" and saved["t"] == msgs[1999]["t"]
+    restart_k = 2300  # 3 s later, banked 20 deg and turning
+    core = EskfCore(SETTINGS)
+    core.restore(saved)
+    run = replay(core, msgs[restart_k:], _gps(np.arange(24.2, 40.0)))
+    assert core.counters()["state_restored"] == 1
+    true_roll = np.array([frames.quat_to_euler(q)[0] for q in q_true[restart_k:]])
+    k = run.seq - restart_k
+    err_deg = np.degrees(np.abs(frames.wrap_pi(run.euler_rad[:, 0] - true_roll[k])))
+    after_2_s = run.t_s >= run.t_s[0] + 2.0
+    assert err_deg[after_2_s].max() < 1.0, err_deg[after_2_s].max()
+    # aligned only when it is: every sample published aligned is within 3 sigma
+    sigma_deg = np.degrees(run.std_rad[:, 0])
+    assert np.all(err_deg[run.aligned] < 3.0 * sigma_deg[run.aligned] + 0.2)
+    np.testing.assert_allclose(run.gyro_bias_rad_s[0], saved["gyro_bias"])
+
+
+def test_state_ignored_and_counted_given_a_stale_or_foreign_file_when_restarted():
+    msgs, _ = _coordinated_turn()
+    first = EskfCore(SETTINGS)
+    replay(first, msgs[:700])
+    saved = first.snapshot()
+    cases = {"stale": dataclasses.replace(SETTINGS, state=state.StateFileSettings(max_age_s=1.0)),
+             "other_timeline": SETTINGS, "other_kind": SETTINGS}
+    for reason, settings in cases.items():
+        core = EskfCore(settings)
+        if reason == "other_timeline":
+            core.restore(saved | {"t": 1e9})
+        elif reason == "other_kind":
+            core.restore(saved | {"kind": "dr"})
+        else:
+            core.restore(saved)
+        replay(core, msgs[1500:1700])
+        assert core.counters().get(f"state_ignored_{reason}") == 1, (reason, core.counters())
+        assert "state_restored" not in core.counters()
+        assert core.start_verdict != "restart"
+
+
+def test_state_file_round_trips_atomically_given_a_snapshot(tmp_path):
+    path = tmp_path / "state" / "attitude-uav0-board.json"
+    rec = state.state_record("attitude", 12.5, gyro_bias=[0.1, 0.2, 0.3])
+    state.write_atomically(path, rec)
+    assert state.read(path) == (rec, None)
+    assert list(path.parent.iterdir()) == [path]  # no temporary file left behind
+    path.write_text("{not json")
+    got, error = state.read(path)
+    assert got is None and "not JSON" in error
+    assert state.read(tmp_path / "absent.json") == (None, None)
