@@ -11,7 +11,7 @@ Split as every service is (``shared.core``):
   map carrying the data time ``t`` it is valid at, or None while there is
   nothing worth keeping); ``restore(state)`` hands it a state read at start.
   The core itself decides, at its first IMU sample, whether the state is
-  fresh: ``0 <= t_imu - state["t"] <= max_age_s`` (data time, never the wall
+  fresh: ``0 <= t_imu - state["t"] <=`` its max age (data time, never the wall
   clock; ``t`` is the host's monotonic timeline, so a state from before a
   reboot is "from another timeline").  A state it cannot use is ignored and
   the reason counted (``state_ignored_<reason>`` in its counters).
@@ -50,23 +50,20 @@ class StateFileSettings:
         new one: its biases are not the old board's).
     period_s: the state is written once per this period (s, wall clock: it
         decides nothing an estimate depends on).
-    max_age_s: a state older than this (data time at the first IMU sample
-        after the start, s) is ignored; its reason is counted.
-    origin_max_age_s: a navigator's NED origin stays in force this long
-        (s): within it a restarted navigator keeps the origin even when the
-        rest of its state is too old to resume from.
+
+    How fresh a state must be is the estimator's own setting (a gyro bias
+    is good for minutes, a position for seconds): ``state_max_age_s`` of
+    attitude, ``resume_max_age_s`` and ``origin_max_age_s`` of the
+    navigators.
     """
 
     path: str | None = None
     sensor_id: str = "board"
     period_s: float = 0.5
-    max_age_s: float = 10.0
-    origin_max_age_s: float = 600.0
 
     def __post_init__(self):
-        for name in ("period_s", "max_age_s", "origin_max_age_s"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0")
+        if not self.period_s > 0.0:
+            raise ValueError("period_s must be > 0")
 
     def resolved_path(self, service: str, vid: str) -> Path | None:
         if not self.path:

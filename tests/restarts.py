@@ -214,7 +214,7 @@ def _nav_error(nav: list[dict], origin: dict, truth: Truth) -> tuple[np.ndarray,
     shift = truth.frame.to_ned(*own.to_geodetic([0.0, 0.0, 0.0]))
     t = np.array([m["t"] for m in nav])
     err = np.array([m["pos_ned"] for m in nav]) + shift - truth.at(t, truth.pos)
-    return t, np.hypot(err[:, 0], err[:, 1])
+    return t, err[:, :2]
 
 
 def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0) -> dict:
@@ -230,8 +230,9 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
     after_origins = [o for o in origins if o["t"] > t_kill]
     same = all((o["lat0"], o["lon0"], o["alt0"]) == (origin0["lat0"], origin0["lon0"],
                                                      origin0["alt0"]) for o in after_origins)
-    t_b, err_b = _nav_error(nav[:i], origin0, truth)
-    t_a, err_a = _nav_error(nav[i:], origin0, truth)
+    t_b, vec_b = _nav_error(nav[:i], origin0, truth)
+    t_a, vec_a = _nav_error(nav[i:], origin0, truth)
+    err_b, err_a = np.hypot(*vec_b.T), np.hypot(*vec_a.T)
     t_back = t_a[0]
     at_10 = np.searchsorted(t_a, t_back + horizon_s)
     std = np.array([m["pos_std"] if m.get("pos_std") else [np.nan] * 3 for m in nav[i:]])
@@ -246,6 +247,10 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
         "error_before_m": float(err_b[-1]),
         "error_back_m": float(err_a[0]),
         "error_after_10_s_m": float(err_a[min(at_10, len(err_a) - 1)]),
+        # what the restart itself added: the error's change from before the kill
+        "error_change_10_s_m": float(np.hypot(*(vec_a[min(at_10, len(err_a) - 1)]
+                                                - vec_b[-1]))),
+        "error_change_back_m": float(np.hypot(*(vec_a[0] - vec_b[-1]))),
         "error_max_10_s_m": float(err_a[window].max()),
         "error_over_sigma_max_10_s": float(np.nanmax(err_a[window] / sigma_h[window])),
         "origin_unchanged": bool(same and after_origins),

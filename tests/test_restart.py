@@ -76,7 +76,7 @@ def test_state_ignored_and_counted_given_a_stale_or_foreign_file_when_restarted(
     first = EskfCore(SETTINGS)
     replay(first, msgs[:700])
     saved = first.snapshot()
-    cases = {"stale": dataclasses.replace(SETTINGS, state=state.StateFileSettings(max_age_s=1.0)),
+    cases = {"stale": dataclasses.replace(SETTINGS, state_max_age_s=1.0),
              "other_timeline": SETTINGS, "other_kind": SETTINGS}
     for reason, settings in cases.items():
         core = EskfCore(settings)
@@ -102,3 +102,68 @@ def test_state_file_round_trips_atomically_given_a_snapshot(tmp_path):
     got, error = state.read(path)
     assert got is None and "not JSON" in error
     assert state.read(tmp_path / "absent.json") == (None, None)
+
+
+# ---- dead reckoning ----------------------------------------------------------
+
+def _dr_runs(kill_s: float, down_s: float, **settings_kw):
+    """A DR core over the rover up to ``kill_s``, and one restored from its last
+    snapshot (taken 0.3 s before) that runs from ``kill_s + down_s``, beside one
+    that never stopped: (truth, uninterrupted run, restarted run, restarted core)."""
+    from services.dr import make_core
+    from services.dr.settings import DrSettings
+    from services.sim.scenarios import make_truth
+    from shared.offline import run_core
+    from tests.test_dr_sim import sim_stream
+
+    truth = make_truth("rover", seed=3)
+    t0 = truth.t_s[0]
+    stream = [(k, m) for k, m in sim_stream(truth, seed=3)[0]
+              if m["t"] < t0 + kill_s + down_s + 12.0]
+    settings = DrSettings(**settings_kw)
+    whole = run_core(make_core(settings), stream)
+    first = make_core(settings)
+    run_core(first, [(k, m) for k, m in stream if m["t"] < t0 + kill_s - 0.3])
+    saved = first.snapshot()
+    restarted = make_core(settings)
+    restarted.restore(saved)
+    run = run_core(restarted, [(k, m) for k, m in stream if m["t"] >= t0 + kill_s + down_s])
+    return truth, whole, run, restarted, saved
+
+
+def _h_err(truth, nav: list[dict]) -> dict:
+    k = np.round((np.array([m["t"] for m in nav]) - truth.t_s[0]) * truth.imu_rate_hz).astype(int)
+    err = np.array([m["pos_ned"] for m in nav]) - truth.pos_n_m[k]
+    return dict(zip(k.tolist(), err[:, :2]))
+
+
+def test_dr_resumes_in_its_origin_given_fresh_state_when_restarted_entering_a_turn():
+    # the rover turns at 36-41 s (0.3 rad/s at 2 m/s): killed at 35.5 s, down 2.5 s
+    truth, whole, run, core, saved = _dr_runs(35.5, 2.5)
+    assert core.origin == tuple(saved["origin"])
+    assert [m for m in run.of("nav_origin")] and all(
+        (o["lat0"], o["lon0"], o["alt0"]) == core.origin for o in run.of("nav_origin"))
+    c = core.counters()
+    assert c["state_restored"] == 1 and c["resume_bridged_by_gps"] == 1, c
+    ref, got = _h_err(truth, whole.of("nav")), _h_err(truth, run.of("nav"))
+    k10 = min(got) + 1000  # 10 s after the restart
+    # the restart's own error: against the run that never stopped (same origin)
+    added = got[k10] - ref[k10]
+    added_m = float(np.hypot(*added))
+    # 2.8 s at 2 m/s into a turn: the saved velocity is 0.8 m/s off by then
+    assert added_m < 1.0, added_m
+    nav10 = run.of("nav")[1000]
+    assert nav10["t"] == truth.t_s[k10]
+    sigma_added = np.sqrt(np.square(nav10["pos_std"][:2]) - np.square(saved["pos_std"][:2]))
+    assert np.all(np.abs(added) < 3.0 * sigma_added), (added, sigma_added)  # honest
+
+
+def test_dr_keeps_origin_and_resumes_from_gps_given_a_state_too_old_to_resume_from():
+    truth, whole, run, core, saved = _dr_runs(35.5, 2.5, resume_max_age_s=1.0)
+    c = core.counters()
+    assert c["state_ignored_stale"] == 1 and c["resumed_from_gps"] == 1, c
+    assert core.origin == tuple(saved["origin"])
+    got = _h_err(truth, run.of("nav"))
+    ref = _h_err(truth, whole.of("nav"))
+    k = min(got)
+    assert float(np.hypot(*(got[k] - ref[k]))) < 6.0  # a fix's error, not a new frame

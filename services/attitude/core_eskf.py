@@ -181,7 +181,7 @@ class EskfCore(Core):
         """At the first sample: a fresh state starts the restart levelling, else why not."""
         state, self._restored = self._restored, None
         s = self.settings
-        reason = age_reason(state, "attitude", t_s, s.state.max_age_s)
+        reason = age_reason(state, "attitude", t_s, s.state_max_age_s)
         if reason is None:
             try:
                 bias = tuple(float(v) for v in state["gyro_bias"])
@@ -211,6 +211,9 @@ class EskfCore(Core):
 
     def on_nav(self, nav: dict, res: Result):
         self.velocity.on_nav(nav)
+        if self._restart is not None:  # any navigator's speed, to level a restart with
+            vn, ve, vd = nav["vel_ned"]
+            self._restart.add_speed(nav["t"], math.sqrt(vn * vn + ve * ve + vd * vd))
 
     def on_time_reset(self, msg: dict, res: Result):
         """The IMU clock jumped: a new time base; the attitude itself carries on."""
@@ -343,10 +346,17 @@ class EskfCore(Core):
         """
         s, lev, vel = self.settings, self._restart, self.velocity
         ab = self.acc_bias_b_m_s2
+        if lev.n == 0:
+            lev.t0 = imu["t"]
         lev.add(acc[0] - ab[0], acc[1] - ab[1], acc[2] - ab[2], gyr, self.bias_b_rad_s, dt)
-        fresh = imu["t"] - vel.t_s <= vel.stale_s
-        speed = vel.speed_m_s if fresh and s.centripetal else 0.0
-        q = lev.attitude(speed)
+        kinematics = lev.kinematics()  # (speed, along-track acceleration) from a navigator
+        # a navigator heard: wait for its acceleration; none: GPS speed alone
+        fresh = kinematics is not None or (not lev.speeds and imu["t"] - vel.t_s <= vel.stale_s)
+        speed, accel = kinematics if kinematics is not None else (
+            vel.speed_m_s if fresh else 0.0, 0.0)
+        if not s.centripetal:
+            speed = accel = 0.0
+        q = lev.attitude(speed, accel)
         lev_s = lev.span_s
         if lev_s < s.restart_window_s or (not fresh and lev_s < s.restart_wait_s):
             roll, pitch, _ = quat_euler(*q)
@@ -374,7 +384,8 @@ class EskfCore(Core):
         res.emit("diag", diag_record(
             imu["t"], imu["src_ns"], "start", fused=True, attempt=False,
             reason=f"restart from the state file: levelled in motion over {lev_s:.2f} s, "
-                   + (f"omega x v at {speed:.1f} m/s" if fresh else "no velocity at hand")))
+                   + (f"omega x v at {speed:.1f} m/s, along-track {accel:.2f} m/s^2"
+                      if fresh else "no velocity at hand")))
         return attitude_message(imu, roll, pitch, yaw, self.q, self.std, self.bias_b_rad_s,
                                 self._tilt_known())
 
@@ -664,19 +675,42 @@ class RestartLevelling:
     ``q_rel``: the body now relative to the body at the first sample (the
     known bias removed from the rates); ``f0``: the sum of the specific force
     rotated into that first frame; ``w0``: the same of ``omega x e_x``
-    (``omega x v = V omega x e_x`` with ``v_b = [V, 0, 0]``).
+    (``omega x v = V omega x e_x`` with ``v_b = [V, 0, 0]``); ``x0``: the same
+    of ``e_x`` (an along-track acceleration ``a`` adds ``a e_x``).
+    ``speeds``: (t, speed) of the navigators' ``nav`` over the window: a
+    navigator's velocity comes at the IMU rate, so its change over the
+    window is the along-track acceleration (a vehicle accelerating at
+    1.5 m/s^2 tilts a level from specific force alone by 9 deg).
     ``bias_var``: the restored gyro bias covariance (3x3, rad^2/s^2).
     """
 
-    __slots__ = ("q_rel", "f0", "w0", "n", "span_s", "bias_var")
+    __slots__ = ("q_rel", "f0", "w0", "x0", "n", "t0", "span_s", "speeds", "bias_var")
+
+    MIN_SPEED_SPAN_S = 0.3  # nav speeds over less than this give no acceleration
 
     def __init__(self, bias_var):
         self.q_rel = (1.0, 0.0, 0.0, 0.0)
         self.f0 = [0.0, 0.0, 0.0]
         self.w0 = [0.0, 0.0, 0.0]
+        self.x0 = [0.0, 0.0, 0.0]
         self.n = 0
+        self.t0 = None
         self.span_s = 0.0
+        self.speeds: list = []
         self.bias_var = bias_var
+
+    def add_speed(self, t_s: float, speed_m_s: float):
+        if self.t0 is not None and t_s >= self.t0:
+            self.speeds.append((t_s, speed_m_s))
+
+    def kinematics(self) -> tuple[float, float] | None:
+        """(mean speed m/s, along-track acceleration m/s^2) over the window, from the
+        navigators' speeds, or None without enough of them."""
+        sp = self.speeds
+        if len(sp) < 2 or sp[-1][0] - sp[0][0] < self.MIN_SPEED_SPAN_S:
+            return None
+        accel = (sp[-1][1] - sp[0][1]) / (sp[-1][0] - sp[0][0])
+        return sum(v for _, v in sp) / len(sp), accel
 
     def add(self, fx, fy, fz, gyr, bias, dt):
         wx, wy, wz = gyr[0] - bias[0], gyr[1] - bias[1], gyr[2] - bias[2]
@@ -688,10 +722,13 @@ class RestartLevelling:
             r = C[3 * i: 3 * i + 3]
             self.f0[i] += r[0] * fx + r[1] * fy + r[2] * fz
             self.w0[i] += r[1] * wz - r[2] * wy  # C (omega x e_x), omega x e_x = [0, wz, -wy]
+            self.x0[i] += r[0]
         self.n += 1
 
-    def attitude(self, speed_m_s: float):
-        """q_nb now, yaw of the first frame taken as 0, for the velocity ``speed_m_s``."""
-        f = [(a - speed_m_s * w) / self.n for a, w in zip(self.f0, self.w0)]
+    def attitude(self, speed_m_s: float, accel_m_s2: float = 0.0):
+        """q_nb now, yaw of the first frame taken as 0, for the speed ``speed_m_s`` and
+        along-track acceleration ``accel_m_s2`` (a_b = [dV/dt, wz V, -wy V])."""
+        f = [(a - speed_m_s * w - accel_m_s2 * x) / self.n
+             for a, w, x in zip(self.f0, self.w0, self.x0)]
         roll0, pitch0 = level_from_specific_force(f)
         return unit_product(euler_quat(roll0, pitch0, 0.0), self.q_rel)

@@ -62,9 +62,9 @@ class AttitudeSettings:
             filter runs and its roll and pitch std are both below this.
         state: the state file (``shared.state``, table ``[attitude.state]``):
             gyro bias and its covariance, the accelerometer bias of the
-            levelling at rest.  A restart with a fresh one (``max_age_s``,
-            600 s by default: a bias is still good minutes later, its
-            variance grown by the random walk over the age) levels in
+            levelling at rest.  A restart with a fresh one
+            (``state_max_age_s`` of data time: a bias is still good minutes
+            later, its variance grown by the random walk over the age) levels in
             motion at once, without the start-up window's verdict: the body
             turns are integrated with the known bias from the first sample,
             the specific force less ``omega x v`` is averaged in that
@@ -74,7 +74,7 @@ class AttitudeSettings:
             the heading service (``heading_aiding``).  The attitude itself
             is not taken from the file: it is stale by the time of the
             restart.
-        restart_window_s, restart_wait_s: see ``state``.
+        state_max_age_s, restart_window_s, restart_wait_s: see ``state``.
         gyr_scale_std: gyro scale-factor and misalignment error (fraction):
             attitude variance grows by ``(gyr_scale_std * angle turned)^2``
             per window.  Keeps S honest in fast rotations, where the
@@ -159,7 +159,8 @@ class AttitudeSettings:
     gyr_bias_unknown_std_rad_s: float = math.radians(15.0)
     motion_tilt_std_rad: float = 0.1
     aligned_max_tilt_std_rad: float = 0.05
-    state: StateFileSettings = StateFileSettings(max_age_s=600.0)
+    state: StateFileSettings = StateFileSettings()
+    state_max_age_s: float = 600.0
     restart_window_s: float = 0.5
     restart_wait_s: float = 1.5
     gyr_scale_std: float = 0.005
@@ -198,7 +199,7 @@ class AttitudeSettings:
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_unknown_std_rad_s",
                     "motion_tilt_std_rad", "tilt_init_std_rad", "aligned_max_tilt_std_rad",
-                    "restart_window_s", "restart_wait_s",
+                    "state_max_age_s", "restart_window_s", "restart_wait_s",
                     "acc_vrw_m_s_rt_s",
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",

@@ -24,15 +24,19 @@ Start
 Restart (``shared.state``)
     The state file keeps the origin, the last position and velocity with
     their std (and the filter's accelerometer bias).  Restarted with a
-    fresh one (``state.max_age_s`` of data time) the navigator keeps that
-    origin (it is the one subscribers use) and resumes from that state:
-    across the gap the position is carried by the mean of the saved velocity
-    and the first GPS velocity after the restart (exact for a constant
-    acceleration, and through a steady turn to a fraction of a metre),
-    waited for up to ``resume_wait_s``; without one by then, by the saved
-    velocity alone.  Either way the position std grows honestly
-    (``resume_acc_std_m_s2`` over the gap).  A state too old to resume
-    from but whose origin is younger than ``state.origin_max_age_s`` keeps
+    fresh one (``resume_max_age_s`` of data time) the navigator keeps that
+    origin (it is the one subscribers use) and resumes from that state at
+    once: across the gap the position is carried by the saved velocity, its
+    std grown by ``resume_acc_std_m_s2 gap^2 / 2``.  The first GPS velocity
+    after the restart then bridges the gap better: the velocity across it is
+    taken as changing linearly from the saved one to the one at the restart
+    (the GPS velocity less what the IMU added since), which is exact for a
+    constant acceleration and within a fraction of a metre through a steady
+    turn; the position moves by the difference and its std becomes that
+    bridge's: the velocity change ``dv`` may have happened anywhere in the
+    gap (a turn that began in it), ``dv gap / 2`` either side of the linear
+    bridge, taken as uniform, and the two velocities' errors.  A state too old to resume
+    from but whose origin is younger than ``origin_max_age_s`` keeps
     the origin and resumes from the first good GPS fix
     (``resume_gps_std_m``).  An active navigator heard on the bus
     overrides both (``adopt``).
@@ -44,6 +48,8 @@ Origin
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -94,6 +100,7 @@ class DrBase(NavigatorCore):
         self.counters_: dict[str, int] = {"attitude_coasted": 0, "imu_without_attitude": 0}
         self._restored: dict | None = None  # a state file's state, checked at the first sample
         self._resume: dict | None = None  # what a restart resumes from (module docstring)
+        self._bridge: dict | None = None  # a resume's gap, until a GPS velocity bridges it
         if s.configured_origin is not None:
             self._set_origin(s.configured_origin)
         keep_s = max(s.max_obs_lag_s, s.zupt_rollback_s)
@@ -127,8 +134,8 @@ class DrBase(NavigatorCore):
 
     def _check_restored(self, t_s: float):
         state, self._restored = self._restored, None
-        st = self.settings.state
-        reason = age_reason(state, SOURCE, t_s, st.max_age_s)
+        s = self.settings
+        reason = age_reason(state, SOURCE, t_s, s.resume_max_age_s)
         try:
             origin = tuple(float(v) for v in state["origin"])
             pos, vel = (np.array(state[k], dtype=float) for k in ("pos_ned", "vel_ned"))
@@ -139,72 +146,94 @@ class DrBase(NavigatorCore):
                 raise ValueError
         except (KeyError, TypeError, ValueError):
             reason = "malformed"
-        if reason in (None, "stale") and t_s - state["t"] <= st.origin_max_age_s \
-                and self.settings.configured_origin is None:
+        if reason in (None, "stale") and t_s - state["t"] <= s.origin_max_age_s \
+                and s.configured_origin is None:
             self._set_origin(origin)  # the origin in force: never a new one over it
             self.counters_["state_origin_kept"] = 1
         if reason is not None:
             self.counters_[f"state_ignored_{reason}"] = (
                 self.counters_.get(f"state_ignored_{reason}", 0) + 1)
             if self.origin is not None and not self.started:
-                self._resume = {"from_gps": True, "t_first": t_s, "fix": None}
+                self._resume = {"from_gps": True, "fix": None}
             return
         self.counters_["state_restored"] = 1
-        self._resume = {"from_gps": False, "t_first": t_s, "fix": None, "t": state["t"],
+        self._resume = {"from_gps": False, "t": state["t"],
                         "pos": pos, "vel": vel, "pos_std": pos_std, "vel_std": vel_std}
         try:
             self._restore_filter(state.get("filter") or {})
         except (KeyError, TypeError, ValueError):
             self.counters_["state_filter_malformed"] = 1
 
-    def _resume_fix(self, msg: dict):
-        """A fix for the pending resume: its NED velocity (and position), or nothing."""
+    def _gps_vel_n_m_s(self, msg: dict, v_down_m_s: float) -> np.ndarray | None:
+        """A fix's NED velocity (its own, or speed and course), or None."""
         s = self.settings
-        resume = self._resume
         vel = msg.get("vel_ned")
         if vel is None and msg["speed"] is not None:
             if msg["course"] is not None and msg["speed"] >= s.gps_min_course_speed_m_s:
-                v_down = 0.0 if resume["from_gps"] else float(resume["vel"][2])
                 vel = [msg["speed"] * np.cos(msg["course"]), msg["speed"] * np.sin(msg["course"]),
-                       v_down]
+                       v_down_m_s]
             elif msg["speed"] < s.gps_min_course_speed_m_s:
-                vel = [0.0, 0.0, 0.0]
-        if vel is None:
+                vel = [0.0, 0.0, v_down_m_s]
+        return None if vel is None else np.array(vel, dtype=float)
+
+    def _resume_from_fix(self, msg: dict):
+        """A stale state but the origin in force: the first good fix is where it resumes."""
+        s = self.settings
+        vel = self._gps_vel_n_m_s(msg, 0.0)
+        if vel is None or None in (msg["lat"], msg["lon"], msg["alt"]) or msg["hdop"] is None \
+                or msg["hdop"] > s.origin_max_hdop:
             return
-        fix = {"t": msg["t"], "vel": np.array(vel, dtype=float), "pos": None}
-        if resume["from_gps"]:
-            if None in (msg["lat"], msg["lon"], msg["alt"]) or msg["hdop"] is None \
-                    or msg["hdop"] > s.origin_max_hdop:
-                return
-            fix["pos"] = self._frame.to_ned(msg["lat"], msg["lon"], msg["alt"])
-            fix["pos_std"] = msg.get("h_acc_m") or s.resume_gps_std_m
-        resume["fix"] = fix
+        self._resume["fix"] = {"t": msg["t"], "vel": vel,
+                               "pos": self._frame.to_ned(msg["lat"], msg["lon"], msg["alt"]),
+                               "pos_std": msg.get("h_acc_m") or s.resume_gps_std_m}
 
     def _resumed_state(self, t_s: float):
         """(pos (3,), vel (3,), pos_std (3,), vel_std (3,)) at ``t_s`` to resume from."""
         s, r = self.settings, self._resume
-        fix = r["fix"]
         a_std = s.resume_acc_std_m_s2
         if r["from_gps"]:
+            fix = r["fix"]
             lag = t_s - fix["t"]
             pos = np.asarray(fix["pos"]) + fix["vel"] * lag
             pos_std = np.full(3, float(fix["pos_std"])) + a_std * lag ** 2 / 2
             return pos, fix["vel"], pos_std, np.full(3, s.gps_speed_std_m_s)
-        if fix is not None:  # the gap bridged by the mean of the velocities at its ends
-            gap = fix["t"] - r["t"]
-            lag = t_s - fix["t"]
-            pos = r["pos"] + 0.5 * (r["vel"] + fix["vel"]) * gap + fix["vel"] * lag
-            # what a varying acceleration leaves of the trapezoid (a_std gap^2 / 8), the
-            # two velocities' errors over half the gap each
-            gap_std = np.hypot(a_std * gap ** 2 / 8.0,
-                               0.5 * gap * np.hypot(r["vel_std"], s.gps_speed_std_m_s))
-            pos_std = np.hypot(r["pos_std"], gap_std) + a_std * lag ** 2 / 2
-            vel_std = np.full(3, s.gps_speed_std_m_s)
-            return pos, fix["vel"], pos_std, vel_std
         gap = t_s - r["t"]
         pos = r["pos"] + r["vel"] * gap
         pos_std = np.hypot(r["pos_std"], np.hypot(a_std * gap ** 2 / 2.0, r["vel_std"] * gap))
         return pos, r["vel"], pos_std, np.hypot(r["vel_std"], a_std * gap)
+
+    def _bridge_gap(self, msg: dict):
+        """The first GPS velocity after a resume from the state: bridge the gap with it
+        (module docstring, "Restart")."""
+        s, b = self.settings, self._bridge
+        if msg["t"] < b["t_start"] or not self.hist:
+            return
+        v_dr = self.hist.state_at(msg["t"], self.vel_n_m_s)[0]
+        v_fix = self._gps_vel_n_m_s(msg, float(v_dr[2]))
+        if v_fix is None:
+            return
+        self._bridge = None
+        # The velocity error the restart began with, still in the integrated
+        # velocity at the fix (the IMU adds the same to both): resumed at the
+        # saved velocity v0 where it was v1, the position is off by
+        # (v0 - v1) (gap / 2 + time since the start).
+        dv = v_dr - v_fix
+        shift = dv * (0.5 * b["gap_s"] + (msg["t"] - b["t_start"]))
+        self._shift(shift)
+        self.hist.shift_positions(shift, slice(0, 3))
+        # Linear is the middle of what the velocity can have done in the gap: it
+        # changed anywhere between at once (the saved velocity wrong by dv all
+        # along) and at the end (right all along): dv gap / 2 either way, a
+        # uniform spread of that half-width (a manoeuvre that began within the
+        # gap is near one end), beside the two velocities' own errors.
+        gap = b["gap_s"]
+        bridge_std = np.hypot(np.abs(dv) * gap / (2.0 * math.sqrt(3.0)),
+                              0.5 * gap * np.hypot(b["vel_std"], s.gps_speed_std_m_s))
+        self._narrow_position_std(np.hypot(b["pos_std"], bridge_std), b["start_pos_std"])
+        self.counters_["resume_bridged_by_gps"] = 1
+
+    def _narrow_position_std(self, pos_std_m: np.ndarray, was_std_m: np.ndarray):
+        """The position std at the start was ``was_std_m``, is ``pos_std_m`` (subclasses)."""
 
     # ---- inputs -------------------------------------------------------
     def on_attitude(self, msg: dict, res: Result):
@@ -215,8 +244,10 @@ class DrBase(NavigatorCore):
         s = self.settings
         if msg["fix"] < 1:
             return
-        if self._resume is not None and not self.started:
-            self._resume_fix(msg)
+        if self._resume is not None and self._resume["from_gps"] and not self.started:
+            self._resume_from_fix(msg)
+        if self._bridge is not None:
+            self._bridge_gap(msg)
         if (self.origin is None and self._may_pick_origin and self._restored is None
                 and msg["hdop"] is not None
                 and msg["hdop"] <= s.origin_max_hdop
@@ -245,7 +276,8 @@ class DrBase(NavigatorCore):
         Position is carried from the nav message's ``t`` to the current time
         with its velocity, so the output is continuous across the swap.
         """
-        self._restored = self._resume = None  # the active navigator's origin is the one in force
+        # the active navigator's origin is the one in force
+        self._restored = self._resume = self._bridge = None
         self._set_origin(origin)
         self._origin_to_announce = False  # the other navigator published it already
         lag_s = 0.0 if self.t_s is None else self.t_s - nav["t"]
@@ -270,12 +302,14 @@ class DrBase(NavigatorCore):
                 return  # attitude not yet levelled: integrating it would only add error
             if self._resume is not None:
                 r = self._resume
-                waited_s = t - r["t_first"]
-                if r["fix"] is None and (r["from_gps"] or waited_s < s.resume_wait_s):
-                    return  # a restart waits for the GPS velocity (or fix) to bridge the gap
+                if r["from_gps"] and r["fix"] is None:
+                    return  # the origin is in force but where the vehicle is, only a fix says
                 pos, vel, pos_std, vel_std = self._resumed_state(t)
                 self._continue_from(pos, vel, pos_std, vel_std)
                 self.counters_["resumed_from_gps" if r["from_gps"] else "resumed_from_state"] = 1
+                if not r["from_gps"]:
+                    self._bridge = {"t_start": t, "gap_s": t - r["t"], "pos_std": r["pos_std"],
+                                    "vel_std": r["vel_std"], "start_pos_std": pos_std}
                 self._resume = None
             self.started = True
             self.t0_s = self.t_s = t

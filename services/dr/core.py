@@ -95,6 +95,13 @@ class DrCore(DrBase):
         self.P[POS, POS] = np.diag(np.square(pos_std))
         self.P[VEL, VEL] = np.diag(np.square(vel_std))
 
+    def _narrow_position_std(self, pos_std_m: np.ndarray, was_std_m: np.ndarray):
+        # the variance the resume put in is replaced by the bridge's; what the
+        # filter added since stays
+        for i, (new, was) in enumerate(zip(pos_std_m, was_std_m)):
+            k = POS.start + i
+            self.P[k, k] = max(self.P[k, k] + new ** 2 - was ** 2, new ** 2)
+
     def _snapshot_filter(self) -> dict:
         return {"acc_bias": self.x[BIAS].tolist(), "acc_bias_cov": self.P[BIAS, BIAS].tolist()}
 

@@ -95,11 +95,14 @@ class DrSettings:
     Restart (``services/dr/base.py``, "Restart")
         state: the state file (``shared.state``, table ``[dr.state]``): the
             origin, position, velocity and their std, the accelerometer bias.
-        resume_wait_s: a restart from a fresh state waits this long (data
-            time) for a GPS velocity to bridge the gap with.
-        resume_acc_std_m_s2: 1 sigma of the acceleration the gap's bridge
-            cannot see: the position std grows by ``a gap^2 / 8`` across a gap
-            bridged by two velocities, ``a gap^2 / 2`` by one.
+        resume_max_age_s: a state younger than this (data time at the first
+            IMU sample) is resumed from; an older one is ignored (counted).
+        origin_max_age_s: the origin of a state younger than this is still
+            the one in force: kept even when the rest is too old.
+        resume_acc_std_m_s2: 1 sigma of the acceleration in a restart's gap
+            while it is bridged by the saved velocity alone: the position std
+            grows by ``a gap^2 / 2`` (until the first GPS velocity bridges it:
+            ``services/dr/base.py``, "Restart").
         resume_gps_std_m: position 1 sigma of a fix resumed from (per
             axis) when the fix gives no ``h_acc_m``.
         handover_vel_std_m_s: velocity 1 sigma taken over from the other
@@ -155,7 +158,8 @@ class DrSettings:
     nhc_vel_std_m_s: float = 0.1
     handover_vel_std_m_s: float = 0.2
     state: StateFileSettings = StateFileSettings()
-    resume_wait_s: float = 1.5
+    resume_max_age_s: float = 10.0
+    origin_max_age_s: float = 600.0
     resume_acc_std_m_s2: float = 1.0
     resume_gps_std_m: float = 3.0
     seed_calibration_s: float = 2.0
@@ -182,7 +186,8 @@ class DrSettings:
                     "zupt_vel_std_m_s", "zupt_reset_after_s", "speed_reset_after_s",
                     "gps_speed_std_m_s",
                     "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
-                    "handover_vel_std_m_s", "resume_wait_s", "resume_acc_std_m_s2",
+                    "handover_vel_std_m_s", "resume_acc_std_m_s2", "resume_max_age_s",
+                    "origin_max_age_s",
                     "resume_gps_std_m", "imu_rate_hz", "seed_lowpass_hz",
                     "seed_highpass_hz", "seed_band_m_s")
         for name in positive:

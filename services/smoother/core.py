@@ -142,7 +142,7 @@ class SmootherCore(NavigatorCore):
 
     def _check_restored(self, t_s: float):
         state, self._restored = self._restored, None
-        reason = age_reason(state, SOURCE, t_s, self.settings.state.origin_max_age_s)
+        reason = age_reason(state, SOURCE, t_s, self.settings.origin_max_age_s)
         try:
             origin = tuple(float(v) for v in state["origin"])
             if len(origin) != 3 or not all(np.isfinite(origin)):

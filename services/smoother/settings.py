@@ -124,7 +124,7 @@ class SmootherSettings:
         lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
         state: the state file (``shared.state``, table ``[smoother.state]``):
             the NED origin.  A restarted smoother keeps an origin younger
-            than ``state.origin_max_age_s`` (the one subscribers use) and
+            than ``origin_max_age_s`` (data time; the one subscribers use) and
             initialises from the next good fix in it, as at any start.
 
     Heading (``ins/{vid}/heading``: calibrated, true north; once the yaw is aligned)
@@ -200,6 +200,7 @@ class SmootherSettings:
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     state: StateFileSettings = StateFileSettings()
+    origin_max_age_s: float = 600.0
 
     origin_lat_deg: float | None = None
     origin_lon_deg: float | None = None
@@ -219,7 +220,8 @@ class SmootherSettings:
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
                     "gps_gate_max_gap_s",
                     "gps_huber_k", "gps_bias_tau_s",
-                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s")
+                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s",
+                    "origin_max_age_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
