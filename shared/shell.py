@@ -9,7 +9,9 @@ returns on the keys of its output kinds; dropped inputs are counted in
 core, and anything beyond publishing (the heading service's calibration
 queryable and file).
 
-``serve`` is the whole ``main()`` of an estimator service.
+``serve`` is the whole ``main()`` of an estimator service; for a service
+whose settings carry a ``state`` (``shared.state.StateFileSettings``) it
+also keeps the core's state file.
 """
 
 from __future__ import annotations
