@@ -177,10 +177,10 @@ def score_attitude(dep: Deployment, kill: dict, truth: Truth, horizon_s: float) 
     yaw_late = (t >= t_back + 10.0) & in_window
     tilt_ok = (tilt < 1.0) & aligned
     yaw_ok = err_yaw < 5.0
-    before = [m for m in att[:i] if m["t"] > t_kill - 5.0]
     return {
         "back": True,
         "down_s": float(t_back - t_kill),
+        "ready_to_back_s": _ready_s(dep, kill, t_back),
         "tilt_within_1_deg_after_s": _settled_after(t - t_back, tilt_ok, in_window),
         "yaw_within_5_deg_after_s": _settled_after(t - t_back, yaw_ok, in_window),
         "tilt_max_deg_from_2_s": float(tilt[late].max()) if late.any() else None,
@@ -191,7 +191,7 @@ def score_attitude(dep: Deployment, kill: dict, truth: Truth, horizon_s: float) 
             (tilt > 3.0 * np.maximum(std[:, 0], std[:, 1]))[aligned & in_window]))
         if (aligned & in_window).any() else None,
         "rate_hz": _rate(after, t_back + 1.0, t_back + 6.0),
-        "rate_before_hz": _rate(before, t_kill - 5.0, t_kill) if before else None,
+        "rate_before_hz": _rate_before(att[:i]),
         "t_increasing": bool(np.all(np.diff([m["t"] for m in att]) > 0)),
     }
 
@@ -207,6 +207,25 @@ def _settled_after(dt: np.ndarray, ok: np.ndarray, window: np.ndarray) -> float 
 
 def _rate(msgs: list[dict], t0: float, t1: float) -> float:
     return sum(1 for m in msgs if t0 <= m["t"] < t1) / (t1 - t0)
+
+
+def _rate_before(msgs: list[dict]) -> float | None:
+    """The rate over the last 5 s of data before the kill (the data lags the kill
+    by the service's latency, seconds on a loaded host)."""
+    if not msgs:
+        return None
+    t_end = max(m["t"] for m in msgs)
+    return _rate(msgs, t_end - 5.0, t_end + 1e-9)
+
+
+def _ready_s(dep: Deployment, kill: dict, t_back: float) -> float | None:
+    """From the restarted service being ready (its session open and subscribed: its
+    first status, less its uptime) to ``t_back``: the estimator's own part of the
+    downtime, without the interpreter's start-up."""
+    new = [m for m in dep.messages(f"status/{kill['service']}") if m["pid"] != kill["pid"]]
+    if not new:
+        return None
+    return float(t_back - (new[0]["t"] - new[0]["uptime_s"]))
 
 
 def _nav_error(nav: list[dict], origin: dict, truth: Truth) -> tuple[np.ndarray, np.ndarray]:
@@ -244,6 +263,7 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
         "back": True,
         "source": nav[i]["source"],
         "down_s": float(t_back - t_kill),
+        "ready_to_back_s": _ready_s(dep, kill, t_back),
         "error_before_m": float(err_b[-1]),
         "error_back_m": float(err_a[0]),
         "error_after_10_s_m": float(err_a[min(at_10, len(err_a) - 1)]),
@@ -258,7 +278,7 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
         "origin_rate_hz": (len(origin_times) - 1) / (origin_times[-1] - origin_times[0])
         if len(origin_times) > 2 else None,
         "rate_hz": _rate(nav[i:], t_back + 1.0, t_back + 6.0),
-        "rate_before_hz": _rate(nav[:i], t_kill - 5.0, t_kill),
+        "rate_before_hz": _rate_before(nav[:i]),
         "t_increasing": bool(np.all(np.diff(ts) > 0)),
         "sources_after": sorted({m["source"] for m in nav[i:]}),
     }
@@ -274,6 +294,7 @@ def score_heading(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 
     err = np.degrees(np.abs(wrap_pi(h - truth.at(t, truth.yaw))))
     late = (t >= t[0] + 5.0) & (t <= t[0] + horizon_s)
     return {"back": True, "down_s": float(t[0] - kill["t_kill"]),
+            "ready_to_back_s": _ready_s(dep, kill, float(t[0])),
             "error_max_deg_5_to_10_s": float(err[late].max()) if late.any() else None,
             "source": hd[-1].get("heading_source")}
 

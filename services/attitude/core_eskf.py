@@ -41,6 +41,7 @@ Joseph form, symmetrised; tests check it against ``shared.kalman``.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 from shared import G0_M_S2
@@ -334,42 +335,45 @@ class EskfCore(Core):
         """Restart with a fresh state file: level in motion with the known gyro bias.
 
         From the first sample the body's turn relative to its attitude then
-        is integrated with the known bias, and the specific force less the
-        kinematic acceleration ``omega x v`` (thesis eq. 2.20, ``v_b = [V,
-        0, 0]``) is summed in that first body frame.  ``omega x v`` is summed
-        without V (V is taken as constant over the window) so that the first
-        velocity at hand, however late within the window, compensates all of
-        it.  After ``restart_window_s`` with a velocity at hand (or
-        ``restart_wait_s`` without), the tilt of the first frame is the
-        average's, the attitude now that tilt carried by the turn since;
+        is integrated with the known bias, and the specific force is summed
+        in that first body frame, with the sums ``omega x e_x`` and ``e_x``
+        that the kinematic acceleration ``a_b = [dV/dt, wz V, -wy V]``
+        (thesis eq. 2.20) is made of (``RestartLevelling``).  A navigator's
+        ``nav`` gives V and dV/dt over the interval its speeds cover (the
+        specific force averaged over that same interval): the tilt is known
+        to ``restart_tilt_std_rad``.  With GPS speed alone (no dV/dt) after
+        ``restart_window_s`` the tilt std is ``motion_tilt_std_rad``; with
+        no velocity by ``restart_wait_s``, the level of the specific force
+        alone.  The attitude now is that tilt carried by the turn since;
         yaw unknown until the heading (``heading_aiding``).
         """
         s, lev, vel = self.settings, self._restart, self.velocity
         ab = self.acc_bias_b_m_s2
-        if lev.n == 0:
-            lev.t0 = imu["t"]
-        lev.add(acc[0] - ab[0], acc[1] - ab[1], acc[2] - ab[2], gyr, self.bias_b_rad_s, dt)
-        kinematics = lev.kinematics()  # (speed, along-track acceleration) from a navigator
-        # a navigator heard: wait for its acceleration; none: GPS speed alone
-        fresh = kinematics is not None or (not lev.speeds and imu["t"] - vel.t_s <= vel.stale_s)
-        speed, accel = kinematics if kinematics is not None else (
-            vel.speed_m_s if fresh else 0.0, 0.0)
-        if not s.centripetal:
-            speed = accel = 0.0
-        q = lev.attitude(speed, accel)
-        lev_s = lev.span_s
-        if lev_s < s.restart_window_s or (not fresh and lev_s < s.restart_wait_s):
+        lev.add(imu["t"], acc[0] - ab[0], acc[1] - ab[1], acc[2] - ab[2], gyr,
+                self.bias_b_rad_s, dt)
+        span_s = lev.span_s
+        nav = lev.from_nav(s.restart_window_s) if s.centripetal else None
+        gps = s.centripetal and not lev.speeds and imu["t"] - vel.t_s <= vel.stale_s
+        if nav is not None:
+            q, tilt_std, how = nav, s.restart_tilt_std_rad, "a navigator's speed and its change"
+        elif gps and span_s >= s.restart_window_s:
+            q, tilt_std, how = lev.attitude(lev.t_first, lev.t_last, vel.speed_m_s, 0.0), \
+                s.motion_tilt_std_rad, f"GPS speed {vel.speed_m_s:.1f} m/s"
+        elif span_s >= s.restart_wait_s:
+            q, tilt_std, how = lev.attitude(lev.t_first, lev.t_last, 0.0, 0.0), \
+                UNCOMPENSATED_TILT_STD_RAD, "no velocity at hand"
+        else:
+            q = lev.attitude(lev.t_first, lev.t_last, vel.speed_m_s if gps else 0.0, 0.0)
             roll, pitch, _ = quat_euler(*q)
             # Honest meanwhile: without a velocity a turn's centripetal
             # acceleration tilts the average by the bank angle.
-            tilt_std = s.motion_tilt_std_rad if fresh else UNCOMPENSATED_TILT_STD_RAD
-            return attitude_message(imu, roll, pitch, 0.0, q, (tilt_std, tilt_std, math.pi),
+            std = s.motion_tilt_std_rad if gps else UNCOMPENSATED_TILT_STD_RAD
+            return attitude_message(imu, roll, pitch, 0.0, q, (std, std, math.pi),
                                     self.bias_b_rad_s, False)
         self._restart = None
         self.q = q
-        tilt_var = s.motion_tilt_std_rad ** 2
         P = [[0.0] * N_STATES for _ in range(N_STATES)]
-        P[_EPS0][_EPS0] = P[_EPS0 + 1][_EPS0 + 1] = tilt_var
+        P[_EPS0][_EPS0] = P[_EPS0 + 1][_EPS0 + 1] = tilt_std ** 2
         if s.heading_aiding:  # yaw unknown until the heading speaks
             P[_EPS0 + 2][_EPS0 + 2] = math.pi ** 2
         for i in range(3):
@@ -383,9 +387,8 @@ class EskfCore(Core):
         roll, pitch, yaw = quat_euler(*self.q)
         res.emit("diag", diag_record(
             imu["t"], imu["src_ns"], "start", fused=True, attempt=False,
-            reason=f"restart from the state file: levelled in motion over {lev_s:.2f} s, "
-                   + (f"omega x v at {speed:.1f} m/s, along-track {accel:.2f} m/s^2"
-                      if fresh else "no velocity at hand")))
+            reason=f"restart from the state file: levelled in motion over {span_s:.2f} s "
+                   f"with {how}"))
         return attitude_message(imu, roll, pitch, yaw, self.q, self.std, self.bias_b_rad_s,
                                 self._tilt_known())
 
@@ -670,65 +673,85 @@ class EskfCore(Core):
 
 
 class RestartLevelling:
-    """Running sums of a restart's levelling in motion (``EskfCore._restart_levelling``).
+    """Sums of a restart's levelling in motion (``EskfCore._restart_levelling``).
 
-    ``q_rel``: the body now relative to the body at the first sample (the
-    known bias removed from the rates); ``f0``: the sum of the specific force
-    rotated into that first frame; ``w0``: the same of ``omega x e_x``
-    (``omega x v = V omega x e_x`` with ``v_b = [V, 0, 0]``); ``x0``: the same
-    of ``e_x`` (an along-track acceleration ``a`` adds ``a e_x``).
-    ``speeds``: (t, speed) of the navigators' ``nav`` over the window: a
-    navigator's velocity comes at the IMU rate, so its change over the
-    window is the along-track acceleration (a vehicle accelerating at
-    1.5 m/s^2 tilts a level from specific force alone by 9 deg).
+    Per IMU sample: its ``t``, ``q_rel`` (the body then relative to the body
+    at the first sample, the known bias removed from the rates) and the
+    running sums, in that first frame, of the specific force (``f``), of
+    ``omega x e_x`` (``w``: ``omega x v = V omega x e_x`` with ``v_b = [V, 0,
+    0]``) and of ``e_x`` (``x``: an along-track acceleration ``a`` adds
+    ``a e_x``), so that any interval's mean is a difference.
+    ``speeds``: (t, speed) of the navigators' ``nav``: a navigator's velocity
+    comes at the IMU rate, so its change over an interval is the along-track
+    acceleration then (a vehicle accelerating at 1.5 m/s^2 tilts a level
+    from specific force alone by 9 deg).
     ``bias_var``: the restored gyro bias covariance (3x3, rad^2/s^2).
     """
 
-    __slots__ = ("q_rel", "f0", "w0", "x0", "n", "t0", "span_s", "speeds", "bias_var")
-
-    MIN_SPEED_SPAN_S = 0.3  # nav speeds over less than this give no acceleration
+    __slots__ = ("q_rel", "rows", "speeds", "bias_var")
 
     def __init__(self, bias_var):
         self.q_rel = (1.0, 0.0, 0.0, 0.0)
-        self.f0 = [0.0, 0.0, 0.0]
-        self.w0 = [0.0, 0.0, 0.0]
-        self.x0 = [0.0, 0.0, 0.0]
-        self.n = 0
-        self.t0 = None
-        self.span_s = 0.0
+        self.rows: list = []  # (t, q_rel, f sum, w sum, x sum, n)
         self.speeds: list = []
         self.bias_var = bias_var
 
-    def add_speed(self, t_s: float, speed_m_s: float):
-        if self.t0 is not None and t_s >= self.t0:
-            self.speeds.append((t_s, speed_m_s))
+    @property
+    def t_first(self) -> float:
+        return self.rows[0][0]
 
-    def kinematics(self) -> tuple[float, float] | None:
-        """(mean speed m/s, along-track acceleration m/s^2) over the window, from the
-        navigators' speeds, or None without enough of them."""
-        sp = self.speeds
-        if len(sp) < 2 or sp[-1][0] - sp[0][0] < self.MIN_SPEED_SPAN_S:
-            return None
-        accel = (sp[-1][1] - sp[0][1]) / (sp[-1][0] - sp[0][0])
-        return sum(v for _, v in sp) / len(sp), accel
+    @property
+    def t_last(self) -> float:
+        return self.rows[-1][0]
 
-    def add(self, fx, fy, fz, gyr, bias, dt):
+    @property
+    def span_s(self) -> float:
+        return self.t_last - self.t_first
+
+    def add(self, t_s, fx, fy, fz, gyr, bias, dt):
         wx, wy, wz = gyr[0] - bias[0], gyr[1] - bias[1], gyr[2] - bias[2]
-        if dt is not None:
+        if dt is not None and self.rows:
             self.q_rel = unit_product(self.q_rel, rotvec_quat(wx * dt, wy * dt, wz * dt))
-            self.span_s += dt
         C = quat_to_dcm(*self.q_rel)
+        f, w, x, n = ([0.0] * 3, [0.0] * 3, [0.0] * 3, 0) if not self.rows else \
+            (list(self.rows[-1][2]), list(self.rows[-1][3]), list(self.rows[-1][4]),
+             self.rows[-1][5])
         for i in range(3):
             r = C[3 * i: 3 * i + 3]
-            self.f0[i] += r[0] * fx + r[1] * fy + r[2] * fz
-            self.w0[i] += r[1] * wz - r[2] * wy  # C (omega x e_x), omega x e_x = [0, wz, -wy]
-            self.x0[i] += r[0]
-        self.n += 1
+            f[i] += r[0] * fx + r[1] * fy + r[2] * fz
+            w[i] += r[1] * wz - r[2] * wy  # C (omega x e_x), omega x e_x = [0, wz, -wy]
+            x[i] += r[0]
+        self.rows.append((t_s, self.q_rel, f, w, x, n + 1))
 
-    def attitude(self, speed_m_s: float, accel_m_s2: float = 0.0):
-        """q_nb now, yaw of the first frame taken as 0, for the speed ``speed_m_s`` and
-        along-track acceleration ``accel_m_s2`` (a_b = [dV/dt, wz V, -wy V])."""
-        f = [(a - speed_m_s * w - accel_m_s2 * x) / self.n
-             for a, w, x in zip(self.f0, self.w0, self.x0)]
+    def add_speed(self, t_s: float, speed_m_s: float):
+        if self.rows and t_s >= self.t_first:
+            self.speeds.append((t_s, speed_m_s))
+
+    def from_nav(self, min_span_s: float):
+        """q_nb now from the navigators' speeds over the interval they cover (at least
+        ``min_span_s``), or None."""
+        sp = self.speeds
+        if len(sp) < 2 or sp[-1][0] - sp[0][0] < min_span_s:
+            return None
+        (ta, va), (tb, vb) = sp[0], sp[-1]
+        accel = (vb - va) / (tb - ta)
+        return self.attitude(ta, tb, sum(v for _, v in sp) / len(sp), accel)
+
+    def attitude(self, t_a: float, t_b: float, speed_m_s: float, accel_m_s2: float):
+        """q_nb now (yaw of the first frame taken as 0) from the mean over [t_a, t_b] of the
+        specific force less ``[accel, wz V, -wy V]``."""
+        rows = self.rows
+        ia = bisect.bisect_left(rows, t_a, key=_row_t)
+        ib = bisect.bisect_right(rows, t_b, key=_row_t) - 1
+        before = rows[ia - 1] if ia > 0 else (None, None, [0.0] * 3, [0.0] * 3, [0.0] * 3, 0)
+        last = rows[max(ib, ia)]
+        n = last[5] - before[5]
+        f = [((fb - fa) - speed_m_s * (wb - wa) - accel_m_s2 * (xb - xa)) / n
+             for fa, fb, wa, wb, xa, xb in zip(before[2], last[2], before[3], last[3],
+                                               before[4], last[4])]
         roll0, pitch0 = level_from_specific_force(f)
         return unit_product(euler_quat(roll0, pitch0, 0.0), self.q_rel)
+
+
+def _row_t(row) -> float:
+    return row[0]

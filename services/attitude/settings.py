@@ -57,7 +57,7 @@ class AttitudeSettings:
             nothing is assumed about it).
         motion_tilt_std_rad: roll/pitch 1 sigma after a start in motion (the
             window's mean specific force less the centripetal term), and
-            after a restart from the state file.
+            after a restart levelled with GPS speed alone.
         aligned_max_tilt_std_rad: ``attitude.aligned`` is true once the
             filter runs and its roll and pitch std are both below this.
         state: the state file (``shared.state``, table ``[attitude.state]``):
@@ -70,11 +70,15 @@ class AttitudeSettings:
             the specific force less ``omega x v`` is averaged in that
             rotating frame over ``restart_window_s`` (longer, up to
             ``restart_wait_s``, until a velocity is at hand), the tilt is
-            that average's (``motion_tilt_std_rad``); the yaw comes from
+            that average's; the yaw comes from
             the heading service (``heading_aiding``).  The attitude itself
             is not taken from the file: it is stale by the time of the
             restart.
-        state_max_age_s, restart_window_s, restart_wait_s: see ``state``.
+        state_max_age_s, restart_window_s, restart_wait_s,
+        restart_tilt_std_rad: see ``state``; the last is the tilt's 1 sigma
+            after a restart levelled with a navigator's speed and its change
+            (what their errors leave: 0.2 m/s at 0.4 rad/s, 0.1 m/s^2 of
+            acceleration, about 1 deg).
         gyr_scale_std: gyro scale-factor and misalignment error (fraction):
             attitude variance grows by ``(gyr_scale_std * angle turned)^2``
             per window.  Keeps S honest in fast rotations, where the
@@ -162,6 +166,7 @@ class AttitudeSettings:
     state: StateFileSettings = StateFileSettings()
     state_max_age_s: float = 600.0
     restart_window_s: float = 0.5
+    restart_tilt_std_rad: float = 0.02
     restart_wait_s: float = 1.5
     gyr_scale_std: float = 0.005
     tilt_init_std_rad: float = 0.02
@@ -199,7 +204,7 @@ class AttitudeSettings:
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_unknown_std_rad_s",
                     "motion_tilt_std_rad", "tilt_init_std_rad", "aligned_max_tilt_std_rad",
-                    "state_max_age_s", "restart_window_s", "restart_wait_s",
+                    "state_max_age_s", "restart_window_s", "restart_tilt_std_rad", "restart_wait_s",
                     "acc_vrw_m_s_rt_s",
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",

@@ -158,7 +158,7 @@ class DrSettings:
     nhc_vel_std_m_s: float = 0.1
     handover_vel_std_m_s: float = 0.2
     state: StateFileSettings = StateFileSettings()
-    resume_max_age_s: float = 10.0
+    resume_max_age_s: float = 30.0
     origin_max_age_s: float = 600.0
     resume_acc_std_m_s2: float = 1.0
     resume_gps_std_m: float = 3.0
