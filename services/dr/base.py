@@ -28,11 +28,12 @@ Restart (``shared.state``)
     origin (it is the one subscribers use) and resumes from that state at
     once: across the gap the position is carried by the saved velocity, its
     std grown by ``resume_acc_std_m_s2 gap^2 / 2``.  The first GPS velocity
-    after the restart then bridges the gap better: the velocity across it is
-    taken as changing linearly from the saved one to the one at the restart
-    (the GPS velocity less what the IMU added since), which is exact for a
-    constant acceleration and within a fraction of a metre through a steady
-    turn; the position moves by the difference and its std becomes that
+    after the restart then bridges the gap better: across it the course is
+    taken as turning at a constant rate and the speed as changing linearly
+    from the saved velocity to the one at the restart (the GPS velocity less
+    what the IMU added since: ``bridge_displacement``), which is exact
+    through a steady turn and for a constant acceleration; the position
+    moves by the difference and its std becomes that
     bridge's: the velocity change ``dv`` may have happened anywhere in the
     gap (a turn that began in it), ``dv gap / 2`` either side of the linear
     bridge, taken as uniform, and the two velocities' errors.  A state too old to resume
@@ -65,6 +66,30 @@ from shared.state import age_reason, state_record
 from .mechanisation import mid_quat
 
 SOURCE = "dr"
+
+
+def bridge_displacement(v0_n_m_s: np.ndarray, v1_n_m_s: np.ndarray, gap_s: float,
+                        min_course_speed_m_s: float, steps: int = 32) -> np.ndarray:
+    """Displacement (3,) m NED across a gap from velocity v0 to v1 (3,) m/s NED.
+
+    Horizontally the course turns at a constant rate from v0's to v1's (by
+    the shorter way) while the speed changes linearly: a steady turn is
+    then exact (a chord, where a linear change of the velocity vector cuts
+    the corner: 27 m short after 6 s of a helicopter's 0.38 rad/s turn at
+    12 m/s).  Below ``min_course_speed_m_s`` at either end there is no course
+    to turn: linear.  Vertically linear.
+    """
+    h0, h1 = np.hypot(*v0_n_m_s[:2]), np.hypot(*v1_n_m_s[:2])
+    out = 0.5 * (v0_n_m_s + v1_n_m_s) * gap_s
+    if min(h0, h1) < min_course_speed_m_s:
+        return out
+    c0 = math.atan2(v0_n_m_s[1], v0_n_m_s[0])
+    turn = math.remainder(math.atan2(v1_n_m_s[1], v1_n_m_s[0]) - c0, 2.0 * math.pi)
+    u = (np.arange(steps) + 0.5) / steps  # midpoint rule over the gap
+    speed, course = h0 + (h1 - h0) * u, c0 + turn * u
+    out[0] = float(np.sum(speed * np.cos(course))) * gap_s / steps
+    out[1] = float(np.sum(speed * np.sin(course))) * gap_s / steps
+    return out
 
 
 class DrBase(NavigatorCore):
@@ -213,20 +238,23 @@ class DrBase(NavigatorCore):
         if v_fix is None:
             return
         self._bridge = None
-        # The velocity error the restart began with, still in the integrated
-        # velocity at the fix (the IMU adds the same to both): resumed at the
-        # saved velocity v0 where it was v1, the position is off by
-        # (v0 - v1) (gap / 2 + time since the start).
+        # The velocity error the restart began with is still in the integrated
+        # velocity at the fix (the IMU added the true change to both).
         dv = v_dr - v_fix
-        shift = dv * (0.5 * b["gap_s"] + (msg["t"] - b["t_start"]))
+        gap = b["gap_s"]
+        v_start = v_fix + (b["v_saved"] - v_dr)  # the true velocity at the start, as estimated
+        # resumed at the saved velocity: off by (saved - true at start) since the start, and
+        # by what the saved velocity alone carried across the gap against the bridge
+        shift = (b["v_saved"] - v_start) * (msg["t"] - b["t_start"]) + (
+            b["v_saved"] * gap - bridge_displacement(b["v_saved"], v_start, gap,
+                                                     s.gps_min_course_speed_m_s))
         self._shift(shift)
         self.hist.shift_positions(shift, slice(0, 3))
-        # Linear is the middle of what the velocity can have done in the gap: it
+        # The bridge is the middle of what the velocity can have done in the gap:
         # changed anywhere between at once (the saved velocity wrong by dv all
         # along) and at the end (right all along): dv gap / 2 either way, a
         # uniform spread of that half-width (a manoeuvre that began within the
         # gap is near one end), beside the two velocities' own errors.
-        gap = b["gap_s"]
         bridge_std = np.hypot(np.abs(dv) * gap / (2.0 * math.sqrt(3.0)),
                               0.5 * gap * np.hypot(b["vel_std"], s.gps_speed_std_m_s))
         self._narrow_position_std(np.hypot(b["pos_std"], bridge_std), b["start_pos_std"])
@@ -309,6 +337,7 @@ class DrBase(NavigatorCore):
                 self.counters_["resumed_from_gps" if r["from_gps"] else "resumed_from_state"] = 1
                 if not r["from_gps"]:
                     self._bridge = {"t_start": t, "gap_s": t - r["t"], "pos_std": r["pos_std"],
+                                    "v_saved": r["vel"],
                                     "vel_std": r["vel_std"], "start_pos_std": pos_std}
                 self._resume = None
             self.started = True
