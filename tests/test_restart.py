@@ -167,3 +167,18 @@ def test_dr_keeps_origin_and_resumes_from_gps_given_a_state_too_old_to_resume_fr
     ref = _h_err(truth, whole.of("nav"))
     k = min(got)
     assert float(np.hypot(*(got[k] - ref[k]))) < 6.0  # a fix's error, not a new frame
+
+
+def test_bridge_is_the_chord_given_a_steady_turn_and_linear_given_no_turn():
+    from services.dr.base import bridge_displacement
+    speed, rate, gap = 12.0, 0.38, 6.0  # a helicopter's turn, a loaded host's restart
+    c0, c1 = 0.3, 0.3 + rate * gap
+    v0 = np.array([speed * math.cos(c0), speed * math.sin(c0), -1.0])
+    v1 = np.array([speed * math.cos(c1), speed * math.sin(c1), 1.0])
+    radius = speed / rate
+    chord = radius * np.array([math.sin(c1) - math.sin(c0), math.cos(c0) - math.cos(c1)])
+    got = bridge_displacement(v0, v1, gap, 1.0, steps=256)
+    np.testing.assert_allclose(got[:2], chord, atol=0.01)
+    assert got[2] == 0.0
+    straight = bridge_displacement(np.array([2.0, 0, 0]), np.array([4.0, 0, 0]), 3.0, 1.0)
+    np.testing.assert_allclose(straight, [9.0, 0.0, 0.0], atol=1e-9)  # constant acceleration

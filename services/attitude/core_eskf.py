@@ -341,11 +341,12 @@ class EskfCore(Core):
         (thesis eq. 2.20) is made of (``RestartLevelling``).  A navigator's
         ``nav`` gives V and dV/dt over the interval its speeds cover (the
         specific force averaged over that same interval): the tilt is known
-        to ``restart_tilt_std_rad``.  With GPS speed alone (no dV/dt) after
-        ``restart_window_s`` the tilt std is ``motion_tilt_std_rad``; with
-        no velocity by ``restart_wait_s``, the level of the specific force
-        alone.  The attitude now is that tilt carried by the turn since;
-        yaw unknown until the heading (``heading_aiding``).
+        to ``restart_tilt_std_rad``.  No navigator heard by ``restart_wait_s``
+        (its ``nav`` comes a schedule hold and its own latency late): with GPS
+        speed alone (no dV/dt) the tilt std is ``motion_tilt_std_rad``; with
+        no velocity, the level of the specific force alone.  The attitude now
+        is that tilt carried by the turn since; yaw unknown until the heading
+        (``heading_aiding``).
         """
         s, lev, vel = self.settings, self._restart, self.velocity
         ab = self.acc_bias_b_m_s2
@@ -356,7 +357,7 @@ class EskfCore(Core):
         gps = s.centripetal and not lev.speeds and imu["t"] - vel.t_s <= vel.stale_s
         if nav is not None:
             q, tilt_std, how = nav, s.restart_tilt_std_rad, "a navigator's speed and its change"
-        elif gps and span_s >= s.restart_window_s:
+        elif gps and span_s >= s.restart_wait_s:  # a navigator's nav may still be on its way
             q, tilt_std, how = lev.attitude(lev.t_first, lev.t_last, vel.speed_m_s, 0.0), \
                 s.motion_tilt_std_rad, f"GPS speed {vel.speed_m_s:.1f} m/s"
         elif span_s >= s.restart_wait_s:

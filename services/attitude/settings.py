@@ -68,9 +68,11 @@ class AttitudeSettings:
             motion at once, without the start-up window's verdict: the body
             turns are integrated with the known bias from the first sample,
             the specific force less ``omega x v`` is averaged in that
-            rotating frame over ``restart_window_s`` (longer, up to
-            ``restart_wait_s``, until a velocity is at hand), the tilt is
-            that average's; the yaw comes from
+            rotating frame over the interval a navigator's ``nav`` speeds
+            cover (at least ``restart_window_s``: their change is the
+            along-track acceleration), or over ``restart_wait_s`` with GPS
+            speed alone when no navigator speaks, and the tilt is that
+            average's; the yaw comes from
             the heading service (``heading_aiding``).  The attitude itself
             is not taken from the file: it is stale by the time of the
             restart.
