@@ -34,7 +34,7 @@ from tests.bench.bench_live import profile_toml
 from tests.conftest import REPO, free_tcp_port
 
 VID = "uav0"
-KEPT = ("attitude", "nav", "nav/origin", "heading", "truth/nav", "status/attitude",
+KEPT = ("attitude", "nav", "nav/origin", "heading", "truth/nav", "diag/attitude", "status/attitude",
         "status/dr", "status/smoother", "status/heading")
 
 

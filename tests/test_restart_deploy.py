@@ -24,9 +24,10 @@ from tests.restarts import Deployment, Truth, score_attitude, score_nav
 pytestmark = pytest.mark.timeout(420)
 
 # (scenario, sim time of the attitude kill): rover straight at 2 m/s before
-# its first turn (36-41 s) which the navigator's restart then meets; heli
-# accelerating to 12 m/s (33-41 s) before its first banked turn (44-52 s).
-CASES = {"rover": 20.0, "heli": 32.0}
+# its first turn (36-41 s) which the navigator's restart then meets; heli at
+# the end of its acceleration to 12 m/s (33-41 s), back before its first
+# banked turn (44-52 s), the navigator killed in the second one.
+CASES = {"rover": 20.0, "heli": 39.5}
 ATTITUDE_HORIZON_S = 12.0
 NAV_HORIZON_S = 10.0
 

@@ -14,10 +14,10 @@ Attitude per sample
     ``attitude_coast_std_rate_rad_s``: seconds of a missing attitude cost a
     little accuracy, not the navigation.  Beyond that the samples are
     dropped (counted) until the attitude comes back.
-    Once integrating, a paired attitude that is not aligned, or whose std
-    is more than twice the coasted one's (a restarted attitude service
-    whose yaw is not referenced yet), is not taken either: the coasted
-    attitude is better, for up to ``attitude_coast_s``.
+    Once integrating, a paired attitude that is not aligned, or whose yaw is
+    not referenced (std above 0.5 rad) where the coasted one's is (a
+    restarted attitude service before its first heading), is not taken
+    either: the coasted attitude is better, for up to ``attitude_coast_s``.
 Start
     Integration starts once the attitude is aligned and its roll and pitch
     std are below ``start_max_tilt_std_rad``.
@@ -66,6 +66,7 @@ from shared.state import age_reason, state_record
 from .mechanisation import mid_quat
 
 SOURCE = "dr"
+UNREFERENCED_YAW_STD_RAD = 0.5  # an attitude whose yaw std is above this has no north yet
 
 
 def bridge_displacement(v0_n_m_s: np.ndarray, v1_n_m_s: np.ndarray, gap_s: float,
@@ -398,8 +399,9 @@ class DrBase(NavigatorCore):
             return aligned  # coasted as long as allowed: the attitude at hand, if levelled
         if not aligned:
             return False
-        coast_std = float(np.max(np.hypot(self._att_std, self._coast_std_rad)))
-        return max(att["std"]) <= max(2.0 * coast_std, coast_std + 0.01)
+        # a restarted attitude service's yaw is not referenced yet where the coasted one is
+        coast_yaw_std = float(np.hypot(self._att_std[2], self._coast_std_rad))
+        return not (att["std"][2] > UNREFERENCED_YAW_STD_RAD > coast_yaw_std)
 
     def _on_gap(self):
         """A gap in the IMU stream (subclasses restart what depends on continuity)."""

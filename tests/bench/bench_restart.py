@@ -31,7 +31,7 @@ from tests.restarts import Deployment, Truth, score_attitude, score_heading, sco
 
 RESULTS = Path(__file__).resolve().parent / "results"
 HORIZON_S = 12.0
-START_S = {"rover": 20.0, "heli": 32.0}
+START_S = {"rover": 20.0, "heli": 39.5}
 
 
 def _settle(dep: Deployment, kill: dict, horizon_s: float = HORIZON_S):
