@@ -30,7 +30,8 @@ paired (a stream derived per sample, e.g. ``attitude`` for heading and dr)
     comes, until a later partner shows it never will (each key arrives in
     order), or until ``pair_max_wait`` later driving samples are waiting
     (the deriving service is absent or stalled): then it goes alone,
-    counted in ``unpaired``.  From then on, until a partner comes again,
+    counted in ``unpaired``.  From then on, until a partner comes again
+    (even one too late for its own sample: a restarted service),
     samples go without waiting (a service that is down costs no latency).
 aiding (GPS, odometry, heading, nav, attitude for the smoother)
     Released in ``t`` order right before the first driving sample whose
@@ -221,6 +222,9 @@ class InputSchedule:
         t_released = self._t_released
         if t_released is not None and msg["t"] <= t_released:
             self._drop("partner_late", f"{self.inputs.paired} came after its imu sample was used")
+            # the deriving service is back (restarted, or caught up): wait for it
+            # again, or every later partner comes after its sample too
+            self._partner_absent = False
             return []
         self._partners[key] = msg
         self._partner_t_max = max(self._partner_t_max, msg["t"])
