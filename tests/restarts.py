@@ -155,8 +155,9 @@ def _first_after(msgs: list[dict], t: float) -> int | None:
 
 def score_attitude(dep: Deployment, kill: dict, truth: Truth, horizon_s: float) -> dict:
     """How the restarted attitude did (times from its first message after the kill)."""
-    att = sorted(dep.messages("attitude"), key=lambda m: m["t"])
     t_kill = kill["t_kill"]
+    att = sorted((m for m in dep.messages("attitude") if m["t"] <= t_kill + horizon_s + 15.0),
+                 key=lambda m: m["t"])
     i = _first_after(att, t_kill)
     if i is None:
         return {"back": False}
@@ -238,9 +239,10 @@ def _nav_error(nav: list[dict], origin: dict, truth: Truth) -> tuple[np.ndarray,
 
 def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0) -> dict:
     """How the restarted navigator did (horizontal position error against the truth)."""
-    nav = dep.messages("nav")
-    origins = dep.messages("nav/origin")
     t_kill = kill["t_kill"]
+    t_end = t_kill + horizon_s + 15.0  # what later kills did is theirs
+    nav = [m for m in dep.messages("nav") if m["t"] <= t_end]
+    origins = [m for m in dep.messages("nav/origin") if m["t"] <= t_end]
     i = _first_after(nav, t_kill)
     if i is None or not origins:
         return {"back": False}
@@ -272,7 +274,8 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
                                                 - vec_b[-1]))),
         "error_change_back_m": float(np.hypot(*(vec_a[0] - vec_b[-1]))),
         "error_max_10_s_m": float(err_a[window].max()),
-        "error_over_sigma_max_10_s": float(np.nanmax(err_a[window] / sigma_h[window])),
+        "error_over_sigma_max_10_s": float(np.nanmax(err_a[window] / np.where(
+            sigma_h[window] > 0, sigma_h[window], np.nan))) if window.any() else None,
         "origin_unchanged": bool(same and after_origins),
         "origins_after": len(after_origins),
         "origin_rate_hz": (len(origin_times) - 1) / (origin_times[-1] - origin_times[0])
@@ -285,7 +288,8 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
 
 
 def score_heading(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0) -> dict:
-    hd = [m for m in dep.messages("heading") if m["t"] > kill["t_kill"]]
+    hd = [m for m in dep.messages("heading")
+          if kill["t_kill"] < m["t"] <= kill["t_kill"] + horizon_s + 15.0]
     if not hd:
         return {"back": False}
     t = np.array([m["t"] for m in hd])
