@@ -153,10 +153,15 @@ def _first_after(msgs: list[dict], t: float) -> int | None:
     return next((i for i, m in enumerate(msgs) if m["t"] > t), None)
 
 
+def _until(kill: dict, horizon_s: float) -> float:
+    """The end of a kill's window: the next kill (``kill["t_next"]``) or its horizon."""
+    return kill.get("t_next") or kill["t_kill"] + horizon_s + 15.0
+
+
 def score_attitude(dep: Deployment, kill: dict, truth: Truth, horizon_s: float) -> dict:
     """How the restarted attitude did (times from its first message after the kill)."""
     t_kill = kill["t_kill"]
-    att = sorted((m for m in dep.messages("attitude") if m["t"] <= t_kill + horizon_s + 15.0),
+    att = sorted((m for m in dep.messages("attitude") if m["t"] <= _until(kill, horizon_s)),
                  key=lambda m: m["t"])
     i = _first_after(att, t_kill)
     if i is None:
@@ -240,7 +245,7 @@ def _nav_error(nav: list[dict], origin: dict, truth: Truth) -> tuple[np.ndarray,
 def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0) -> dict:
     """How the restarted navigator did (horizontal position error against the truth)."""
     t_kill = kill["t_kill"]
-    t_end = t_kill + horizon_s + 15.0  # what later kills did is theirs
+    t_end = _until(kill, horizon_s)  # what later kills did is theirs
     nav = [m for m in dep.messages("nav") if m["t"] <= t_end]
     origins = [m for m in dep.messages("nav/origin") if m["t"] <= t_end]
     i = _first_after(nav, t_kill)
@@ -289,7 +294,7 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
 
 def score_heading(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0) -> dict:
     hd = [m for m in dep.messages("heading")
-          if kill["t_kill"] < m["t"] <= kill["t_kill"] + horizon_s + 15.0]
+          if kill["t_kill"] < m["t"] <= _until(kill, horizon_s)]
     if not hd:
         return {"back": False}
     t = np.array([m["t"] for m in hd])

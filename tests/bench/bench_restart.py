@@ -10,7 +10,9 @@ attitude, heading, dead reckoning, then the smoother after ``deploy/swap
 nav smoother``.  The estimators with a state file (attitude, dr, smoother)
 are killed twice: once as deployed, once with the state file removed just
 before the kill, which is what a restart was before the state files (the
-reference beside each figure, in the same run).
+reference beside each figure, in the same run; the attitude's last, as what
+it leaves behind would be every later kill's start).  Each kill is scored
+up to the next one.
 
 Figures per kill: seconds from the kill to the first message of the new
 process (``down_s``); attitude: time from that message until roll and pitch
@@ -53,12 +55,17 @@ def run_vehicle(scenario: str) -> list[dict]:
     rows = []
     with Deployment(scenario) as dep:
         dep.wait_sim_time(START_S[scenario])
-        kills = [_kill(dep, "attitude"), _kill(dep, "attitude", without_state=True),
-                 _kill(dep, "heading"), _kill(dep, "dr"), _kill(dep, "dr", without_state=True)]
+        # the attitude without its state last: what it leaves (degrees of tilt) would
+        # be the starting point of every later kill
+        kills = [_kill(dep, "attitude"), _kill(dep, "heading"), _kill(dep, "dr"),
+                 _kill(dep, "dr", without_state=True)]
         dep.swap("smoother")
         time.sleep(5.0)
-        kills += [_kill(dep, "smoother"), _kill(dep, "smoother", without_state=True)]
+        kills += [_kill(dep, "smoother"), _kill(dep, "smoother", without_state=True),
+                  _kill(dep, "attitude", without_state=True)]
         truth = Truth(dep.messages("truth/nav"))
+        for k, k_next in zip(kills, kills[1:] + [None]):
+            k["t_next"] = None if k_next is None else k_next["t_kill"]
         for k in kills:
             service = k["service"]
             if service == "attitude":
