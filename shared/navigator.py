@@ -238,6 +238,29 @@ class Handover:
                 res.emit("nav_claim", claim_message(t, 0, self.source, "claim", t))
         return self.filter(res)
 
+    def time_reset(self, t: float):
+        """The IMU clock jumped to ``t``.
+
+        Forwards (a stall, a gap) every time held is earlier than ``t`` and
+        every comparison still holds: nothing changes.  Back, every data time
+        held is of the old base: nothing it published is compared with the
+        new base (it would be silent until the new clock caught up: a
+        latch); a claim under way is dropped (ours is made again at the next
+        ``nav``), and a silenced navigator's claim timeout starts again
+        from ``t``.
+        """
+        self.counters["time_resets"] += 1
+        if self._t_now is None or t > self._t_now:
+            return
+        self._t_now = self._t_first = None
+        self._t_published = -math.inf
+        self._other_nav = self._other_nav_heard_t = None
+        if self.role == SILENCED:  # still silenced by the same claimer
+            self._silenced_at_t = t
+        else:
+            self._t_cut = self._claimer = None
+            self._held = []
+
     # ---- the core's outputs --------------------------------------------
     def filter(self, res: Result) -> Result:
         """What of the core's result to publish now."""
