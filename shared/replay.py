@@ -45,17 +45,27 @@ NAVIGATORS = ("dr", "smoother")
 class _Watch:
     """Latest data time of each watched output key (callbacks only store).
 
-    Every key is waited for from the start, before its first message too (a
-    replay that ran ahead until each estimator had spoken left the services
-    seconds behind, their partners past the schedule's hold); one that has
-    not moved for ``stall_s`` is not waited for until it moves.
+    Every key is waited for from the first sample sent (``start``), before
+    its own first message too (a replay that ran ahead until each estimator
+    had spoken left the services seconds behind, their partners past the
+    schedule's hold); one that has not moved for ``stall_s`` is not waited
+    for until it moves.
     """
 
     def __init__(self, watched: list[str]):
         self.lock = threading.Condition()
+        self.watched = watched
+        self.t: dict[str, float] = {}
+        self.moved_wall_s: dict[str, float] = {}
+
+    def start(self, t0: float):
+        """The first driving sample, of data time ``t0``, is about to be sent: every
+        watched key counts as being there, until it shows where it is."""
         now = time.monotonic()
-        self.t: dict[str, float] = {k: -float("inf") for k in watched}
-        self.moved_wall_s: dict[str, float] = {k: now for k in watched}
+        with self.lock:
+            for k in self.watched:
+                self.t.setdefault(k, t0)
+                self.moved_wall_s.setdefault(k, now)
 
     def on_sample(self, sample):
         try:
@@ -108,6 +118,7 @@ def replay_live(session: zenoh.Session, path: str | Path, speed: float | None = 
     pubs: dict[str, zenoh.Publisher] = {}
     bar = _progress(len(records), progress)
     n = 0
+    started = False
     try:
         t0_rec = t0_host = None
         for key, recv_ns, payload in records:
@@ -116,6 +127,9 @@ def replay_live(session: zenoh.Session, path: str | Path, speed: float | None = 
             if keys.kind_of(key) == "imu":
                 t = recording.message_time_ns(payload)
                 if t is not None:
+                    if not started:
+                        watch.start(t * 1e-9)
+                        started = True
                     watch.wait_until(t * 1e-9 - window_s, stall_s, stop)
             if speed is not None:
                 if t0_rec is None:

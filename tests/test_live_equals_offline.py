@@ -136,13 +136,6 @@ def broad_figures(trial: broad.Trial, out: dict) -> dict:
             "heading_service_deg": e["heading_service_deg"], "missing": e["missing"]}
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "live at --speed max the heading service pairs its first ~260 imu samples with no "
-    "attitude (status: schedule_unpaired and schedule_dropped_partner_late 261 of 3428 on "
-    "a 12 s slice, with ins replay waiting for every output from the start): the attitude "
-    "lags more than pair_max_wait (200 samples, 0.7 s at BROAD's 286 Hz) at start-up, and "
-    "the heading filter never rejoins the offline one (2841 of 3428 messages differ; on 45 s "
-    "its RMSE is 9.3 deg live, 2.2 deg offline)"))
 def test_live_gives_the_offline_figures_given_a_broad_trial(tmp_path):
     full = broad.load(data_dir("broad"), BROAD_TRIAL)
     n = int(BROAD_SLICE_S * full.fs_hz)
