@@ -2,7 +2,12 @@
 
 Pure core: validated messages in (``imu``, ``gps``, ``attitude``,
 ``heading``), messages out (``nav`` at IMU rate, ``diag`` per GPS epoch);
-time is the messages' ``t``.  GTSAM types stay inside this module.
+time is the messages' ``t``.  This module holds the graph and its
+keyframes; its pieces are modules of their own: the factors (``factors``),
+GNSS conditioning (``gnss``), the alignment (``alignment``: the first
+keyframe's priors, the in-motion yaw), the gated aid sources
+(``aid_sources``: GPS position, GPS velocity, compass heading) and the
+fixed-lag wrapper (``fixed_lag``).
 
 The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
 ``IMUKittiExampleGPS``):
@@ -25,12 +30,13 @@ The graph (Forster et al. 2017, "On-manifold preintegration"; GTSAM's
   loose in down): it is what holds the solution through an outage;
 * a yaw factor on ``X(k)`` from a calibrated compass heading (the heading
   service's ``heading_true``), one a second once the yaw is aligned;
-* priors on the first keyframe from a static alignment.
+* priors on the first keyframe from the alignment.
 
-Every fix is first gated: the innovation (predicted antenna position minus
-measured, NED m) is tested against its variance (marginal covariance of the
-keyframe, propagated through the lever arm, plus R) with a chi-square test;
-so is every heading, against the keyframe's yaw.
+Every fix is first gated (``aid_sources``): the innovation (predicted
+antenna position minus measured, NED m) is tested against its variance
+(marginal covariance of the keyframe, propagated through the lever arm,
+plus R) with a chi-square test; so is its velocity, and every heading,
+against the keyframe's yaw.
 A fixed-lag smoother on iSAM2 (QR factorisation; ``fixed_lag``, which keeps
 the elimination in time order) keeps ``lag_s`` of keyframes, so every update
 costs the same however long the run.
@@ -47,20 +53,16 @@ import gtsam
 import numpy as np
 from gtsam.symbol_shorthand import B, G, V, X
 
-from services.smoother.factors import (
-    gauss_markov_factor,
-    gps_bias_factor,
-    heading_factor,
-    yaw_jacobian,
-    yaw_of,
-)
+from services.smoother import aid_sources, alignment
+from services.smoother.alignment import InMotionYaw, Priors
+from services.smoother.factors import gauss_markov_factor, gps_bias_factor, heading_factor, yaw_of
 from services.smoother.fixed_lag import TimeOrderedFixedLag
 from services.smoother.gnss import Fix, to_fix, unusable, with_track_velocity
 from services.smoother.settings import SmootherSettings
 from shared.aiding import diag_record
 from shared.core import Result
 from shared.earth import LocalFrame
-from shared.frames import level_from_specific_force, skew, wrap_pi
+from shared.frames import wrap_pi
 from shared.navigator import NavigatorCore, nav_message
 from shared.schedule import Inputs
 
@@ -201,8 +203,7 @@ class SmootherCore(NavigatorCore):
         self._pim.integrateMeasurement(acc_b, gyr_b, dt)
         if t - self._kf_t[-1] >= 1.0 / self.settings.keyframe_rate_hz - 1e-9:
             self._add_keyframe(t, res)
-        for _, _, pim in self._yaw_refs:
-            pim.integrateMeasurement(acc_b, gyr_b, dt)
+        self._yaw_refs.integrate(acc_b, gyr_b, dt)
         res.emit("nav", self._nav_message(t, msg["src_ns"]))
 
     def on_gps(self, msg: dict, res: Result):
@@ -286,10 +287,9 @@ class SmootherCore(NavigatorCore):
         self._pending: list[Fix] = []
         self._heading_pending: list[dict] = []  # heading messages waiting for their keyframe
         self._heading_queued_t: float | None = None
-        self._yaw_refs: deque = deque()
-        self._gps_rejected_since: float | None = None  # t of the first of the rejected fixes
-        self._gps_fused_t: float | None = None  # t of the latest fused fix
-        self._vel_rejected_since: float | None = None  # same for the GPS velocity
+        self._yaw_refs = InMotionYaw(self._imu_params, self.settings)
+        self._gps_pos = aid_sources.GpsPosition(self.settings)
+        self._gps_vel = aid_sources.GpsVelocity(self.settings)
         self._kf_t: list[float] = []   # keyframe times; index = keyframe number - self._k0
         self._k0 = 0
 
@@ -315,76 +315,31 @@ class SmootherCore(NavigatorCore):
     # ---- initialisation (static alignment) ------------------------------
     def _initialise(self, out: Result):
         s = self.settings
+        if not self._align:
+            return  # no IMU sample yet
         t0, _, _ = self._align[-1]
         if t0 - self._align[0][0] < s.align_min_s:
             return
         fix = self._init_fix
         if abs(t0 - fix.t) > s.init_fix_max_age_s:
             return  # the fix is not of this moment: wait for a fresher one
-        acc = np.array([a for _, a, _ in self._align])
-        gyr = np.array([g for _, _, g in self._align])
-        acc_mean = acc.mean(axis=0)
         if fix.vel_ne_m_s is None:
             return  # an unknown velocity: wait for a fix that tells it
-        speed = float(np.hypot(*fix.vel_ne_m_s))
-        # At rest, not just quiet: a steady cruise looks the same to the IMU.
-        at_rest = (gyr.std(axis=0).max() < s.stationary_gyr_std_rad_s
-                   and np.linalg.norm(acc, axis=1).std() < s.stationary_acc_std_m_s2
-                   and speed < s.min_course_speed_m_s)
-        if self._attitude is not None:
-            roll, pitch = self._attitude["roll"], self._attitude["pitch"]
-        else:
-            roll, pitch = level_from_specific_force(acc_mean)
-        if at_rest:
-            gyr_bias, gyr_bias_std = gyr.mean(axis=0), s.gyr_bias_rest_std_rad_s
-        elif self._attitude is not None:
-            gyr_bias, gyr_bias_std = np.asarray(self._attitude["gyro_bias"]), s.gyr_bias_std_rad_s
-        else:
-            gyr_bias, gyr_bias_std = np.zeros(3), s.gyr_bias_std_rad_s
-        yaw, yaw_std = self._initial_yaw(fix, speed)
-        R_nb = gtsam.Rot3.Ypr(yaw, pitch, roll)
-        C_nb = R_nb.matrix()
-        vel_n = np.array([*fix.vel_ne_m_s, 0.0])
-        # GPS says nothing about the vertical velocity, except that it is zero at rest
-        vel_std = np.array([fix.vel_std_m_s] * 2 + [fix.vel_std_m_s if at_rest else s.vel_std_m_s])
-        pos_n = fix.pos_n_m + vel_n * (t0 - fix.t) - C_nb @ self._lever_b_m
-        pose = gtsam.Pose3(R_nb, pos_n)
-        # Pose3 noise lives in the body tangent space [rotation, translation]:
-        # rotate the NED-frame covariances into it (Sigma_b = C_bn Sigma_n C_nb).
-        rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [yaw_std ** 2])
-        # the fix is position + slow error + white: the position's prior has both
-        # (the slow error starts as its own prior, uncorrelated: a little lost)
+        acc = np.array([a for _, a, _ in self._align])
+        gyr = np.array([g for _, _, g in self._align])
         g_var_n = np.zeros(3) if self._gps_bias_std_n_m is None else self._gps_bias_std_n_m ** 2
-        pos_cov_n = np.diag(fix.pos_var_n_m2 + g_var_n)
-        pose_cov = np.zeros((6, 6))
-        pose_cov[:3, :3] = C_nb.T @ rot_cov_n @ C_nb
-        pose_cov[3:, 3:] = C_nb.T @ pos_cov_n @ C_nb
-        # At rest |f| is g: the accelerometer bias along the measured vertical
-        # is |f_mean| - g (the components across it are tilt, not observable yet).
-        acc_bias = np.zeros(3)
-        acc_bias_cov = np.eye(3) * s.acc_bias_std_m_s2 ** 2
-        if at_rest:
-            u_b = acc_mean / np.linalg.norm(acc_mean)
-            acc_bias = (np.linalg.norm(acc_mean) - s.gravity_m_s2) * u_b
-            acc_bias_cov += (s.acc_bias_rest_std_m_s2 ** 2 - s.acc_bias_std_m_s2 ** 2) \
-                * np.outer(u_b, u_b)
-        bias = gtsam.imuBias.ConstantBias(acc_bias, gyr_bias)
-        bias_cov = np.zeros((6, 6))
-        bias_cov[:3, :3] = acc_bias_cov
-        bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std ** 2
-
-        self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, bias)
-        self._yaw_aligned = yaw_std < s.loose_yaw_std_rad
+        priors = alignment.static_priors(acc, gyr, t0, fix, self._attitude, self._heading, s,
+                                         self._lever_b_m, g_var_n)
+        self._yaw_aligned = priors.yaw_aligned
         # A yaw not found yet (the loose prior, at rest) swings by up to a radian
         # from one update to the next, and every update relinearises the whole
         # window for it: keep that window short until the in-motion alignment
         # (which needs the receiver's velocity; without it the graph alone finds
         # the yaw, in turns, and needs the whole lag for that).
         short = not self._yaw_aligned and self._prev_fix.vel_ne_m_s is not None
-        self._start_smoother(0, t0, pose, pose_cov, vel_n, np.diag(vel_std ** 2), bias, bias_cov,
-                             np.zeros(3), np.diag(g_var_n),
-                             s.loose_yaw_lag_s if short else s.lag_s)
-        self._yaw_refs = deque()  # (t, vel_ne_m_s, preintegration since) of recent fixes
+        self._start_smoother(0, t0, priors, s.loose_yaw_lag_s if short else s.lag_s)
+        self._pim = gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)
+        self._yaw_refs.clear()
         self._init_fix = None
         self._align.clear()
         lat0, lon0, alt0 = self.origin
@@ -393,29 +348,27 @@ class SmootherCore(NavigatorCore):
         out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", fused=True,
                                      reason="initial position prior", attempt=False))
         self.counters_["gps_used"] += 1
-        self._gps_fused_t = fix.t
+        self._gps_pos.initialised(fix.t)
 
-    def _start_smoother(self, k, t, pose, pose_cov, vel_n, vel_cov, bias, bias_cov,
-                        gps_err_n_m, gps_err_cov, lag_s: float):
-        """A new smoother of ``lag_s`` whose first keyframe ``k`` at ``t`` has these priors.
-
-        pose_cov (6, 6) in the Pose3 body tangent space [rotation, translation];
-        vel_cov (3, 3) NED; bias_cov (6, 6) [acc, gyro]; gps_err_n_m (3,) and
-        gps_err_cov (3, 3) NED: the receiver's slow error (unused without it).
-        """
+    def _start_smoother(self, k: int, t: float, priors: Priors, lag_s: float):
+        """A new smoother of ``lag_s`` whose first keyframe ``k`` at ``t`` has ``priors``."""
         Gaussian = gtsam.noiseModel.Gaussian.Covariance
+        pose = gtsam.Pose3(gtsam.Rot3(priors.C_nb), priors.pos_n_m)
+        vel_n = priors.vel_n_m_s
+        bias = gtsam.imuBias.ConstantBias(priors.acc_bias_b_m_s2, priors.gyr_bias_b_rad_s)
         graph = gtsam.NonlinearFactorGraph()
-        graph.add(gtsam.PriorFactorPose3(X(k), pose, Gaussian(pose_cov)))
-        graph.add(gtsam.PriorFactorVector(V(k), vel_n, Gaussian(vel_cov)))
-        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, Gaussian(bias_cov)))
+        graph.add(gtsam.PriorFactorPose3(X(k), pose, Gaussian(priors.pose_cov)))
+        graph.add(gtsam.PriorFactorVector(V(k), vel_n, Gaussian(priors.vel_cov)))
+        graph.add(gtsam.PriorFactorConstantBias(B(k), bias, Gaussian(priors.bias_cov)))
         values = gtsam.Values()
         values.insert(X(k), pose)
         values.insert(V(k), vel_n)
         values.insert(B(k), bias)
         stamps = {X(k): t, V(k): t, B(k): t}
         if self._gps_bias_std_n_m is not None:
-            graph.add(gtsam.PriorFactorVector(G(k), gps_err_n_m, Gaussian(gps_err_cov)))
-            values.insert(G(k), gps_err_n_m)
+            graph.add(gtsam.PriorFactorVector(G(k), priors.gps_err_n_m,
+                                              Gaussian(priors.gps_err_cov)))
+            values.insert(G(k), priors.gps_err_n_m)
             stamps[G(k)] = t
         self._smoother = self._new_smoother(lag_s)
         self._smoother.update(graph, values, stamps)
@@ -428,92 +381,45 @@ class SmootherCore(NavigatorCore):
 
     def _align_yaw_in_motion(self, fix: Fix, out: Result):
         """Yaw started loose (no heading, at rest): find it from the first change
-        of velocity (in-motion alignment, Groves 14.2.3).  Since a recent fix
-        the IMU's velocity change, preintegrated in that fix's body frame and
-        turned into NED with the current estimate of its attitude, is the GPS
-        velocity change turned by the yaw error.
-        """
+        of velocity (``alignment.InMotionYaw``) and restart turned by it."""
         s = self.settings
-        refs = self._yaw_refs
         oldest_t = self._kf_t[self._oldest_usable()]  # keyframes before it are marginalised
-        while refs and refs[0][0] < max(fix.t - s.yaw_align_window_s, oldest_t):
-            refs.popleft()
-        for t_ref, vel_ref_ne, pim in refs:
-            d_gps = fix.vel_ne_m_s - vel_ref_ne
-            if np.hypot(*d_gps) < s.yaw_align_dv_m_s:
-                continue
-            C_ref = self._smoother.calculateEstimatePose3(
-                X(self._k0 + self._nearest_keyframe(t_ref))).rotation().matrix()
-            d_imu = (C_ref @ pim.deltaVij())[:2]
-            turn = math.atan2(d_imu[0] * d_gps[1] - d_imu[1] * d_gps[0], d_imu @ d_gps)
-            self._yaw_aligned = True
-            self._restart_with_yaw_turned(turn, fix, out)
-            self._yaw_refs = deque()
-            self.counters_["yaw_alignments"] += 1
-            out.emit("diag", diag_record(fix.t, fix.src_ns, "yaw_align", [-turn],
-                                       [s.yaw_align_std_rad ** 2], 0.0, True,
-                                       "in-motion yaw alignment from the GPS velocity change"))
+        turn = self._yaw_refs.offer(
+            fix, oldest_t, self._bias,
+            lambda t: self._smoother.calculateEstimatePose3(
+                X(self._k0 + self._nearest_keyframe(t))).rotation().matrix())
+        if turn is None:
             return
-        refs.append((fix.t, fix.vel_ne_m_s,
-                     gtsam.PreintegratedCombinedMeasurements(self._imu_params, self._bias)))
+        self._yaw_aligned = True
+        self._restart_with_yaw_turned(turn, fix, out)
+        self.counters_["yaw_alignments"] += 1
+        out.emit("diag", diag_record(fix.t, fix.src_ns, "yaw_align", [-turn],
+                                     [s.yaw_align_std_rad ** 2], fused=True,
+                                     reason="in-motion yaw alignment from the GPS velocity "
+                                            "change", attempt=False))
 
     def _restart_with_yaw_turned(self, turn_rad: float, fix: Fix, out: Result):
         """Restart the smoother at its latest keyframe with the attitude turned by
-        ``turn_rad`` about down; vertical velocity, biases and the receiver's slow
-        error carry over with their marginal covariances; the horizontal
-        velocity is the fix's, and so is the position: the old one was carried
-        with the wrong yaw since the vehicle began to move.  Roll, pitch and the
-        horizontal accelerometer bias start again from the alignment's priors:
-        at rest only their sum is seen, and linearised about a yaw of unknown
-        sign their marginals had shrunk to centimetres per second squared when
-        the bias could be half a metre per second squared off (the turns that
-        tell them apart then looked like velocity glitches)."""
-        s = self.settings
+        ``turn_rad`` about down (``alignment.turned_priors``)."""
         k = self._k0 + len(self._kf_t) - 1
-        vel_cov = self._smoother.marginalCovariance(V(k))
-        bias_cov = self._smoother.marginalCovariance(B(k))
-        C_old = self._state.attitude().matrix()
-        C_nb = gtsam.Rot3.Yaw(turn_rad).matrix() @ C_old
-        rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [s.yaw_align_std_rad ** 2])
-        # accelerometer bias: the vertical (NED) part keeps its marginal
-        acc_cov_n = C_old @ bias_cov[:3, :3] @ C_old.T
-        acc_cov_n = np.diag([s.acc_bias_std_m_s2 ** 2] * 2 + [acc_cov_n[2, 2]])
-        bias_cov = bias_cov.copy()
-        bias_cov[:3, :] = bias_cov[:, :3] = 0.0
-        bias_cov[:3, :3] = C_old.T @ acc_cov_n @ C_old
         g_n, g_cov = np.zeros(3), np.zeros((3, 3))
         if self._gps_bias_std_n_m is not None:
             g_n = self._smoother.calculateEstimateVector(G(k))
             g_cov = self._smoother.marginalCovariance(G(k))
-        vel_n = np.array([*fix.vel_ne_m_s, self._state.velocity()[2]])
-        pos_n = (fix.pos_n_m - g_n - C_nb @ self._lever_b_m
-                 - vel_n * (fix.t - self._kf_t[-1]))
-        pos_cov_n = np.diag(fix.pos_var_n_m2) + g_cov
-        new_pose_cov = np.zeros((6, 6))
-        new_pose_cov[:3, :3] = C_nb.T @ rot_cov_n @ C_nb
-        new_pose_cov[3:, 3:] = C_nb.T @ pos_cov_n @ C_nb
-        new_vel_cov = np.diag([fix.vel_std_m_s ** 2] * 2 + [vel_cov[2, 2]])
-        pose = gtsam.Pose3(gtsam.Rot3(C_nb), pos_n)
+        priors = alignment.turned_priors(
+            turn_rad, fix, self._kf_t[-1], self._state.attitude().matrix(),
+            self._state.velocity()[2], self._smoother.marginalCovariance(V(k)),
+            self._bias.accelerometer(), self._bias.gyroscope(),
+            self._smoother.marginalCovariance(B(k)), g_n, g_cov, self.settings,
+            self._lever_b_m)
         for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
             # their keyframes are gone with the old smoother
             self.counters_["gps_dropped_stale"] += 1
             out.emit("diag", diag_record(old.t, old.src_ns, "gps", reason="older than the yaw "
                                          "alignment restart", attempt=False))
         self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
-        self._start_smoother(k, self._kf_t[-1], pose, new_pose_cov, vel_n, new_vel_cov,
-                             self._bias, bias_cov, g_n, g_cov, s.lag_s)
-
-    def _initial_yaw(self, fix: Fix, speed: float) -> tuple[float, float]:
-        s = self.settings
-        if self._heading is not None:
-            if self._heading["heading_true"] is not None:
-                return self._heading["heading_true"], (
-                    s.heading_std_rad if self._heading["calibrated"]
-                    else s.uncalibrated_heading_std_rad)
-            return self._heading["heading"], s.magnetic_heading_std_rad
-        if speed >= s.min_course_speed_m_s:
-            return math.atan2(fix.vel_ne_m_s[1], fix.vel_ne_m_s[0]), s.course_heading_std_rad
-        return 0.0, s.loose_yaw_std_rad
+        # the preintegration since that keyframe carries on
+        self._start_smoother(k, self._kf_t[-1], priors, self.settings.lag_s)
 
     # ---- GPS -------------------------------------------------------------
     def _oldest_usable(self) -> int:
@@ -529,7 +435,6 @@ class SmootherCore(NavigatorCore):
 
     def _gps_factors(self, graph, out: Result):
         """Gate the fixes whose keyframe has been optimised; add those that pass."""
-        s = self.settings
         waiting = []
         oldest = self._oldest_usable()
         for fix in self._pending:
@@ -545,79 +450,40 @@ class SmootherCore(NavigatorCore):
                 out.drop("gps fix older than the smoother lag")
                 continue
             k = self._k0 + i
-            t_kf = self._kf_t[i]
-            dt = fix.t - t_kf
+            dt = fix.t - self._kf_t[i]
             pose = self._smoother.calculateEstimatePose3(X(k))
             vel_n = self._smoother.calculateEstimateVector(V(k))
             vel_cov = self._smoother.marginalCovariance(V(k))
             C_nb = pose.rotation().matrix()
-            # antenna position at the fix time: p + C_nb l + v dt; its Jacobian
-            # wrt the Pose3 tangent [dtheta, dp] (body) is [-C_nb [l]x, C_nb].
-            pred_n = pose.translation() + C_nb @ self._lever_b_m + vel_n * dt
-            J = np.hstack([-C_nb @ skew(self._lever_b_m), C_nb])
-            R = np.diag(fix.pos_var_n_m2) + vel_cov * dt * dt
             if self._gps_bias_std_n_m is None:
-                S = J @ self._smoother.marginalCovariance(X(k)) @ J.T + R
+                pred = aid_sources.predict_position(
+                    fix, dt, C_nb, pose.translation(), vel_n,
+                    self._smoother.marginalCovariance(X(k)), vel_cov, self._lever_b_m)
             else:
-                # plus the receiver's slow error at the keyframe
                 joint = self._smoother.getISAM2().jointMarginalCovariance([X(k), G(k)])
-                JP_xg = J @ joint.at(X(k), G(k))
-                pred_n = pred_n + self._smoother.calculateEstimateVector(G(k))
-                S = (J @ joint.at(X(k), X(k)) @ J.T + JP_xg + JP_xg.T
-                     + joint.at(G(k), G(k)) + R)
-            innov = pred_n - fix.pos_n_m
-            ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_gate_chi2
-            # Rejected for longer than the timeout: the prediction, not GPS, is
-            # what went wrong (an over-confident model); fuse again (the
-            # reset-to-GPS of field filters, e.g. PX4 ekf2).
-            timed_out = (self._gps_rejected_since is not None
-                         and fix.t - self._gps_rejected_since > s.gps_gate_timeout_s)
-            after_gap = (self._gps_fused_t is not None
-                         and fix.t - self._gps_fused_t > s.gps_gate_max_gap_s)
-            if ratio > 1.0 and not timed_out and not after_gap:
-                if self._gps_rejected_since is None:
-                    self._gps_rejected_since = fix.t
-                self.counters_["gps_rejected_gate"] += 1
-                out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
-                                           False, "innovation gate"))
-            else:
-                # Huber knee at gps_huber_k sigmas of the innovation (S), expressed
-                # on the factor's residual (whitened by R): a fix that the
-                # prediction explains keeps full weight however small R is.
-                dist_S = math.sqrt(ratio * s.gps_gate_chi2)
-                dist_R = math.sqrt(float(innov @ np.linalg.solve(R, innov)))
-                knee = s.gps_huber_k * dist_R / max(dist_S, 1e-9)
-                reason = None
-                if timed_out:
-                    reason = "fused after the gate timeout"
-                    knee = 1e9
-                    self.counters_["gps_gate_timeouts"] += 1
-                    self.counters_["gps_used"] += 1
-                elif ratio > 1.0:  # after_gap
-                    reason = (f"not gated: {fix.t - self._gps_fused_t:.1f} s since the last "
-                              f"fused fix; Huber weight {s.gps_huber_k / dist_S:.2f}")
-                    self.counters_["gps_ungated_after_gap"] += 1
-                    self.counters_["gps_down_weighted"] += 1
-                elif dist_S > s.gps_huber_k:
-                    reason = f"down-weighted: Huber weight {s.gps_huber_k / dist_S:.2f}"
-                    self.counters_["gps_down_weighted"] += 1
-                else:
-                    self.counters_["gps_used"] += 1
+                pred = aid_sources.predict_position(
+                    fix, dt, C_nb, pose.translation(), vel_n, joint.at(X(k), X(k)), vel_cov,
+                    self._lever_b_m, self._smoother.calculateEstimateVector(G(k)),
+                    joint.at(X(k), G(k)), joint.at(G(k), G(k)))
+            decision = self._gps_pos.decide(fix.t, pred)
+            self._count(decision)
+            if decision.fused:
                 noise = gtsam.noiseModel.Robust.Create(
-                    gtsam.noiseModel.mEstimator.Huber.Create(max(knee, 1e-3)),
-                    gtsam.noiseModel.Gaussian.Covariance(R))
-                pos_kf_n = fix.pos_n_m - vel_n * dt  # the fix moved to the keyframe's time
+                    gtsam.noiseModel.mEstimator.Huber.Create(decision.huber_k),
+                    gtsam.noiseModel.Gaussian.Covariance(pred.R))
                 if self._gps_bias_std_n_m is None:
-                    graph.add(gtsam.GPSFactorArm(X(k), pos_kf_n, self._lever_b_m, noise))
+                    graph.add(gtsam.GPSFactorArm(X(k), pred.pos_kf_n_m, self._lever_b_m, noise))
                 else:
-                    graph.add(gps_bias_factor(X(k), G(k), pos_kf_n, self._lever_b_m, noise))
-                self._gps_rejected_since = None
-                self._gps_fused_t = fix.t
-                out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", innov, np.diag(S), ratio,
-                                           True, reason))
+                    graph.add(gps_bias_factor(X(k), G(k), pred.pos_kf_n_m, self._lever_b_m,
+                                              noise))
+            out.emit("diag", decision.diag(fix.t, fix.src_ns, "gps"))
             if fix.vel_ne_m_s is not None:
                 self._velocity_factor(graph, out, fix, i, dt, vel_n, vel_cov)
         self._pending = waiting
+
+    def _count(self, decision: aid_sources.Decision):
+        for name in decision.counters:
+            self.counters_[name] += 1
 
     def _keyframe_yaw(self, k: int) -> float:
         return yaw_of(self._smoother.calculateEstimatePose3(X(k)).rotation().matrix())
@@ -635,38 +501,15 @@ class SmootherCore(NavigatorCore):
     def _velocity_factor(self, graph, out, fix: Fix, i: int, dt: float, vel_n, vel_cov):
         s = self.settings
         k = self._k0 + i
-        # The fix's velocity moved to the keyframe's time with the acceleration
-        # of the neighbouring keyframes (in a turn the velocity turns by
-        # degrees within half a keyframe interval).
         acc_n = self._keyframe_rate(i, lambda k: self._smoother.calculateEstimateVector(V(k)),
                                     np.zeros(3))
-        vel_ne = fix.vel_ne_m_s - acc_n[:2] * dt
-        innov = vel_n[:2] - vel_ne
-        S = vel_cov[:2, :2] + np.eye(2) * fix.vel_std_m_s ** 2
-        ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_vel_gate_chi2
-        # as for positions: rejected for longer than the timeout, the prediction
-        # is what went wrong (e.g. an accelerometer bias taken for tilt at rest,
-        # found out in the first turns)
-        timed_out = (self._vel_rejected_since is not None
-                     and fix.t - self._vel_rejected_since > s.gps_gate_timeout_s)
-        fused = ratio <= 1.0 or timed_out
-        reason = None
-        if fused:
-            self._vel_rejected_since = None
-            if ratio > 1.0:
-                reason = "fused after the gate timeout"
-                self.counters_["vel_gate_timeouts"] += 1
-            self.counters_["vel_used"] += 1
+        decision, vel_ne = self._gps_vel.decide(fix.t, fix, dt, vel_n, vel_cov, acc_n)
+        self._count(decision)
+        if decision.fused:
             meas = np.array([*vel_ne, vel_n[2]])
             sigmas = np.array([fix.vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
             graph.add(gtsam.PriorFactorVector(V(k), meas, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
-        else:
-            if self._vel_rejected_since is None:
-                self._vel_rejected_since = fix.t
-            reason = "innovation gate"
-            self.counters_["vel_rejected_gate"] += 1
-        out.emit("diag", diag_record(fix.t, fix.src_ns, "gps_vel", innov, np.diag(S), ratio, fused,
-                                   reason))
+        out.emit("diag", decision.diag(fix.t, fix.src_ns, "gps_vel"))
 
     def _heading_factors(self, graph, out: Result):
         """Gate the queued headings whose keyframe has been optimised; add those
@@ -688,25 +531,16 @@ class SmootherCore(NavigatorCore):
                                              "the smoother lag", attempt=False))
                 continue
             k = self._k0 + i
-            C_nb = self._smoother.calculateEstimatePose3(X(k)).rotation().matrix()
-            # the heading moved to the keyframe's time with the yaw rate of the
-            # neighbouring keyframes (in a 22 deg/s turn 0.1 s is 2 deg)
             rate = self._keyframe_rate(i, self._keyframe_yaw, 0.0, lambda b, a: wrap_pi(b - a))
-            yaw_kf = msg["heading_true"] - rate * (t - self._kf_t[i])
-            J = yaw_jacobian(C_nb)
-            S = float((J @ self._smoother.marginalCovariance(X(k)) @ J.T)[0, 0]) \
-                + s.heading_factor_std_rad ** 2
-            innov = wrap_pi(yaw_of(C_nb) - yaw_kf)
-            ratio = innov * innov / S / s.heading_gate_chi2
-            fused = ratio <= 1.0
-            if fused:
-                self.counters_["heading_used"] += 1
+            decision, yaw_kf = aid_sources.compass_heading(
+                msg["heading_true"], t - self._kf_t[i], rate,
+                self._smoother.calculateEstimatePose3(X(k)).rotation().matrix(),
+                self._smoother.marginalCovariance(X(k)), s)
+            self._count(decision)
+            if decision.fused:
                 graph.add(heading_factor(X(k), yaw_kf, gtsam.noiseModel.Isotropic.Sigma(
                     1, s.heading_factor_std_rad)))
-            else:
-                self.counters_["heading_rejected_gate"] += 1
-            out.emit("diag", diag_record(t, msg["src_ns"], "heading", [innov], [S], ratio, fused,
-                                       None if fused else "innovation gate"))
+            out.emit("diag", decision.diag(t, msg["src_ns"], "heading"))
         self._heading_pending = waiting
 
     def _gauss_markov(self, dt_s: float) -> tuple[float, np.ndarray]:
