@@ -97,7 +97,8 @@ def run_core(core: Core, messages: Iterable[tuple[str, dict]],
 
 
 def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, dict]],
-                 flush: bool = True, stamp: list[int] | None = None) -> dict[str, Run]:
+                 flush: bool = True, stamp: list[int] | None = None,
+                 start_t_s: dict[str, float] | None = None) -> dict[str, Run]:
     """Run several services' pipelines over source messages, routing outputs as the bus does.
 
     ``pipelines`` maps service names to their pipelines, in the order a
@@ -107,7 +108,10 @@ def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, d
     navigator's ``nav``, ``nav_origin`` and ``nav_claim`` also reach the
     other navigators' handovers.  ``stamp``, when given, is a receive time
     (ns) per message; each output's is the one of the message that produced
-    it (``Run.stamp_ns``).
+    it (``Run.stamp_ns``).  ``start_t_s`` names services started later
+    (``deploy/swap`` starting the smoother while dead reckoning runs): such
+    a service gets nothing, and holds no liveliness token for the others,
+    until the first source message whose ``t`` reaches its start time.
     """
     runs = {name: Run() for name in pipelines}
     takers: dict[str, list[str]] = defaultdict(list)
@@ -115,19 +119,33 @@ def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, d
         for kind in p.core.inputs.kinds:
             takers[kind].append(name)
     navigators = [name for name, p in pipelines.items() if p.handover is not None]
-    for name in navigators:
+    waiting = dict(start_t_s or {})
+    running = set(pipelines) - set(waiting)
+
+    def join(name: str, t: float | None = None):
+        running.add(name)
+        if name not in navigators:
+            return
         for other in navigators:
-            if other != name:
+            if other != name and other in running:
                 pipelines[name].handover.on_alive(pipelines[other].core.source, True)
+                pipelines[other].handover.on_alive(pipelines[name].core.source, True)
+                # the active one republishes its origin once a second: a late
+                # starter hears it within that second (here at once)
+                origin = (pipelines[other].handover.origin_message(t, 0)
+                          if t is not None else None)
+                if origin is not None:
+                    publish(name, pipelines[name].bus_input("nav_origin", origin))
+
     now_ns = 0
 
     def deliver(kind: str, msg: dict, sender: str | None):
         for name in takers.get(kind, ()):
-            if name != sender:
+            if name != sender and name in running:
                 publish(name, pipelines[name].push(kind, msg))
         if kind in ("nav", "nav_origin", "nav_claim"):
             for name in navigators:
-                if name != sender:
+                if name != sender and name in running:
                     publish(name, pipelines[name].bus_input(kind, msg))
 
     def publish(name: str, res: Result):
@@ -138,13 +156,19 @@ def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, d
             run.stamp_ns[kind].append(now_ns)
             deliver(kind, msg, name)
 
+    for name in [n for n in pipelines if n in running]:
+        join(name)
     for i, (kind, msg) in enumerate(messages):
         if stamp is not None:
             now_ns = stamp[i]
+        for name in [n for n, t in waiting.items() if msg["t"] >= t]:
+            del waiting[name]
+            join(name, msg["t"])
         deliver(kind, msg, None)
     if flush:
         for name, p in pipelines.items():
-            publish(name, p.flush())
+            if name in running:
+                publish(name, p.flush())
     for name, p in pipelines.items():
         runs[name].counters = p.counters()
     return runs
