@@ -118,9 +118,15 @@ def static_priors(acc_b_m_s2: np.ndarray, gyr_b_rad_s: np.ndarray, t0_s: float, 
         gyr_bias, gyr_bias_std = np.zeros(3), s.gyr_bias_std_rad_s
     yaw, yaw_std = initial_yaw(heading, fix, speed, s)
     C_nb = gtsam.Rot3.Ypr(yaw, pitch, roll).matrix()
-    vel_n = np.array([*fix.vel_ne_m_s, 0.0])
-    # GPS says nothing about the vertical velocity, except that it is zero at rest
-    vel_std = np.array([fix.vel_std_m_s] * 2 + [fix.vel_std_m_s if rest else s.vel_std_m_s])
+    vel_n = np.array([*fix.vel_ne_m_s, 0.0 if fix.vel_d_m_s is None else fix.vel_d_m_s])
+    vel_cov = np.zeros((3, 3))
+    vel_cov[:2, :2] = fix.vel_cov_ne
+    if fix.vel_d_m_s is not None:
+        vel_cov[2, 2] = fix.vel_d_std_m_s ** 2
+    else:
+        # speed and course say nothing about the vertical velocity, except that
+        # it is zero at rest
+        vel_cov[2, 2] = fix.vel_cov_ne[0, 0] if rest else s.vel_std_m_s ** 2
     pos_n = fix.pos_n_m + vel_n * (t0_s - fix.t) - C_nb @ lever_b_m
     rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [yaw_std ** 2])
     # the fix is position + slow error + white: the position's prior has both
@@ -139,7 +145,7 @@ def static_priors(acc_b_m_s2: np.ndarray, gyr_b_rad_s: np.ndarray, t0_s: float, 
     bias_cov[:3, :3] = acc_bias_cov
     bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std ** 2
     return Priors(C_nb, pos_n, pose_cov(C_nb, rot_cov_n, pos_cov_n), vel_n,
-                  np.diag(vel_std ** 2), acc_bias, np.asarray(gyr_bias, float), bias_cov,
+                  vel_cov, acc_bias, np.asarray(gyr_bias, float), bias_cov,
                   np.zeros(3), np.diag(gps_err_var_n_m2), yaw_std < s.loose_yaw_std_rad)
 
 
@@ -192,34 +198,43 @@ class InMotionYaw:
 
 def turned_priors(turn_rad: float, fix: Fix, t_kf_s: float, C_old: np.ndarray,
                   vel_d_m_s: float, vel_cov: np.ndarray, acc_bias_b_m_s2: np.ndarray,
-                  gyr_bias_b_rad_s: np.ndarray, bias_cov: np.ndarray, gps_err_n_m: np.ndarray,
-                  gps_err_cov: np.ndarray, s: SmootherSettings, lever_b_m: np.ndarray) -> Priors:
+                  bias_cov: np.ndarray, gps_err_n_m: np.ndarray, gps_err_cov: np.ndarray,
+                  first: Priors, s: SmootherSettings, lever_b_m: np.ndarray) -> Priors:
     """Priors to restart the smoother at its latest keyframe (``t_kf_s``) with
     the attitude ``C_old`` turned by ``turn_rad`` about down.
 
-    Vertical velocity, biases and the receiver's slow error carry over with
-    their marginal covariances (vel_cov (3, 3), bias_cov (6, 6),
-    gps_err_cov (3, 3)); the horizontal velocity is the fix's, and so is the
-    position: the old one was carried with the wrong yaw since the vehicle
-    began to move.  Roll, pitch and the horizontal accelerometer bias start
-    again from the alignment's priors: at rest only their sum is seen, and
-    linearised about a yaw of unknown sign their marginals had shrunk to
-    centimetres per second squared when the bias could be half a metre per
-    second squared off (the turns that tell them apart then looked like
-    velocity glitches).
+    Vertical velocity (unless the fix has it), the vertical accelerometer
+    bias and the receiver's slow error carry over with their marginal
+    covariances (vel_cov (3, 3), bias_cov (6, 6), gps_err_cov (3, 3)); the
+    horizontal velocity is the fix's, and so is the position: the old one
+    was carried with the wrong yaw since the vehicle began to move.  Roll,
+    pitch, the horizontal accelerometer bias and the gyro bias start again
+    from the alignment's priors (``first``, the first keyframe's): at rest
+    only the sum of tilt and accelerometer bias is seen, and linearised
+    about a yaw of unknown sign their marginals had shrunk to centimetres
+    per second squared when the bias could be half a metre per second
+    squared off (the turns that tell them apart then looked like velocity
+    glitches); started in motion, the gyro bias had been bent to the wrong
+    yaw's accelerations the same way (the rtklib walk started 10 s in: 0.6
+    deg/s off, and 54 m off after 15 s without GPS).
     """
     C_nb = gtsam.Rot3.Yaw(turn_rad).matrix() @ C_old
     rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [s.yaw_align_std_rad ** 2])
     # accelerometer bias: the vertical (NED) part keeps its marginal
     acc_cov_n = C_old @ bias_cov[:3, :3] @ C_old.T
     acc_cov_n = np.diag([s.acc_bias_std_m_s2 ** 2] * 2 + [acc_cov_n[2, 2]])
-    new_bias_cov = bias_cov.copy()
+    new_bias_cov = first.bias_cov.copy()
     new_bias_cov[:3, :] = new_bias_cov[:, :3] = 0.0
     new_bias_cov[:3, :3] = C_old.T @ acc_cov_n @ C_old
+    new_vel_cov = np.zeros((3, 3))
+    new_vel_cov[:2, :2] = fix.vel_cov_ne
+    if fix.vel_d_m_s is None:
+        new_vel_cov[2, 2] = vel_cov[2, 2]
+    else:
+        vel_d_m_s, new_vel_cov[2, 2] = fix.vel_d_m_s, fix.vel_d_std_m_s ** 2
     vel_n = np.array([*fix.vel_ne_m_s, vel_d_m_s])
     pos_n = fix.pos_n_m - gps_err_n_m - C_nb @ lever_b_m - vel_n * (fix.t - t_kf_s)
     pos_cov_n = np.diag(fix.pos_var_n_m2) + gps_err_cov
-    new_vel_cov = np.diag([fix.vel_std_m_s ** 2] * 2 + [vel_cov[2, 2]])
     return Priors(C_nb, pos_n, pose_cov(C_nb, rot_cov_n, pos_cov_n), vel_n, new_vel_cov,
-                  acc_bias_b_m_s2, gyr_bias_b_rad_s, new_bias_cov, gps_err_n_m, gps_err_cov,
-                  True)
+                  acc_bias_b_m_s2, first.gyr_bias_b_rad_s, new_bias_cov, gps_err_n_m,
+                  gps_err_cov, True)

@@ -61,7 +61,7 @@ from services.smoother.gnss import Fix, to_fix, unusable, with_track_velocity
 from services.smoother.settings import SmootherSettings
 from shared.aiding import diag_record
 from shared.core import Result
-from shared.earth import LocalFrame
+from shared.earth import C_ne, LocalFrame
 from shared.frames import wrap_pi
 from shared.navigator import NavigatorCore, nav_message
 from shared.schedule import Inputs
@@ -76,7 +76,7 @@ COUNTERS = (
 )
 """``SmootherCore.counters``: every GPS epoch ends used, down-weighted, rejected by
 the gate, without fix, dropped bad or dropped stale (older than the lag);
-``gps_waiting`` counts epochs that waited (for an origin or the alignment), some
+``gps_waiting`` counts epochs that waited for the alignment, some
 of which then initialise (and count as used)."""
 
 
@@ -104,8 +104,13 @@ class SmootherCore(NavigatorCore):
         self.settings = settings
         self._may_pick_origin = False
         self.counters_ = dict.fromkeys(COUNTERS, 0)
+        # the frame nav is published in (the origin in force), and the one the
+        # graph runs in: the origin in force when the first fix came, else that
+        # fix's own (in standby, before the active navigator's origin is heard)
         self.frame: LocalFrame | None = None
         self.origin: tuple[float, float, float] | None = None
+        self._graph_frame: LocalFrame | None = None
+        self._to_published: tuple[np.ndarray, np.ndarray] | None = None  # (R, offset) or same
         if settings.configured_origin is not None:
             self.set_origin(*settings.configured_origin)
         self._lever_b_m = np.asarray(settings.lever_arm_b_m, float)
@@ -132,32 +137,56 @@ class SmootherCore(NavigatorCore):
         return dict(self.counters_)
 
     def set_origin(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
-        """Fix the NED origin (WGS-84 deg, m MSL); only before initialisation."""
-        if self.initialised:
-            raise RuntimeError("the origin cannot move once the smoother runs")
-        self.origin = (float(lat0_deg), float(lon0_deg), float(alt0_m))
+        """Fix the NED origin nav is published in (WGS-84 deg, m MSL); once only."""
+        origin = (float(lat0_deg), float(lon0_deg), float(alt0_m))
+        if self.origin is not None and origin != self.origin:
+            raise RuntimeError("the origin cannot move once it is in force")
+        self._publish_in(origin)
+
+    def _publish_in(self, origin: tuple[float, float, float]):
+        self.origin = tuple(float(v) for v in origin)
         self.frame = LocalFrame(*self.origin)
+        self._to_published = None
+        graph = self._graph_frame
+        if graph is not None and (graph.lat0_deg, graph.lon0_deg, graph.alt0_m) != self.origin:
+            # Two local frames about ECEF origins are one rigid motion apart:
+            # p_pub = C_pub C_graph^T p_graph + C_pub (r_graph - r_pub).
+            C_pub, C_graph = C_ne(*self.origin[:2]), C_ne(graph.lat0_deg, graph.lon0_deg)
+            self._to_published = (C_pub @ C_graph.T, self.frame.to_ned(
+                graph.lat0_deg, graph.lon0_deg, graph.alt0_m))
 
     def permit_own_origin(self, res: Result):
+        """The smoother is the only navigator: its origin is its graph's (the first
+        fix it had), or the next good fix."""
         self._may_pick_origin = True
+        if self.origin is None and self._graph_frame is not None:
+            g = self._graph_frame
+            self._publish_in((g.lat0_deg, g.lon0_deg, g.alt0_m))
+            if self.initialised:
+                res.emit("nav_origin", self._origin_message(self._imu_t or 0.0, 0))
 
     def adopt(self, origin: tuple[float, float, float], nav: dict, res: Result):
-        """The active navigator's origin (the smoother initialises on its next good fix)."""
-        if tuple(origin) == self.origin:
-            return
-        if self.initialised:
-            self.counters_["resets"] += 1
-            self._reset_graph()
-        self.set_origin(*origin)
+        """The active navigator's origin: nav is published in its frame (the graph
+        carries on in its own)."""
+        if tuple(origin) != self.origin:
+            self._publish_in(origin)
 
     def on_attitude(self, msg: dict, res: Result):
-        """Latest ``attitude`` message: roll, pitch (and gyro bias) for the alignment."""
-        self._attitude = msg
+        """Latest aligned ``attitude`` message: roll, pitch (and gyro bias) for the
+        alignment (one still in its start-up says nothing yet)."""
+        if msg.get("aligned", True):
+            self._attitude = msg
 
     def on_heading(self, msg: dict, res: Result):
-        """Latest ``heading`` message: yaw for the alignment; once the yaw is
-        aligned, a calibrated true heading every ``heading_factor_period_s``
-        is a factor on the keyframe of its time (see ``_heading_factors``)."""
+        """Latest compass ``heading`` message: yaw for the alignment; once the
+        yaw is aligned, a calibrated true heading every
+        ``heading_factor_period_s`` is a factor on the keyframe of its time
+        (see ``_heading_factors``).  A heading the service took from the GPS
+        course (or holds on the gyro since) is not the body's: it says where
+        the vehicle moves, which GPS tells the smoother itself, and body x
+        need not point there (a handheld device, a camera mount, reversing)."""
+        if msg.get("heading_source", "mag") != "mag":
+            return
         self._heading = msg
         period = self.settings.heading_factor_period_s
         last = self._heading_queued_t
@@ -219,14 +248,13 @@ class SmootherCore(NavigatorCore):
             self.counters_["gps_no_fix"] += 1
             out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="no fix", attempt=False))
             return
-        if self.frame is None:
-            if not self._may_pick_origin:
-                self.counters_["gps_waiting"] += 1
-                out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="waiting for the "
-                                             "active navigator's origin", attempt=False))
-                return
-            self.set_origin(msg["lat"], msg["lon"], msg["alt"])
-        fix = to_fix(msg, self.frame, self.settings)
+        if self._graph_frame is None:
+            self._graph_frame = self.frame or LocalFrame(msg["lat"], msg["lon"], msg["alt"])
+            if self.origin is None and self._may_pick_origin:
+                self._publish_in((msg["lat"], msg["lon"], msg["alt"]))
+        fix = to_fix(msg, self._graph_frame, self.settings)
+        if fix.slow_std_n_m is not None and self._gps_bias_std_n_m is not None:
+            self._slow_std_n_m = fix.slow_std_n_m
         if not self.initialised:
             self._init_fix = with_track_velocity(fix, self._prev_fix,
                                                  self.settings.track_velocity_max_gap_s)
@@ -256,9 +284,12 @@ class SmootherCore(NavigatorCore):
         if not self.initialised:
             return np.zeros(0), np.zeros((0, 3))
         oldest = self._oldest_usable()
-        pos = [self._smoother.calculateEstimatePose3(X(self._k0 + i)).translation()
-               for i in range(oldest, len(self._kf_t))]
-        return np.array(self._kf_t[oldest:]), np.array(pos).reshape(-1, 3)
+        pos = np.array([self._smoother.calculateEstimatePose3(X(self._k0 + i)).translation()
+                        for i in range(oldest, len(self._kf_t))]).reshape(-1, 3)
+        if self._to_published is not None:
+            R, offset = self._to_published
+            pos = pos @ R.T + offset
+        return np.array(self._kf_t[oldest:]), pos
 
     @property
     def bias(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -288,6 +319,10 @@ class SmootherCore(NavigatorCore):
         self._heading_pending: list[dict] = []  # heading messages waiting for their keyframe
         self._heading_queued_t: float | None = None
         self._yaw_refs = InMotionYaw(self._imu_params, self.settings)
+        # sigma (3,) of the receiver's slow error: for the next keyframe (the
+        # latest fix's, from its accuracies, or the configured one) and at the
+        # latest keyframe
+        self._slow_std_n_m = self._slow_std_kf_n_m = self._gps_bias_std_n_m
         self._gps_pos = aid_sources.GpsPosition(self.settings)
         self._gps_vel = aid_sources.GpsVelocity(self.settings)
         self._kf_t: list[float] = []   # keyframe times; index = keyframe number - self._k0
@@ -327,10 +362,12 @@ class SmootherCore(NavigatorCore):
             return  # an unknown velocity: wait for a fix that tells it
         acc = np.array([a for _, a, _ in self._align])
         gyr = np.array([g for _, _, g in self._align])
-        g_var_n = np.zeros(3) if self._gps_bias_std_n_m is None else self._gps_bias_std_n_m ** 2
+        g_var_n = np.zeros(3) if self._gps_bias_std_n_m is None else self._slow_std_n_m ** 2
+        self._slow_std_kf_n_m = self._slow_std_n_m
         priors = alignment.static_priors(acc, gyr, t0, fix, self._attitude, self._heading, s,
                                          self._lever_b_m, g_var_n)
         self._yaw_aligned = priors.yaw_aligned
+        self._first_priors = priors
         # A yaw not found yet (the loose prior, at rest) swings by up to a radian
         # from one update to the next, and every update relinearises the whole
         # window for it: keep that window short until the in-motion alignment
@@ -342,9 +379,8 @@ class SmootherCore(NavigatorCore):
         self._yaw_refs.clear()
         self._init_fix = None
         self._align.clear()
-        lat0, lon0, alt0 = self.origin
-        out.emit("nav_origin", {"v": 1, "t": t0, "src_ns": fix.src_ns, "lat0": lat0,
-                                "lon0": lon0, "alt0": alt0})
+        if self.origin is not None:
+            out.emit("nav_origin", self._origin_message(t0, fix.src_ns))
         out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", fused=True,
                                      reason="initial position prior", attempt=False))
         self.counters_["gps_used"] += 1
@@ -409,9 +445,8 @@ class SmootherCore(NavigatorCore):
         priors = alignment.turned_priors(
             turn_rad, fix, self._kf_t[-1], self._state.attitude().matrix(),
             self._state.velocity()[2], self._smoother.marginalCovariance(V(k)),
-            self._bias.accelerometer(), self._bias.gyroscope(),
-            self._smoother.marginalCovariance(B(k)), g_n, g_cov, self.settings,
-            self._lever_b_m)
+            self._bias.accelerometer(), self._smoother.marginalCovariance(B(k)), g_n, g_cov,
+            self._first_priors, self.settings, self._lever_b_m)
         for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
             # their keyframes are gone with the old smoother
             self.counters_["gps_dropped_stale"] += 1
@@ -503,12 +538,19 @@ class SmootherCore(NavigatorCore):
         k = self._k0 + i
         acc_n = self._keyframe_rate(i, lambda k: self._smoother.calculateEstimateVector(V(k)),
                                     np.zeros(3))
-        decision, vel_ne = self._gps_vel.decide(fix.t, fix, dt, vel_n, vel_cov, acc_n)
+        decision, meas = self._gps_vel.decide(fix.t, fix, dt, vel_n, vel_cov, acc_n)
         self._count(decision)
         if decision.fused:
-            meas = np.array([*vel_ne, vel_n[2]])
-            sigmas = np.array([fix.vel_std_m_s] * 2 + [s.gps_vel_down_std_m_s])
-            graph.add(gtsam.PriorFactorVector(V(k), meas, gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            cov = np.zeros((3, 3))
+            cov[:2, :2] = fix.vel_cov_ne
+            if fix.vel_d_m_s is None:
+                # speed and course: loose in down, about the current estimate
+                meas, cov[2, 2] = np.array([*meas, vel_n[2]]), s.gps_vel_down_std_m_s ** 2
+            else:
+                cov[2, 2] = fix.vel_d_std_m_s ** 2
+            noise = (gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(cov)))
+                     if cov[0, 1] == 0.0 else gtsam.noiseModel.Gaussian.Covariance(cov))
+            graph.add(gtsam.PriorFactorVector(V(k), meas, noise))
         out.emit("diag", decision.diag(fix.t, fix.src_ns, "gps_vel"))
 
     def _heading_factors(self, graph, out: Result):
@@ -543,10 +585,21 @@ class SmootherCore(NavigatorCore):
             out.emit("diag", decision.diag(t, msg["src_ns"], "heading"))
         self._heading_pending = waiting
 
-    def _gauss_markov(self, dt_s: float) -> tuple[float, np.ndarray]:
-        """The receiver's slow error over dt_s: g(t + dt) = a g(t) + w, var(w) (3,)."""
+    def _gauss_markov(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """The receiver's slow error over dt_s: g(t + dt) = b g(t) + w; (b (3,), var(w) (3,)).
+
+        A first-order Gauss-Markov step (b = exp(-dt / tau)) whose sigma moves
+        from the latest keyframe's to the latest fix's (the receiver's
+        accuracies: an RTK fix after a float one, an autonomous fix after an
+        RTK one): shrinking, the error shrinks with it (b scaled by the
+        ratio); growing, the step's noise makes up the difference.  Either
+        way the error's variance becomes the new sigma squared.
+        """
         a = math.exp(-dt_s / self.settings.gps_bias_tau_s)
-        return a, self._gps_bias_std_n_m ** 2 * (1.0 - a * a)
+        prev, new = self._slow_std_kf_n_m, self._slow_std_n_m
+        b = a * np.minimum(1.0, new / prev)
+        q_var = np.where(new == prev, new ** 2 * (1.0 - a * a), new ** 2 - (b * prev) ** 2)
+        return b, q_var
 
     # ---- keyframes ---------------------------------------------------------
     def _add_keyframe(self, t: float, out: Result):
@@ -565,10 +618,11 @@ class SmootherCore(NavigatorCore):
             # the receiver's slow error: one Gauss-Markov step per keyframe, like
             # the bias's random walk in the IMU factor (every factor then joins
             # neighbouring keyframes only, and the window eliminates as a chain)
-            a, q_var = self._gauss_markov(t - self._kf_t[-1])
-            graph.add(gauss_markov_factor(G(k_prev), G(k), a, np.sqrt(q_var)))
-            values.insert(G(k), a * self._smoother.calculateEstimateVector(G(k_prev)))
+            b, q_var = self._gauss_markov(t - self._kf_t[-1])
+            graph.add(gauss_markov_factor(G(k_prev), G(k), b, np.sqrt(q_var)))
+            values.insert(G(k), b * self._smoother.calculateEstimateVector(G(k_prev)))
             stamps[G(k)] = t
+            self._slow_std_kf_n_m = self._slow_std_n_m
         self._gps_factors(graph, out)
         self._heading_factors(graph, out)
         self._smoother.update(graph, values, stamps)
@@ -586,12 +640,25 @@ class SmootherCore(NavigatorCore):
         self._vel_cov = self._smoother.marginalCovariance(V(k))
         self._pim.resetIntegrationAndSetBias(self._bias)
 
+    def _origin_message(self, t: float, src_ns: int) -> dict:
+        lat0, lon0, alt0 = self.origin
+        return {"v": 1, "t": t, "src_ns": src_ns, "lat0": lat0, "lon0": lon0, "alt0": alt0}
+
     def _nav_message(self, t: float, src_ns: int) -> dict:
+        """The latest keyframe's estimate propagated to ``t``, in the published frame."""
         state = self._pim.predict(self._state, self._bias)
         C_nb = state.attitude().matrix()
         # Pose3 covariance is in the body tangent space: position block to NED.
         pos_cov_n = C_nb @ self._pose_cov[3:, 3:] @ C_nb.T + self._unmodelled_cov_n_m2
-        q = state.attitude().toQuaternion()
-        return nav_message(t, src_ns, SOURCE, self.frame, state.position(), state.velocity(),
-                           np.sqrt(np.diag(pos_cov_n)), np.sqrt(np.diag(self._vel_cov)),
+        vel_cov_n = self._vel_cov
+        pos_n, vel_n = state.position(), state.velocity()
+        if self._to_published is None:
+            q = state.attitude().toQuaternion()
+        else:
+            R, offset = self._to_published
+            pos_n, vel_n = R @ pos_n + offset, R @ vel_n
+            pos_cov_n, vel_cov_n = R @ pos_cov_n @ R.T, R @ vel_cov_n @ R.T
+            q = gtsam.Rot3(R @ C_nb).toQuaternion()
+        return nav_message(t, src_ns, SOURCE, self.frame, pos_n, vel_n,
+                           np.sqrt(np.diag(pos_cov_n)), np.sqrt(np.diag(vel_cov_n)),
                            (q.w(), q.x(), q.y(), q.z()))

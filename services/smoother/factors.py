@@ -15,12 +15,16 @@ import numpy as np
 from shared.frames import skew, wrap_pi
 
 
-def gauss_markov_factor(key_a: int, key_b: int, a: float, std_m) -> gtsam.CustomFactor:
+def gauss_markov_factor(key_a: int, key_b: int, a, std_m) -> gtsam.CustomFactor:
     """``g_b = a g_a + w``, ``w ~ N(0, diag(std_m^2))``: one step of a first-order
-    Gauss-Markov process between two (3,) vector states."""
+    Gauss-Markov process between two (3,) vector states; ``a`` a float or (3,)
+    per axis."""
+    a = np.broadcast_to(np.asarray(a, float), (3,))
+    jac_a = -np.diag(a)
+
     def error(this, values, H):
         if H is not None:
-            H[0] = -a * np.eye(3)
+            H[0] = jac_a
             H[1] = np.eye(3)
         return values.atVector(key_b) - a * values.atVector(key_a)
     return gtsam.CustomFactor(gtsam.noiseModel.Diagonal.Sigmas(np.asarray(std_m, float)),

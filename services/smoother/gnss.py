@@ -1,10 +1,25 @@
 """GNSS conditioning for the smoother: a ``gps`` message turned into a fix in NED with its noise.
 
-Position noise: the receiver's HDOP times a user-equivalent range error
-(``gps_uere_m``, halved for a differential fix), floored at
-``gps_min_std_m``; vertical ``gps_vertical_factor`` times the horizontal
-(VDOP is typically 1.5-2 times HDOP).  Velocity: speed along the course
-over ground (RMC/VTG); below ``min_course_speed_m_s`` receivers withhold
+The receiver's error is modelled as a slowly wandering part (a state of the
+graph, ``gps_bias_std_m``) plus a white part (this fix's ``pos_var_n_m2``).
+
+With the receiver's own accuracies (``h_acc_m``, ``v_acc_m``: 1 sigma of
+its whole error per horizontal axis and vertically, u-blox NAV-PVT, MAVLink
+GPS_RAW_INT) they are the noise: ``gps_acc_white_var_share`` of their
+variance is white, the rest is the slow part, whose sigma then follows
+them (``slow_std_n_m``: an RTK fix's centimetres, a float's decimetres, an
+autonomous fix's metres).  Without them (NMEA): the white part is HDOP
+times a user-equivalent range error (``gps_uere_m``, halved for a
+differential fix), floored at ``gps_min_std_m``, vertical
+``gps_vertical_factor`` times the horizontal (VDOP is typically 1.5-2 times
+HDOP); the slow part is ``gps_bias_std_m``.
+
+Velocity: the receiver's NED velocity (``vel_ned``, vertical included) with
+its speed accuracy (``speed_acc_m_s``) per axis when given; else the speed
+along the course over ground (RMC/VTG), along-track sigma the speed
+accuracy, cross-track that and the speed times the course accuracy
+(``course_acc_rad``), each the setting ``gps_vel_std_m_s`` when the
+receiver does not say.  Below ``min_course_speed_m_s`` receivers withhold
 the course, and zero is within the speed of the truth.
 """
 
@@ -18,22 +33,31 @@ import numpy as np
 from services.smoother.settings import SmootherSettings
 from shared.earth import LocalFrame
 
+ACCURACY_FIELDS = ("vel_ned", "h_acc_m", "v_acc_m", "speed_acc_m_s", "course_acc_rad")
+"""The ``gps`` extension fields the noise is taken from when given."""
+
 
 @dataclass(frozen=True)
 class Fix:
     """A GPS epoch in NED, waiting for its keyframe.
 
-    pos_n_m (3,) antenna position NED m; pos_var_n_m2 (3,) variances north,
-    east, down; vel_ne_m_s (2,) north, east m/s or None; vel_std_m_s its
-    sigma per axis.
+    pos_n_m (3,) antenna position NED m; pos_var_n_m2 (3,) variances of its
+    white error north, east, down; slow_std_n_m (3,) sigma of the slow
+    error the receiver's accuracies give, or None (the configured one);
+    vel_ne_m_s (2,) north, east m/s or None, vel_cov_ne (2, 2) its
+    covariance m^2/s^2; vel_d_m_s the receiver's down velocity or None,
+    vel_d_std_m_s its sigma.
     """
 
     t: float
     src_ns: int
     pos_n_m: np.ndarray
     pos_var_n_m2: np.ndarray
+    slow_std_n_m: np.ndarray | None
     vel_ne_m_s: np.ndarray | None
-    vel_std_m_s: float
+    vel_cov_ne: np.ndarray
+    vel_d_m_s: float | None = None
+    vel_d_std_m_s: float | None = None
 
 
 def unusable(msg: dict) -> str | None:
@@ -43,22 +67,55 @@ def unusable(msg: dict) -> str | None:
     return None
 
 
-def to_fix(msg: dict, frame: LocalFrame, s: SmootherSettings) -> Fix:
-    """The fix of a ``gps`` message with a position (module docstring)."""
+def position_noise(msg: dict, s: SmootherSettings) -> tuple[np.ndarray, np.ndarray | None]:
+    """(white variances (3,) NED m^2, slow-error sigma (3,) m or None) of a fix
+    (module docstring)."""
+    h_acc = msg.get("h_acc_m")
+    if h_acc is not None:
+        v_acc = msg.get("v_acc_m")
+        acc = np.array([h_acc, h_acc, s.gps_vertical_factor * h_acc if v_acc is None else v_acc])
+        share = 1.0 if s.gps_bias_std_m == 0 else s.gps_acc_white_var_share
+        white = np.maximum(acc * math.sqrt(share), s.gps_acc_min_std_m)
+        slow = None if s.gps_bias_std_m == 0 else acc * math.sqrt(1.0 - share)
+        return white ** 2, slow
     hdop = msg["hdop"] if msg["hdop"] is not None else s.gps_default_hdop
     quality = s.gps_dgps_factor if msg["fix"] >= 2 else 1.0
     std_h = max(hdop * s.gps_uere_m * quality, s.gps_min_std_m)
-    var = np.array([std_h ** 2, std_h ** 2, (s.gps_vertical_factor * std_h) ** 2])
-    pos_n = frame.to_ned(msg["lat"], msg["lon"], msg["alt"])
-    vel_ne, vel_std = None, s.gps_vel_std_m_s
-    if msg["speed"] is not None:
-        if msg["course"] is not None:
-            # RMC / VTG: speed over ground along the course (clockwise from north)
-            vel_ne = msg["speed"] * np.array([math.cos(msg["course"]), math.sin(msg["course"])])
-        elif msg["speed"] < s.min_course_speed_m_s:
-            # slow: receivers withhold the course; zero is within the speed of it
-            vel_ne, vel_std = np.zeros(2), max(vel_std, msg["speed"])
-    return Fix(msg["t"], msg["src_ns"], pos_n, var, vel_ne, vel_std)
+    return np.array([std_h ** 2, std_h ** 2, (s.gps_vertical_factor * std_h) ** 2]), None
+
+
+def velocity(msg: dict, s: SmootherSettings):
+    """(vel_ne (2,) or None, its covariance (2, 2), vel_d or None, its sigma or None)
+    of a fix (module docstring)."""
+    speed, course = msg["speed"], msg["course"]
+    speed_acc = msg.get("speed_acc_m_s")
+    std = s.gps_vel_std_m_s if speed_acc is None else max(speed_acc, s.gps_acc_vel_min_std_m_s)
+    vel_ned = msg.get("vel_ned")
+    if vel_ned is not None and speed_acc is not None:
+        return np.array(vel_ned[:2], float), np.eye(2) * std ** 2, float(vel_ned[2]), std
+    if speed is None:
+        return None, np.eye(2) * std ** 2, None, None
+    if course is not None:
+        # RMC / VTG: speed over ground along the course (clockwise from north)
+        u = np.array([math.cos(course), math.sin(course)])
+        course_acc = msg.get("course_acc_rad")
+        if course_acc is None:
+            return speed * u, np.eye(2) * std ** 2, None, None
+        w = np.array([-u[1], u[0]])
+        cross_var = std ** 2 + (speed * min(course_acc, math.pi)) ** 2
+        return speed * u, std ** 2 * np.outer(u, u) + cross_var * np.outer(w, w), None, None
+    if speed < s.min_course_speed_m_s:
+        # slow: receivers withhold the course; zero is within the speed of it
+        return np.zeros(2), np.eye(2) * max(std, speed) ** 2, None, None
+    return None, np.eye(2) * std ** 2, None, None
+
+
+def to_fix(msg: dict, frame: LocalFrame, s: SmootherSettings) -> Fix:
+    """The fix of a ``gps`` message with a position (module docstring)."""
+    var, slow = position_noise(msg, s)
+    vel_ne, vel_cov, vel_d, vel_d_std = velocity(msg, s)
+    return Fix(msg["t"], msg["src_ns"], frame.to_ned(msg["lat"], msg["lon"], msg["alt"]), var,
+               slow, vel_ne, vel_cov, vel_d, vel_d_std)
 
 
 def with_track_velocity(fix: Fix, prev: Fix | None, max_gap_s: float) -> Fix:
@@ -71,4 +128,4 @@ def with_track_velocity(fix: Fix, prev: Fix | None, max_gap_s: float) -> Fix:
     vel_ne = (fix.pos_n_m[:2] - prev.pos_n_m[:2]) / dt
     # two position errors over dt, plus the change of velocity within dt
     std = math.sqrt(fix.pos_var_n_m2[0] + prev.pos_var_n_m2[0]) / dt + 1.0
-    return replace(fix, vel_ne_m_s=vel_ne, vel_std_m_s=std)
+    return replace(fix, vel_ne_m_s=vel_ne, vel_cov_ne=np.eye(2) * std ** 2)

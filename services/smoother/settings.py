@@ -118,9 +118,24 @@ class SmootherSettings:
         gps_vel_std_m_s: GPS horizontal velocity sigma (receivers of the LS20031
             class specify 0.1 m/s).
         gps_vel_gate_chi2: gate on the horizontal velocity innovation (2 dof).
+        gps_vel_3d_gate_chi2: the same when the receiver gives its vertical
+            velocity too (``vel_ned``; 3 dof, 16.27 is the 99.9 % point).
         gps_vel_down_std_m_s: the velocity factor's sigma in down (loose: GPS
             speed and course say nothing about it).
         lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
+
+    The receiver's own accuracies (``gps`` fields ``h_acc_m``, ``v_acc_m``,
+    ``speed_acc_m_s``, ``course_acc_rad``, ``vel_ned``; u-blox, MAVLink):
+    when a fix has them they are its noise instead of HDOP x UERE and
+    ``gps_vel_std_m_s`` (``services.smoother.gnss``)
+        gps_acc_white_var_share: the share of the variance the receiver
+            reports (its whole error) that is white from epoch to epoch; the
+            rest is the slow-error state's, whose sigma then follows the
+            receiver's figure.  0.04: the simulator's receiver (0.3 m of
+            1.53 m); with gps_bias_std_m 0 all of it is taken as white.
+        gps_acc_min_std_m: floor on that white sigma (an RTK fix claims
+            millimetres).
+        gps_acc_vel_min_std_m_s: floor on the speed accuracy.
 
     Heading (``ins/{vid}/heading``: calibrated, true north; once the yaw is aligned)
         heading_factor_period_s: at most one heading factor per this period
@@ -192,8 +207,12 @@ class SmootherSettings:
     gps_huber_k: float = 2.0
     gps_vel_std_m_s: float = 0.15
     gps_vel_gate_chi2: float = 13.82
+    gps_vel_3d_gate_chi2: float = 16.27
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gps_acc_white_var_share: float = 0.04
+    gps_acc_min_std_m: float = 0.005
+    gps_acc_vel_min_std_m_s: float = 0.02
 
     origin_lat_deg: float | None = None
     origin_lon_deg: float | None = None
@@ -213,13 +232,16 @@ class SmootherSettings:
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
                     "gps_gate_max_gap_s",
                     "gps_huber_k", "gps_bias_tau_s",
-                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s")
+                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_3d_gate_chi2",
+                    "gps_vel_down_std_m_s", "gps_acc_min_std_m", "gps_acc_vel_min_std_m_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
         for name in ("gps_bias_std_m", "gps_unmodelled_std_m", "heading_factor_period_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
+        if not 0.0 < self.gps_acc_white_var_share < 1.0:
+            raise ValueError("gps_acc_white_var_share must be within (0, 1)")
         for name in ("lag_s", "loose_yaw_lag_s"):
             if getattr(self, name) * self.keyframe_rate_hz < 3:
                 raise ValueError(f"{name} must span at least 3 keyframes")
