@@ -334,19 +334,19 @@ def test_restarts_from_next_fix_given_imu_gap_when_stream_resumes():
     assert sum(d["reason"] == "initial position prior" for d in result.diags) == 2
 
 
-def test_waits_for_adopted_origin_given_standby_when_fixes_arrive_first():
+def test_nav_in_the_adopted_frame_given_standby_when_fixes_arrive_first():
     imu, gps = rest_stream(4.0)
     core = SmootherCore(SmootherSettings())  # standby: no origin of its own
     items = merge_by_time(imu=imu, gps=gps)
-    first = steps(core, items[:150])
-    assert not core.initialised
-    assert any(d["reason"] == "waiting for the active navigator's origin"
-               for d in diags_of(first))
+    first = steps(core, items[:250])
+    assert core.initialised  # in the frame of its first fix
+    assert not any(kind == "nav_origin" for r in first for kind, _ in r.out)
     core.adopt((-0.2101, -78.49, 2800.0), {}, Result())  # the active navigator's, 11 m south
-    outs = steps(core, items[150:])
-    assert sum(kind == "nav_origin" for r in outs for kind, _ in r.out) == 1
+    outs = steps(core, items[250:])
+    assert not any(kind == "nav_origin" for r in outs for kind, _ in r.out)
     # pos_ned in the adopted frame: the vehicle sits 11 m north of that origin
     assert navs_of(outs)[-1]["pos_ned"][0] == pytest.approx(11.1, abs=0.5)
+    assert navs_of(outs)[-1]["lat"] == pytest.approx(-0.21, abs=1e-5)
     with pytest.raises(RuntimeError, match="cannot move"):
         core.set_origin(0.0, 0.0, 0.0)
 

@@ -67,12 +67,15 @@ from shared.navigator import NavigatorCore, nav_message
 from shared.schedule import Inputs
 
 SOURCE = "smoother"
+ZERO_RATE_ACC_FREE_M_S2 = 1.0e3
+"""The accelerometer part's sigma in a zero-rate factor on a ConstantBias: none."""
 COUNTERS = (
     "imu_used", "imu_dropped", "resets", "keyframes", "gps_received", "gps_used",
     "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_ungated_after_gap",
     "gps_no_fix", "gps_dropped_bad",
     "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "vel_gate_timeouts",
     "yaw_alignments", "heading_used", "heading_rejected_gate", "heading_dropped_stale",
+    "zero_rate_updates",
 )
 """``SmootherCore.counters``: every GPS epoch ends used, down-weighted, rejected by
 the gate, without fix, dropped bad or dropped stale (older than the lag);
@@ -217,6 +220,9 @@ class SmootherCore(NavigatorCore):
             self.counters_["resets"] += 1
             res.drop(f"imu gap {dt:.3f} s: smoother reset")
             self._reset_graph()
+        if self._rest.add(t, msg["acc"], msg["gyr"], msg.get("mag")) and self.initialised:
+            if self._rest.zero_rate is not None:
+                self._zero_rates.append((self._rest.zero_rate, msg["src_ns"]))
         if not self.initialised:
             self._align.append((t, acc_b, gyr_b))
             while self._align and self._align[0][0] < t - self.settings.align_window_s:
@@ -255,6 +261,8 @@ class SmootherCore(NavigatorCore):
         fix = to_fix(msg, self._graph_frame, self.settings)
         if fix.slow_std_n_m is not None and self._gps_bias_std_n_m is not None:
             self._slow_std_n_m = fix.slow_std_n_m
+        if msg["speed"] is not None:
+            self._rest.add_speed(msg["speed"])
         if not self.initialised:
             self._init_fix = with_track_velocity(fix, self._prev_fix,
                                                  self.settings.track_velocity_max_gap_s)
@@ -313,6 +321,8 @@ class SmootherCore(NavigatorCore):
     def _reset_graph(self):
         self._smoother = None
         self._align: deque = deque()
+        self._rest = alignment.RestTest(self.settings)
+        self._zero_rates: list = []  # (ZeroRate, src_ns) waiting for the next keyframe
         self._init_fix: Fix | None = None
         self._prev_fix: Fix | None = None
         self._pending: list[Fix] = []
@@ -360,11 +370,13 @@ class SmootherCore(NavigatorCore):
             return  # the fix is not of this moment: wait for a fresher one
         if fix.vel_ne_m_s is None:
             return  # an unknown velocity: wait for a fix that tells it
+        rest = self._rest
+        if rest.verdict is None:
+            return  # the first window is not judged yet
         acc = np.array([a for _, a, _ in self._align])
-        gyr = np.array([g for _, _, g in self._align])
         g_var_n = np.zeros(3) if self._gps_bias_std_n_m is None else self._slow_std_n_m ** 2
         self._slow_std_kf_n_m = self._slow_std_n_m
-        priors = alignment.static_priors(acc, gyr, t0, fix, self._attitude, self._heading, s,
+        priors = alignment.static_priors(acc, rest, t0, fix, self._attitude, self._heading, s,
                                          self._lever_b_m, g_var_n)
         self._yaw_aligned = priors.yaw_aligned
         self._first_priors = priors
@@ -381,6 +393,11 @@ class SmootherCore(NavigatorCore):
         self._align.clear()
         if self.origin is not None:
             out.emit("nav_origin", self._origin_message(t0, fix.src_ns))
+        gyro = ("gyro bias from the rest before" if rest.bias is not None
+                else "gyro bias loose")
+        out.emit("diag", diag_record(t0, fix.src_ns, "start", fused=True,
+                                     reason=f"{rest.verdict}: {rest.reason}; {gyro}",
+                                     attempt=False))
         out.emit("diag", diag_record(fix.t, fix.src_ns, "gps", fused=True,
                                      reason="initial position prior", attempt=False))
         self.counters_["gps_used"] += 1
@@ -416,8 +433,9 @@ class SmootherCore(NavigatorCore):
         self._vel_cov = self._smoother.marginalCovariance(V(k))
 
     def _align_yaw_in_motion(self, fix: Fix, out: Result):
-        """Yaw started loose (no heading, at rest): find it from the first change
-        of velocity (``alignment.InMotionYaw``) and restart turned by it."""
+        """Yaw not aligned (no calibrated compass, no course at the start): find
+        it from the first change of velocity (``alignment.InMotionYaw``) and
+        restart turned by it."""
         s = self.settings
         oldest_t = self._kf_t[self._oldest_usable()]  # keyframes before it are marginalised
         turn = self._yaw_refs.offer(
@@ -442,11 +460,17 @@ class SmootherCore(NavigatorCore):
         if self._gps_bias_std_n_m is not None:
             g_n = self._smoother.calculateEstimateVector(G(k))
             g_cov = self._smoother.marginalCovariance(G(k))
+        rest = self._rest.bias
+        if rest is not None:
+            gyr_bias, gyr_std = rest.gyr_bias_b_rad_s, rest.std_at(self._kf_t[-1], self.settings)
+        else:
+            first = self._first_priors
+            gyr_bias, gyr_std = first.gyr_bias_b_rad_s, math.sqrt(first.bias_cov[3, 3])
         priors = alignment.turned_priors(
             turn_rad, fix, self._kf_t[-1], self._state.attitude().matrix(),
             self._state.velocity()[2], self._smoother.marginalCovariance(V(k)),
             self._bias.accelerometer(), self._smoother.marginalCovariance(B(k)), g_n, g_cov,
-            self._first_priors, self.settings, self._lever_b_m)
+            gyr_bias, gyr_std, self.settings, self._lever_b_m)
         for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
             # their keyframes are gone with the old smoother
             self.counters_["gps_dropped_stale"] += 1
@@ -585,6 +609,25 @@ class SmootherCore(NavigatorCore):
             out.emit("diag", decision.diag(t, msg["src_ns"], "heading"))
         self._heading_pending = waiting
 
+    def _zero_rate_factors(self, k: int, graph, out: Result):
+        """Zero-rate updates: each window judged at rest since the last keyframe
+        (``alignment.RestTest``, the field fixed in the body: a quiet gyro is
+        not enough) measures the gyro bias of keyframe ``k`` (at most one
+        keyframe interval after the window's end), to its mean's sigma.  Only
+        the rate: a steady straight cruise, the field fixed in the body too,
+        is not at rest in velocity."""
+        for zr, src_ns in self._zero_rates:
+            sigmas = np.array([ZERO_RATE_ACC_FREE_M_S2] * 3 + [zr.std_rad_s] * 3)
+            graph.add(gtsam.PriorFactorConstantBias(
+                B(k), gtsam.imuBias.ConstantBias(np.zeros(3), zr.gyr_b_rad_s),
+                gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
+            self.counters_["zero_rate_updates"] += 1
+            innov = self._bias.gyroscope() - zr.gyr_b_rad_s
+            out.emit("diag", diag_record(zr.t_s, src_ns, "zaru", innov.tolist(),
+                                         [zr.std_rad_s ** 2] * 3, 0.0, True,
+                                         f"zero-rate update: at rest ({self._rest.reason})"))
+        self._zero_rates.clear()
+
     def _gauss_markov(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The receiver's slow error over dt_s: g(t + dt) = b g(t) + w; (b (3,), var(w) (3,)).
 
@@ -625,6 +668,7 @@ class SmootherCore(NavigatorCore):
             self._slow_std_kf_n_m = self._slow_std_n_m
         self._gps_factors(graph, out)
         self._heading_factors(graph, out)
+        self._zero_rate_factors(k, graph, out)
         self._smoother.update(graph, values, stamps)
         self._kf_t.append(t)
         self.counters_["keyframes"] += 1

@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from shared import G0_M_S2
+from shared.rest import RestSettings
 
 
 @dataclass(frozen=True)
@@ -50,10 +51,16 @@ class SmootherSettings:
         align_min_s: the alignment needs at least this span of IMU samples.
         init_fix_max_age_s: the fix that initialises must be this close to
             the latest IMU sample.
-        stationary_gyr_std_rad_s, stationary_acc_std_m_s2: the vehicle is
-            taken as at rest (with a GPS speed below min_course_speed_m_s)
-            when the spread of the gyro axes and of the specific-force
-            magnitude over the window stay below these.
+        rest: the rest test (``shared.rest.RestSettings``, table
+            ``[smoother.rest]``), run on every window of IMU samples (and
+            their field, and the GPS speed) until the smoother starts: only
+            a rest segment the field shows still (not just a quiet gyro: a
+            turn in place at a steady rate is as quiet) gives the gyro
+            bias, its mean over the segment, to the gyro's white noise over
+            it and the slowest turn the segment could miss
+            (``shared.rest.RestSegment``); it also zeroes the vertical
+            velocity and gives the vertical accelerometer bias.  In motion
+            or ambiguous nothing is tightened (``gyr_bias_std_rad_s``).
         attitude_std_rad: roll and pitch prior.
         heading_std_rad: yaw prior from ``ins/{vid}/heading`` (true heading,
             calibrated compass).
@@ -69,8 +76,8 @@ class SmootherSettings:
             yaw_align_std_rad.
         min_course_speed_m_s: below this speed the GPS course says nothing.
         acc_bias_std_m_s2, gyr_bias_std_rad_s: bias priors (gyro: when not
-            measured at rest).
-        gyr_bias_rest_std_rad_s: gyro bias prior when averaged at rest.
+            measured at rest; then about the attitude service's published
+            gyro bias when there is one, which says no sigma of its own).
         acc_bias_rest_std_m_s2: accelerometer bias prior along the vertical
             when at rest (from the specific force's magnitude).
         vel_std_m_s: velocity prior in down, and when at rest without GPS speed.
@@ -171,8 +178,7 @@ class SmootherSettings:
     align_window_s: float = 1.0
     align_min_s: float = 0.2
     init_fix_max_age_s: float = 0.5
-    stationary_gyr_std_rad_s: float = 0.02
-    stationary_acc_std_m_s2: float = 0.1
+    rest: RestSettings = RestSettings()
     attitude_std_rad: float = 0.1
     heading_std_rad: float = 0.1
     uncalibrated_heading_std_rad: float = 0.6
@@ -188,7 +194,6 @@ class SmootherSettings:
     min_course_speed_m_s: float = 2.0
     acc_bias_std_m_s2: float = 0.5
     gyr_bias_std_rad_s: float = 0.05
-    gyr_bias_rest_std_rad_s: float = 0.005
     acc_bias_rest_std_m_s2: float = 0.02
     vel_std_m_s: float = 5.0
     track_velocity_max_gap_s: float = 2.0
@@ -226,7 +231,7 @@ class SmootherSettings:
                     "attitude_std_rad", "heading_std_rad", "uncalibrated_heading_std_rad",
                     "magnetic_heading_std_rad", "course_heading_std_rad", "loose_yaw_std_rad",
                     "yaw_align_dv_m_s", "yaw_align_window_s", "yaw_align_std_rad",
-                    "acc_bias_std_m_s2", "gyr_bias_std_rad_s", "gyr_bias_rest_std_rad_s",
+                    "acc_bias_std_m_s2", "gyr_bias_std_rad_s",
                     "acc_bias_rest_std_m_s2", "heading_factor_std_rad", "heading_gate_chi2",
                     "vel_std_m_s", "gps_uere_m", "gps_min_std_m", "gps_vertical_factor",
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
