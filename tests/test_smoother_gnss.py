@@ -28,11 +28,10 @@ def test_noise_is_hdop_times_uere_given_nmea_fix_without_accuracies():
     std_h = 1.2 * s.gps_uere_m
     assert white_var == pytest.approx([std_h ** 2, std_h ** 2, (2.0 * std_h) ** 2])
     assert slow is None  # the configured slow error then
-    vel_ne, vel_cov, vel_d, _ = velocity(gps(), s)
+    vel_ne, vel_cov = velocity(gps(), s)
     assert vel_ne == pytest.approx(5.0 * np.array([math.cos(math.radians(30)),
                                                    math.sin(math.radians(30))]))
     assert vel_cov == pytest.approx(np.eye(2) * s.gps_vel_std_m_s ** 2)
-    assert vel_d is None
 
 
 def test_noise_follows_the_receiver_given_h_acc_v_acc_whatever_the_hdop():
@@ -62,18 +61,18 @@ def test_vertical_from_h_acc_given_no_v_acc():
     assert white_var[2] == pytest.approx((s.gps_vertical_factor * 0.4) ** 2)
 
 
-def test_velocity_is_the_receivers_ned_with_its_speed_accuracy_given_ubx_fields():
+def test_receivers_ned_velocity_not_used_given_speed_and_course_too():
     s = SmootherSettings()
-    fix = to_fix(gps(vel_ned=[4.3, 2.5, -0.4], speed_acc_m_s=0.3), FRAME, s)
-    assert fix.vel_ne_m_s == pytest.approx([4.3, 2.5])
+    fix = to_fix(gps(vel_ned=[9.0, 9.0, -0.4], speed_acc_m_s=0.3), FRAME, s)
+    assert fix.vel_ne_m_s == pytest.approx(5.0 * np.array([math.cos(math.radians(30)),
+                                                           math.sin(math.radians(30))]))
     assert fix.vel_cov_ne == pytest.approx(np.eye(2) * 0.09)
-    assert fix.vel_d_m_s == pytest.approx(-0.4) and fix.vel_d_std_m_s == pytest.approx(0.3)
 
 
 def test_course_accuracy_widens_across_track_given_speed_and_course_only():
     s = SmootherSettings()
     course_acc = math.radians(5.0)
-    vel_ne, cov, _, _ = velocity(gps(speed_acc_m_s=0.1, course_acc_rad=course_acc), s)
+    vel_ne, cov = velocity(gps(speed_acc_m_s=0.1, course_acc_rad=course_acc), s)
     along = vel_ne / np.linalg.norm(vel_ne)
     across = np.array([-along[1], along[0]])
     assert along @ cov @ along == pytest.approx(0.01)

@@ -20,6 +20,7 @@ from services.sim.sensors import SensorErrors, imu_messages, simulate_gps, simul
 from services.smoother.alignment import RestTest
 from services.smoother.settings import SmootherSettings
 from shared import frames, replay
+from shared.earth import LocalFrame
 from shared.offline import merge_by_time, run_services
 from shared.profile import config_doc, load_profile
 from shared.rest import AMBIGUOUS, MOTION, REST
@@ -34,9 +35,13 @@ def deployed_smoother(imu, gps):
     return runs, pipes
 
 
-def horizontal_rms_m(t_s, pos_n_m, truth) -> float:
-    k = np.clip(np.searchsorted(truth.t_s, t_s), 0, len(truth.t_s) - 1)
-    return float(np.sqrt(np.mean(np.sum((pos_n_m[:, :2] - truth.pos_n_m[k, :2]) ** 2, axis=1))))
+def horizontal_rms_m(msgs: list[dict], truth) -> float:
+    """RMS horizontal error of messages with ``lat``, ``lon``, ``alt`` (nav or gps),
+    in the truth's frame (the smoother's origin is its own first fix)."""
+    frame = LocalFrame(*truth.origin_deg_m)
+    pos = np.array([frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in msgs])
+    k = np.clip(np.searchsorted(truth.t_s, [m["t"] for m in msgs]), 0, len(truth.t_s) - 1)
+    return float(np.sqrt(np.mean(np.sum((pos[:, :2] - truth.pos_n_m[k, :2]) ** 2, axis=1))))
 
 
 @pytest.fixture(scope="module", params=[0, 1, 2, 5])
@@ -68,14 +73,10 @@ def test_yaw_right_at_the_end_given_a_turn_in_place_at_start_up(spin):
 
 
 def test_position_no_worse_than_raw_gps_given_a_turn_in_place_at_start_up(spin):
-    truth, _, gps, run, core = spin
+    truth, _, gps, run, _ = spin
     navs = run.of("nav")
-    t = np.array([m["t"] for m in navs])
-    pos = np.array([m["pos_ned"] for m in navs])
-    fixes = [m for m in gps if m["lat"] is not None and m["t"] >= t[0]]
-    gps_pos = np.array([core.frame.to_ned(m["lat"], m["lon"], m["alt"]) for m in fixes])
-    gps_rms = horizontal_rms_m(np.array([m["t"] for m in fixes]), gps_pos, truth)
-    assert horizontal_rms_m(t, pos, truth) <= gps_rms
+    fixes = [m for m in gps if m["lat"] is not None and m["t"] >= navs[0]["t"]]
+    assert horizontal_rms_m(navs, truth) <= horizontal_rms_m(fixes, truth)
 
 
 def feed(rest: RestTest, rate_rad_s: float, bias_rad_s: float, n: int, t0_s: float = 0.0,

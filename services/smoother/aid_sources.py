@@ -143,8 +143,7 @@ class GpsPosition:
 
 
 class GpsVelocity:
-    """The GPS velocity gate and its rejection timer: horizontal (2 dof), or
-    3-D when the receiver gives its vertical velocity too."""
+    """The GPS velocity gate (horizontal, 2 dof) and its rejection timer."""
 
     def __init__(self, s: SmootherSettings):
         self.settings = s
@@ -156,23 +155,13 @@ class GpsVelocity:
         (3, 3)), the fix moved to the keyframe's time with the acceleration of
         the neighbouring keyframes acc_n_m_s2 (3,) (in a turn the velocity turns
         by degrees within half a keyframe interval).  Returns the decision and
-        that moved velocity: (2,) north, east, or (3,) NED when the fix has
-        the vertical.  Rejected for longer than the timeout, the prediction is
-        what went wrong (e.g. an accelerometer bias taken for tilt at rest,
-        found out in the first turns): fused."""
-        s = self.settings
-        if fix.vel_d_m_s is None:
-            meas = fix.vel_ne_m_s - acc_n_m_s2[:2] * dt_s
-            R, gate = fix.vel_cov_ne, s.gps_vel_gate_chi2
-        else:
-            meas = np.array([*fix.vel_ne_m_s, fix.vel_d_m_s]) - acc_n_m_s2 * dt_s
-            R = np.zeros((3, 3))
-            R[:2, :2], R[2, 2] = fix.vel_cov_ne, fix.vel_d_std_m_s ** 2
-            gate = s.gps_vel_3d_gate_chi2
-        m = len(meas)
-        innov = vel_n_m_s[:m] - meas
-        S = vel_cov[:m, :m] + R
-        ratio = float(innov @ np.linalg.solve(S, innov)) / gate
+        that moved horizontal velocity (2,).  Rejected for longer than the
+        timeout, the prediction is what went wrong (e.g. an accelerometer bias
+        taken for tilt at rest, found out in the first turns): fused."""
+        meas = fix.vel_ne_m_s - acc_n_m_s2[:2] * dt_s
+        innov = vel_n_m_s[:2] - meas
+        S = vel_cov[:2, :2] + fix.vel_cov_ne
+        ratio = float(innov @ np.linalg.solve(S, innov)) / self.settings.gps_vel_gate_chi2
         if ratio <= 1.0:
             self.timer.fused(t)
             return Decision(innov, S, ratio, True, None, ("vel_used",)), meas

@@ -209,15 +209,12 @@ def static_priors(acc_b_m_s2: np.ndarray, rest: RestTest, t0_s: float, fix: Fix,
         gyr_bias, gyr_bias_std = np.zeros(3), s.gyr_bias_std_rad_s
     yaw, yaw_std, yaw_aligned = initial_yaw(heading, fix, speed, s)
     C_nb = gtsam.Rot3.Ypr(yaw, pitch, roll).matrix()
-    vel_n = np.array([*fix.vel_ne_m_s, 0.0 if fix.vel_d_m_s is None else fix.vel_d_m_s])
+    vel_n = np.array([*fix.vel_ne_m_s, 0.0])
     vel_cov = np.zeros((3, 3))
     vel_cov[:2, :2] = fix.vel_cov_ne
-    if fix.vel_d_m_s is not None:
-        vel_cov[2, 2] = fix.vel_d_std_m_s ** 2
-    else:
-        # speed and course say nothing about the vertical velocity, except that
-        # it is zero at rest
-        vel_cov[2, 2] = fix.vel_cov_ne[0, 0] if at_rest else s.vel_std_m_s ** 2
+    # speed and course say nothing about the vertical velocity, except that it
+    # is zero at rest
+    vel_cov[2, 2] = fix.vel_cov_ne[0, 0] if at_rest else s.vel_std_m_s ** 2
     pos_n = fix.pos_n_m + vel_n * (t0_s - fix.t) - C_nb @ lever_b_m
     rot_cov_n = np.diag([s.attitude_std_rad ** 2] * 2 + [yaw_std ** 2])
     # the fix is position + slow error + white: the position's prior has both
@@ -295,7 +292,7 @@ def turned_priors(turn_rad: float, fix: Fix, t_kf_s: float, C_old: np.ndarray,
     """Priors to restart the smoother at its latest keyframe (``t_kf_s``) with
     the attitude ``C_old`` turned by ``turn_rad`` about down.
 
-    Vertical velocity (unless the fix has it), the vertical accelerometer
+    Vertical velocity, the vertical accelerometer
     bias and the receiver's slow error carry over with their marginal
     covariances (vel_cov (3, 3), bias_cov (6, 6), gps_err_cov (3, 3)); the
     horizontal velocity is the fix's, and so is the position: the old one
@@ -322,10 +319,7 @@ def turned_priors(turn_rad: float, fix: Fix, t_kf_s: float, C_old: np.ndarray,
     new_bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std_rad_s ** 2
     new_vel_cov = np.zeros((3, 3))
     new_vel_cov[:2, :2] = fix.vel_cov_ne
-    if fix.vel_d_m_s is None:
-        new_vel_cov[2, 2] = vel_cov[2, 2]
-    else:
-        vel_d_m_s, new_vel_cov[2, 2] = fix.vel_d_m_s, fix.vel_d_std_m_s ** 2
+    new_vel_cov[2, 2] = vel_cov[2, 2]
     vel_n = np.array([*fix.vel_ne_m_s, vel_d_m_s])
     pos_n = fix.pos_n_m - gps_err_n_m - C_nb @ lever_b_m - vel_n * (fix.t - t_kf_s)
     pos_cov_n = np.diag(fix.pos_var_n_m2) + gps_err_cov

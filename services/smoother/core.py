@@ -565,13 +565,11 @@ class SmootherCore(NavigatorCore):
         decision, meas = self._gps_vel.decide(fix.t, fix, dt, vel_n, vel_cov, acc_n)
         self._count(decision)
         if decision.fused:
+            # speed and course: loose in down, about the current estimate
             cov = np.zeros((3, 3))
             cov[:2, :2] = fix.vel_cov_ne
-            if fix.vel_d_m_s is None:
-                # speed and course: loose in down, about the current estimate
-                meas, cov[2, 2] = np.array([*meas, vel_n[2]]), s.gps_vel_down_std_m_s ** 2
-            else:
-                cov[2, 2] = fix.vel_d_std_m_s ** 2
+            cov[2, 2] = s.gps_vel_down_std_m_s ** 2
+            meas = np.array([*meas, vel_n[2]])
             noise = (gtsam.noiseModel.Diagonal.Sigmas(np.sqrt(np.diag(cov)))
                      if cov[0, 1] == 0.0 else gtsam.noiseModel.Gaussian.Covariance(cov))
             graph.add(gtsam.PriorFactorVector(V(k), meas, noise))

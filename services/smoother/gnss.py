@@ -14,12 +14,14 @@ differential fix), floored at ``gps_min_std_m``, vertical
 ``gps_vertical_factor`` times the horizontal (VDOP is typically 1.5-2 times
 HDOP); the slow part is ``gps_bias_std_m``.
 
-Velocity: the receiver's NED velocity (``vel_ned``, vertical included) with
-its speed accuracy (``speed_acc_m_s``) per axis when given; else the speed
-along the course over ground (RMC/VTG), along-track sigma the speed
-accuracy, cross-track that and the speed times the course accuracy
-(``course_acc_rad``), each the setting ``gps_vel_std_m_s`` when the
-receiver does not say.  Below ``min_course_speed_m_s`` receivers withhold
+Velocity: the speed along the course over ground (RMC/VTG, NAV-PVT gSpeed
+and headMot), along-track sigma the receiver's speed accuracy
+(``speed_acc_m_s``), cross-track that and the speed times its course
+accuracy (``course_acc_rad``), each the setting ``gps_vel_std_m_s`` when
+the receiver does not say.  The receiver's NED velocity (``vel_ned``) is
+not used: fused as a 3-D factor (down at the speed accuracy) it made the
+simulated helicopter's fixes worse (2.84 m RMS against 2.24 m from speed
+and course, raw fixes 2.43 m).  Below ``min_course_speed_m_s`` receivers withhold
 the course, and zero is within the speed of the truth.
 """
 
@@ -33,7 +35,7 @@ import numpy as np
 from services.smoother.settings import SmootherSettings
 from shared.earth import LocalFrame
 
-ACCURACY_FIELDS = ("vel_ned", "h_acc_m", "v_acc_m", "speed_acc_m_s", "course_acc_rad")
+ACCURACY_FIELDS = ("h_acc_m", "v_acc_m", "speed_acc_m_s", "course_acc_rad")
 """The ``gps`` extension fields the noise is taken from when given."""
 
 
@@ -45,8 +47,7 @@ class Fix:
     white error north, east, down; slow_std_n_m (3,) sigma of the slow
     error the receiver's accuracies give, or None (the configured one);
     vel_ne_m_s (2,) north, east m/s or None, vel_cov_ne (2, 2) its
-    covariance m^2/s^2; vel_d_m_s the receiver's down velocity or None,
-    vel_d_std_m_s its sigma.
+    covariance m^2/s^2.
     """
 
     t: float
@@ -56,8 +57,6 @@ class Fix:
     slow_std_n_m: np.ndarray | None
     vel_ne_m_s: np.ndarray | None
     vel_cov_ne: np.ndarray
-    vel_d_m_s: float | None = None
-    vel_d_std_m_s: float | None = None
 
 
 def unusable(msg: dict) -> str | None:
@@ -85,37 +84,33 @@ def position_noise(msg: dict, s: SmootherSettings) -> tuple[np.ndarray, np.ndarr
 
 
 def velocity(msg: dict, s: SmootherSettings):
-    """(vel_ne (2,) or None, its covariance (2, 2), vel_d or None, its sigma or None)
-    of a fix (module docstring)."""
+    """(vel_ne (2,) or None, its covariance (2, 2)) of a fix (module docstring)."""
     speed, course = msg["speed"], msg["course"]
     speed_acc = msg.get("speed_acc_m_s")
     std = s.gps_vel_std_m_s if speed_acc is None else max(speed_acc, s.gps_acc_vel_min_std_m_s)
-    vel_ned = msg.get("vel_ned")
-    if vel_ned is not None and speed_acc is not None:
-        return np.array(vel_ned[:2], float), np.eye(2) * std ** 2, float(vel_ned[2]), std
     if speed is None:
-        return None, np.eye(2) * std ** 2, None, None
+        return None, np.eye(2) * std ** 2
     if course is not None:
         # RMC / VTG: speed over ground along the course (clockwise from north)
         u = np.array([math.cos(course), math.sin(course)])
         course_acc = msg.get("course_acc_rad")
         if course_acc is None:
-            return speed * u, np.eye(2) * std ** 2, None, None
+            return speed * u, np.eye(2) * std ** 2
         w = np.array([-u[1], u[0]])
         cross_var = std ** 2 + (speed * min(course_acc, math.pi)) ** 2
-        return speed * u, std ** 2 * np.outer(u, u) + cross_var * np.outer(w, w), None, None
+        return speed * u, std ** 2 * np.outer(u, u) + cross_var * np.outer(w, w)
     if speed < s.min_course_speed_m_s:
         # slow: receivers withhold the course; zero is within the speed of it
-        return np.zeros(2), np.eye(2) * max(std, speed) ** 2, None, None
-    return None, np.eye(2) * std ** 2, None, None
+        return np.zeros(2), np.eye(2) * max(std, speed) ** 2
+    return None, np.eye(2) * std ** 2
 
 
 def to_fix(msg: dict, frame: LocalFrame, s: SmootherSettings) -> Fix:
     """The fix of a ``gps`` message with a position (module docstring)."""
     var, slow = position_noise(msg, s)
-    vel_ne, vel_cov, vel_d, vel_d_std = velocity(msg, s)
+    vel_ne, vel_cov = velocity(msg, s)
     return Fix(msg["t"], msg["src_ns"], frame.to_ned(msg["lat"], msg["lon"], msg["alt"]), var,
-               slow, vel_ne, vel_cov, vel_d, vel_d_std)
+               slow, vel_ne, vel_cov)
 
 
 def with_track_velocity(fix: Fix, prev: Fix | None, max_gap_s: float) -> Fix:

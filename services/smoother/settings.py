@@ -125,14 +125,12 @@ class SmootherSettings:
         gps_vel_std_m_s: GPS horizontal velocity sigma (receivers of the LS20031
             class specify 0.1 m/s).
         gps_vel_gate_chi2: gate on the horizontal velocity innovation (2 dof).
-        gps_vel_3d_gate_chi2: the same when the receiver gives its vertical
-            velocity too (``vel_ned``; 3 dof, 16.27 is the 99.9 % point).
         gps_vel_down_std_m_s: the velocity factor's sigma in down (loose: GPS
             speed and course say nothing about it).
         lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
 
     The receiver's own accuracies (``gps`` fields ``h_acc_m``, ``v_acc_m``,
-    ``speed_acc_m_s``, ``course_acc_rad``, ``vel_ned``; u-blox, MAVLink):
+    ``speed_acc_m_s``, ``course_acc_rad``; u-blox, MAVLink):
     when a fix has them they are its noise instead of HDOP x UERE and
     ``gps_vel_std_m_s`` (``services.smoother.gnss``)
         gps_acc_white_var_share: the share of the variance the receiver
@@ -212,7 +210,6 @@ class SmootherSettings:
     gps_huber_k: float = 2.0
     gps_vel_std_m_s: float = 0.15
     gps_vel_gate_chi2: float = 13.82
-    gps_vel_3d_gate_chi2: float = 16.27
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gps_acc_white_var_share: float = 0.04
@@ -237,7 +234,7 @@ class SmootherSettings:
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
                     "gps_gate_max_gap_s",
                     "gps_huber_k", "gps_bias_tau_s",
-                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_3d_gate_chi2",
+                    "gps_vel_std_m_s", "gps_vel_gate_chi2",
                     "gps_vel_down_std_m_s", "gps_acc_min_std_m", "gps_acc_vel_min_std_m_s")
         for name in positive:
             if not getattr(self, name) > 0:

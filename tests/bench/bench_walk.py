@@ -12,7 +12,14 @@ with the receiver's own accuracies) and the IMU's lines as acquisition
 would publish them, each ``gps`` message delivered 0.3 s after its fix (the
 services' input hold).  Attitude, heading and dead reckoning run from the
 start; the smoother is started 10 s into the data (``deploy/swap``:
-nothing before, the active navigator's origin heard on joining).
+nothing before, the active navigator's origin heard on joining): its
+published nav, through the handover, is ``smoother_swapped_in_beside_dr``.
+Dead reckoning publishes nothing on the walk (it takes its origin only
+from a fix with an HDOP, and NAV-PVT has none), and a standby navigator
+waits ``silent_other_s`` (20 s) for a live navigator that publishes
+nothing: so the smoother's own accuracy is measured again without dead
+reckoning (started 10 s in, alone: active after ``alone_after_s``), with
+the receiver's accuracies and without them.
 
 Outages as the upstream evaluation simulates them (its ``walk_config.py``
 and ``GNSS_IMU.py``): 15 s without GNSS from 25 s after the first fix,
@@ -23,7 +30,8 @@ Truth: the held-out RTK-fixed fixes themselves (fix 4, centimetres).  Per
 outage, the worst horizontal error at those fixes of
 
 * the smoother, its published nav (at IMU rate, the latest before the
-  fix's time), noise from the receiver's accuracies (``h_acc_m``, ...);
+  fix's time), noise from the receiver's accuracies (``h_acc_m``, ...),
+  beside dead reckoning and alone;
 * the same with the accuracies stripped (what an NMEA receiver gives: noise
   from HDOP; the walk's NAV-PVT stream has no HDOP, so the setting's
   default);
@@ -87,16 +95,14 @@ def held_out(gps: list[dict], spans, strip: bool) -> list[dict]:
     return out
 
 
-def run(imu, gps, smoother: bool) -> dict:
-    """The deployed profile's estimators (and the smoother from ``SWAP_S``)."""
+def run(imu, gps, with_dr: bool) -> dict:
+    """The deployed profile's estimators, dead reckoning among them or not, and
+    the smoother started ``SWAP_S`` into the data."""
     doc = config_doc(load_profile("default"))
-    pipes = replay.pipelines(doc, ["attitude", "heading", "dr"], "dr")
-    start = {}
-    if smoother:
-        pipes.update(replay.pipelines(doc, ["smoother"], "smoother"))
-        start["smoother"] = gps[0]["t"] + SWAP_S
+    pipes = replay.pipelines(doc, ["attitude", "heading"] + (["dr"] if with_dr else []), "dr")
+    pipes.update(replay.pipelines(doc, ["smoother"], "smoother"))
     return run_services(pipes, merge_by_time({"gps": GPS_HOLD_S}, imu=imu, gps=gps),
-                        start_t_s=start)
+                        start_t_s={"smoother": gps[0]["t"] + SWAP_S})
 
 
 def worst_errors(navs: list[dict], truth: list[dict], spans, frame: LocalFrame) -> list:
@@ -161,13 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     baseline = extrapolation_errors(gps, truth, spans, frame)
     result["velocity_extrapolation_worst_m"] = baseline
     runs = {}
-    for name, strip in (("smoother_receiver_accuracies", False), ("smoother_hdop_only", True)):
+    for name, strip, with_dr in (("smoother_swapped_in_beside_dr", False, True),
+                                 ("smoother_receiver_accuracies", False, False),
+                                 ("smoother_hdop_only", True, False)):
         wall = time.perf_counter()
-        r = run(imu, held_out(gps, spans, strip), smoother=True)
+        r = run(imu, held_out(gps, spans, strip), with_dr)
         runs[name] = r["smoother"]
-        if "dr" not in runs:
+        if with_dr:
             runs["dr"] = r["dr"]
         result[f"{name}_wall_s"] = round(time.perf_counter() - wall, 1)
+        print(f"{name}: {result[f'{name}_wall_s']} s wall (loaded host)", flush=True)
     for name, r in runs.items():
         navs = r.of("nav")
         worst = worst_errors(navs, truth, spans, frame)
@@ -179,13 +188,13 @@ def main(argv: list[str] | None = None) -> int:
         }
     print(f"rtklib walk: outages {result['outages_s']} s (from the first fix), "
           f"truth: {result['truth_fixes']} held-out RTK-fixed fixes")
-    print(f"{'':32s}" + "".join(f"  outage {i + 1} worst m (ratio)" for i in range(len(spans))))
-    print(f"{'velocity extrapolation':32s}" + "".join(f"  {b:8.2f}            " for b in baseline))
-    for name in ("smoother_receiver_accuracies", "smoother_hdop_only", "dr"):
+    print(f"{'':34s}" + "".join(f"  outage {i + 1} worst m (ratio)" for i in range(len(spans))))
+    print(f"{'velocity extrapolation':34s}" + "".join(f"  {b:8.2f}            " for b in baseline))
+    for name in runs:
         row = result[name]
         cells = "".join("  no nav              " if w is None else f"  {w:8.2f} ({q:5.2f})     "
                         for w, q in zip(row["worst_m"], row["ratio_to_extrapolation"]))
-        print(f"{name:32s}{cells}  first nav {row['first_nav_s']}")
+        print(f"{name:34s}{cells}  first nav {row['first_nav_s']}")
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(result, indent=2) + "\n")
     print("written tests/bench/results/walk.json")
