@@ -409,16 +409,15 @@ def test_compass_corrects_a_wrong_start_yaw_given_heading_factors_when_climbing(
         assert not heading_diag
 
 
-@pytest.mark.parametrize("std_rad", [0.6, 0.1])
-def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerating(std_rad):
+def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerating():
     """Heli: the only heading is at the alignment, uncalibrated and 29 deg off.
-    With its sigma (uncalibrated_heading_std_rad 0.6) the first accelerations
-    (35-50 s) bring the yaw within 2 deg; taken as a calibrated compass's
-    (0.1, the contrast) the prior holds it degrees off for the rest of the run."""
+    It is a first guess only (the yaw is not aligned by it): the in-motion
+    alignment at the first accelerations (35-50 s) brings the yaw within
+    2 deg."""
     truth = make_truth("heli", seed=0, duration_s=45.0)
     errors = SensorErrors()
     imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
-    core = smoother(SmootherSettings(uncalibrated_heading_std_rad=std_rad))
+    core = smoother(SmootherSettings())
     true_yaw = np.array([math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
                          for w, x, y, z in truth.q_nb])
     yaw_err = []
@@ -435,7 +434,8 @@ def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerati
             if msg["t"] > 50.0:
                 yaw_err.append(abs(math.remainder(nav["yaw"] - true_yaw[k], math.tau)))
     worst_deg = math.degrees(max(yaw_err))
-    assert (worst_deg < 2.0) == (std_rad > 0.3), worst_deg
+    assert worst_deg < 2.0, worst_deg
+    assert core.counters()["yaw_alignments"] == 1
 
 
 @pytest.mark.parametrize("max_gap_s, rejected", [(5.0, False), (1e9, True)])

@@ -237,9 +237,24 @@ class SmootherCore(NavigatorCore):
         acc_b = acc_b + np.cross(gyr_b, acc_b) * (0.5 * dt)
         self._pim.integrateMeasurement(acc_b, gyr_b, dt)
         if t - self._kf_t[-1] >= 1.0 / self.settings.keyframe_rate_hz - 1e-9:
-            self._add_keyframe(t, res)
+            try:
+                self._add_keyframe(t, res)
+            except RuntimeError as exc:
+                self._solver_failed(exc, res)
+                return
         self._yaw_refs.integrate(acc_b, gyr_b, dt)
         res.emit("nav", self._nav_message(t, msg["src_ns"]))
+
+    def _solver_failed(self, exc: RuntimeError, res: Result):
+        """iSAM2 could not solve the window (an indeterminate linear system:
+        ill-conditioned, e.g. centimetre RTK fixes beside a yaw still loose):
+        counted, and the graph starts again from the next fix.  Any other
+        error is raised."""
+        if "Indeterminate" not in str(exc):
+            raise exc
+        self.counters_["resets"] += 1
+        res.drop("smoother reset: indeterminate linear system")
+        self._reset_graph()
 
     def on_gps(self, msg: dict, res: Result):
         out = res
@@ -281,7 +296,11 @@ class SmootherCore(NavigatorCore):
             out.drop("gps fix older than the smoother lag")
             return
         if not self._yaw_aligned and fix.vel_ne_m_s is not None:
-            self._align_yaw_in_motion(fix, out)
+            try:
+                self._align_yaw_in_motion(fix, out)
+            except RuntimeError as exc:
+                self._solver_failed(exc, out)
+                return
         self._pending.append(fix)
 
     def keyframe_positions(self) -> tuple[np.ndarray, np.ndarray]:
