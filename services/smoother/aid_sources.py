@@ -104,10 +104,18 @@ class GpsPosition:
         self.settings = s
         self.timer = RejectionTimer(s.gps_gate_timeout_s)
         self.fused_t: float | None = None
+        self.ungated_until_t = -math.inf
 
     def initialised(self, t: float):
         """The fix at ``t`` became the first keyframe's prior."""
         self.fused_t = t
+
+    def restarted(self, t: float):
+        """The smoother restarted at ``t`` with a turned yaw and loose tilt: its
+        prediction is not sure enough of itself to refuse fixes for
+        ``gps_gate_max_gap_s`` (refused, the first fixes after the seed-5
+        spin's alignment let it run 29 m off for the gate timeout)."""
+        self.ungated_until_t = t + self.settings.gps_gate_max_gap_s
 
     def decide(self, t: float, pred: PositionPrediction) -> Decision:
         """Gate a fix at ``t`` (module docstring); Huber knee ``gps_huber_k`` sigmas
@@ -116,11 +124,12 @@ class GpsPosition:
         s = self.settings
         innov, S = pred.innov, pred.S
         ratio = float(innov @ np.linalg.solve(S, innov)) / s.gps_gate_chi2
-        timed_out = after_gap = False
+        timed_out = after_gap = restarted = False
         if ratio > 1.0:
             timed_out = self.timer.rejected(t)
             after_gap = self.fused_t is not None and t - self.fused_t > s.gps_gate_max_gap_s
-            if not timed_out and not after_gap:
+            restarted = t < self.ungated_until_t
+            if not timed_out and not after_gap and not restarted:
                 return Decision(innov, S, ratio, False, "innovation gate", ("gps_rejected_gate",))
         dist_S = math.sqrt(ratio * s.gps_gate_chi2)
         dist_R = math.sqrt(float(innov @ np.linalg.solve(pred.R, innov)))
@@ -130,6 +139,10 @@ class GpsPosition:
             counters = ("gps_gate_timeouts", "gps_used")
         elif after_gap:
             reason = (f"not gated: {t - self.fused_t:.1f} s since the last fused fix; "
+                      f"Huber weight {s.gps_huber_k / dist_S:.2f}")
+            counters = ("gps_ungated_after_gap", "gps_down_weighted")
+        elif restarted:
+            reason = (f"not gated: {self.ungated_until_t - t:.1f} s more after the restart; "
                       f"Huber weight {s.gps_huber_k / dist_S:.2f}")
             counters = ("gps_ungated_after_gap", "gps_down_weighted")
         elif dist_S > s.gps_huber_k:
@@ -148,6 +161,11 @@ class GpsVelocity:
     def __init__(self, s: SmootherSettings):
         self.settings = s
         self.timer = RejectionTimer(s.gps_gate_timeout_s)
+        self.ungated_until_t = -math.inf
+
+    def restarted(self, t: float):
+        """As ``GpsPosition.restarted``."""
+        self.ungated_until_t = t + self.settings.gps_gate_max_gap_s
 
     def decide(self, t: float, fix: Fix, dt_s: float, vel_n_m_s: np.ndarray,
                vel_cov: np.ndarray, acc_n_m_s2: np.ndarray) -> tuple[Decision, np.ndarray]:
@@ -168,6 +186,9 @@ class GpsVelocity:
         if self.timer.rejected(t):
             return Decision(innov, S, ratio, True, "fused after the gate timeout",
                             ("vel_gate_timeouts", "vel_used")), meas
+        if t < self.ungated_until_t:
+            return Decision(innov, S, ratio, True, "not gated: after the restart",
+                            ("vel_used",)), meas
         return Decision(innov, S, ratio, False, "innovation gate", ("vel_rejected_gate",)), meas
 
 

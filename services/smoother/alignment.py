@@ -288,7 +288,8 @@ def turned_priors(turn_rad: float, fix: Fix, t_kf_s: float, C_old: np.ndarray,
                   vel_d_m_s: float, vel_cov: np.ndarray, acc_bias_b_m_s2: np.ndarray,
                   bias_cov: np.ndarray, gps_err_n_m: np.ndarray, gps_err_cov: np.ndarray,
                   gyr_bias_b_rad_s: np.ndarray, gyr_bias_std_rad_s: float,
-                  s: SmootherSettings, lever_b_m: np.ndarray) -> Priors:
+                  acc_ne_m_s2: np.ndarray, s: SmootherSettings,
+                  lever_b_m: np.ndarray) -> Priors:
     """Priors to restart the smoother at its latest keyframe (``t_kf_s``) with
     the attitude ``C_old`` turned by ``turn_rad`` about down.
 
@@ -296,7 +297,13 @@ def turned_priors(turn_rad: float, fix: Fix, t_kf_s: float, C_old: np.ndarray,
     bias and the receiver's slow error carry over with their marginal
     covariances (vel_cov (3, 3), bias_cov (6, 6), gps_err_cov (3, 3)); the
     horizontal velocity is the fix's, and so is the position: the old one
-    was carried with the wrong yaw since the vehicle began to move.  Roll,
+    was carried with the wrong yaw since the vehicle began to move.  The fix
+    is moved to the keyframe's time (it arrives a few tenths of a second
+    late) with the GPS acceleration ``acc_ne_m_s2`` (2,), its velocity's
+    sigma widened by that move (the alignment comes when the vehicle
+    accelerates: a fix velocity held still for 0.3 s at 2 m/s^2, sigma
+    0.1 m/s, had the graph bend tilt and bias for it, and reject fixes
+    for the gate timeout, 29 m off).  Roll,
     pitch and the horizontal accelerometer bias start again from the
     alignment's priors, the gyro bias from ``gyr_bias_b_rad_s`` (3,) with
     ``gyr_bias_std_rad_s`` (the latest rest's, or the first keyframe's
@@ -317,11 +324,15 @@ def turned_priors(turn_rad: float, fix: Fix, t_kf_s: float, C_old: np.ndarray,
     new_bias_cov = np.zeros((6, 6))
     new_bias_cov[:3, :3] = C_old.T @ acc_cov_n @ C_old
     new_bias_cov[3:, 3:] = np.eye(3) * gyr_bias_std_rad_s ** 2
+    dt_s = t_kf_s - fix.t
     new_vel_cov = np.zeros((3, 3))
-    new_vel_cov[:2, :2] = fix.vel_cov_ne
+    new_vel_cov[:2, :2] = fix.vel_cov_ne + np.eye(2) * float(acc_ne_m_s2 @ acc_ne_m_s2) * dt_s ** 2
     new_vel_cov[2, 2] = vel_cov[2, 2]
-    vel_n = np.array([*fix.vel_ne_m_s, vel_d_m_s])
-    pos_n = fix.pos_n_m - gps_err_n_m - C_nb @ lever_b_m - vel_n * (fix.t - t_kf_s)
+    vel_fix_n = np.array([*fix.vel_ne_m_s, vel_d_m_s])
+    acc_n = np.array([*acc_ne_m_s2, 0.0])
+    vel_n = vel_fix_n + acc_n * dt_s
+    pos_n = (fix.pos_n_m - gps_err_n_m - C_nb @ lever_b_m + vel_fix_n * dt_s
+             + 0.5 * acc_n * dt_s ** 2)
     pos_cov_n = np.diag(fix.pos_var_n_m2) + gps_err_cov
     return Priors(C_nb, pos_n, pose_cov(C_nb, rot_cov_n, pos_cov_n), vel_n, new_vel_cov,
                   acc_bias_b_m_s2, np.asarray(gyr_bias_b_rad_s, float), new_bias_cov, gps_err_n_m,

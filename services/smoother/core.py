@@ -301,6 +301,8 @@ class SmootherCore(NavigatorCore):
             except RuntimeError as exc:
                 self._solver_failed(exc, out)
                 return
+        if fix.vel_ne_m_s is not None:
+            self._last_vel_fix = fix
         self._pending.append(fix)
 
     def keyframe_positions(self) -> tuple[np.ndarray, np.ndarray]:
@@ -344,6 +346,7 @@ class SmootherCore(NavigatorCore):
         self._zero_rates: list = []  # (ZeroRate, src_ns) waiting for the next keyframe
         self._init_fix: Fix | None = None
         self._prev_fix: Fix | None = None
+        self._last_vel_fix: Fix | None = None  # the latest fix with a velocity, once running
         self._pending: list[Fix] = []
         self._heading_pending: list[dict] = []  # heading messages waiting for their keyframe
         self._heading_queued_t: float | None = None
@@ -485,11 +488,15 @@ class SmootherCore(NavigatorCore):
         else:
             first = self._first_priors
             gyr_bias, gyr_std = first.gyr_bias_b_rad_s, math.sqrt(first.bias_cov[3, 3])
+        acc_ne = np.zeros(2)
+        last = self._last_vel_fix
+        if last is not None and 0.0 < fix.t - last.t <= self.settings.track_velocity_max_gap_s:
+            acc_ne = (fix.vel_ne_m_s - last.vel_ne_m_s) / (fix.t - last.t)
         priors = alignment.turned_priors(
             turn_rad, fix, self._kf_t[-1], self._state.attitude().matrix(),
             self._state.velocity()[2], self._smoother.marginalCovariance(V(k)),
             self._bias.accelerometer(), self._smoother.marginalCovariance(B(k)), g_n, g_cov,
-            gyr_bias, gyr_std, self.settings, self._lever_b_m)
+            gyr_bias, gyr_std, acc_ne, self.settings, self._lever_b_m)
         for old in [f for f in self._pending if f.t < self._kf_t[-1]]:
             # their keyframes are gone with the old smoother
             self.counters_["gps_dropped_stale"] += 1
@@ -498,6 +505,8 @@ class SmootherCore(NavigatorCore):
         self._pending = [f for f in self._pending if f.t >= self._kf_t[-1]]
         # the preintegration since that keyframe carries on
         self._start_smoother(k, self._kf_t[-1], priors, self.settings.lag_s)
+        self._gps_pos.restarted(fix.t)
+        self._gps_vel.restarted(fix.t)
 
     # ---- GPS -------------------------------------------------------------
     def _oldest_usable(self) -> int:
