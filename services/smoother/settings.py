@@ -139,7 +139,9 @@ class SmootherSettings:
             receiver's figure.  0.04: the simulator's receiver (0.3 m of
             1.53 m); with gps_bias_std_m 0 all of it is taken as white.
         gps_acc_min_std_m: floor on that white sigma (an RTK fix claims
-            millimetres).
+            millimetres; at 5 mm the rtklib walk's fixes, 4-14 cm off the
+            prediction, were refused by the gate and the first outage ran
+            524 m off; at 5 cm 6.4 m, velocity extrapolation 19.4 m).
         gps_acc_vel_min_std_m_s: floor on the speed accuracy.
 
     Heading (``ins/{vid}/heading``: calibrated, true north; once the yaw is aligned)
@@ -213,7 +215,7 @@ class SmootherSettings:
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
     gps_acc_white_var_share: float = 0.04
-    gps_acc_min_std_m: float = 0.005
+    gps_acc_min_std_m: float = 0.05
     gps_acc_vel_min_std_m_s: float = 0.02
 
     origin_lat_deg: float | None = None
