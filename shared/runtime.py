@@ -15,7 +15,10 @@ Two kinds of subscription:
   one-slot mailbox; a newer sample replaces one not yet handled.
 
 Every service holds the liveliness token ``ins/{vid}/alive/{service}``,
-publishes ``ins/{vid}/status/{service}`` once a second, and shuts down cleanly
+publishes ``ins/{vid}/status/{service}`` once a second (beyond the
+contract's fields, ``recent_errors``: the last ``RECENT_ERRORS`` distinct
+reasons given to ``last_error``, oldest first, so that a later one does not
+hide it), and shuts down cleanly
 on SIGTERM or SIGINT (the session is closed: a session left open hangs the
 interpreter at exit).
 """
@@ -31,13 +34,16 @@ import socket
 import threading
 import time
 import traceback
+from collections import deque
 from dataclasses import dataclass
 from typing import Callable
 
 import zenoh
 
-from shared import keys, messages
+from shared import keys, messages, security
 from shared.config import load_toml, section
+
+RECENT_ERRORS = 8
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 
@@ -47,14 +53,45 @@ class BusSettings:
     """How a process joins the bus.
 
     router: endpoint of the Zenoh router (connect to it, or listen on it when
-        ``mode`` is "router").
+        ``mode`` is "router"); ``tls/HOST:PORT`` for a TLS link.
     mode: "client" (the default for services and tools), "peer" or "router".
+        A session of ours never listens unless it is the router, and never
+        learns other peers by gossip: a peer could otherwise open direct
+        links that no router's access control sees.
     multicast_scouting: off by default so that nothing leaves the host
         unasked; the router endpoint is all that is needed.
     vid: vehicle id in every key.
     status_period_s: period of ``status/{service}``.
     queue_len: bound of the inbound queue (samples beyond it are dropped and
         counted, never blocked on inside a Zenoh callback).
+    max_payload_bytes: a larger sample is dropped and counted in the Zenoh
+        callback, before it is copied or queued (no message of ours comes
+        near it; a 10 MB one is a fault or a forgery).
+
+    Access control and TLS (project extension; ``shared/security.py`` and
+    ``deploy/`` make the files):
+
+    credentials_file: a file holding ``user:password``: this process
+        authenticates with it (Zenoh user-password), and a router also on
+        its uplinks.  None: no authentication.
+    users_file: router: the ``user:password`` lines it accepts (no others
+        get a session).
+    acl_file: router: JSON of Zenoh's ``access_control`` block.
+    uplink: router: endpoints of other routers it connects to (the ground
+        station's router connects to the vehicle's).
+    tls_ca_file: the CA certificate every TLS link is verified against.
+    tls_listen_cert_file, tls_listen_key_file: router: its certificate and key
+        on TLS endpoints.
+    tls_cert_file, tls_key_file: the certificate and key this process shows
+        when it connects to a router that requires mutual TLS.
+    tls_mutual: a router requires a client certificate; a client shows its own.
+    slow_receiver: router: what it does with a sample for a receiver (client
+        or other router) whose link is full: "drop" it for that receiver only
+        (the default), or "block" until there is room.  Blocking stalls the
+        router for every other receiver and back to the publisher (measured
+        on loopback, zenoh 1.10: one client whose callback sleeps held a
+        1 kHz publisher for 0.8 s and another subscriber for 5 s, until the
+        router closed the slow link); dropping costs only the slow receiver.
     """
 
     router: str = DEFAULT_ROUTER
@@ -63,22 +100,77 @@ class BusSettings:
     vid: str = keys.DEFAULT_VID
     status_period_s: float = 1.0
     queue_len: int = 20000
+    max_payload_bytes: int = 1 << 20
+    credentials_file: str | None = None
+    users_file: str | None = None
+    acl_file: str | None = None
+    uplink: tuple[str, ...] = ()
+    tls_ca_file: str | None = None
+    tls_listen_cert_file: str | None = None
+    tls_listen_key_file: str | None = None
+    tls_cert_file: str | None = None
+    tls_key_file: str | None = None
+    tls_mutual: bool = False
+    slow_receiver: str = "drop"
 
     def __post_init__(self):
         if self.mode not in ("client", "peer", "router"):
             raise ValueError(f"mode must be client, peer or router, not {self.mode!r}")
         if self.status_period_s <= 0:
             raise ValueError("status_period_s must be > 0")
+        if self.max_payload_bytes < 1:
+            raise ValueError("max_payload_bytes must be >= 1")
+        if self.slow_receiver not in ("drop", "block"):
+            raise ValueError(f"slow_receiver must be drop or block, not {self.slow_receiver!r}")
+        if (self.tls_cert_file is None) != (self.tls_key_file is None):
+            raise ValueError("tls_cert_file and tls_key_file go together")
+        if (self.tls_listen_cert_file is None) != (self.tls_listen_key_file is None):
+            raise ValueError("tls_listen_cert_file and tls_listen_key_file go together")
 
 
 def zenoh_config(bus: BusSettings) -> zenoh.Config:
+    """The Zenoh session config of every service and tool (one place)."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(bus.mode))
-    conf.insert_json5("scouting/multicast/enabled", json.dumps(bus.multicast_scouting))
-    if bus.mode == "router":
-        conf.insert_json5("listen/endpoints", json.dumps([bus.router]))
+
+    def put(path: str, value):
+        conf.insert_json5(path, json.dumps(value))
+
+    put("mode", bus.mode)
+    put("scouting/multicast/enabled", bus.multicast_scouting)
+    put("scouting/gossip/enabled", False)
+    router = bus.mode == "router"
+    if router:
+        put("listen/endpoints", [bus.router])
+        put("connect/endpoints", list(bus.uplink))
+        if bus.slow_receiver == "drop":
+            put("qos/network", [{"id": "never-wait-on-one-receiver", "messages": ["put", "delete"],
+                                 "flows": ["egress"], "overwrite": {"congestion_control": "drop"}}])
+            # a full link drops at once: waiting for room would stall the router just the same
+            put("transport/link/tx/queue/congestion_control/drop/wait_before_drop", 10)
     else:
-        conf.insert_json5("connect/endpoints", json.dumps([bus.router]))
+        put("connect/endpoints", [bus.router])
+        put("listen/endpoints", [])
+    usrpwd = {}
+    if bus.credentials_file is not None:
+        user, password = security.read_credentials(bus.credentials_file)
+        usrpwd |= {"user": user, "password": password}
+    if router and bus.users_file is not None:
+        usrpwd["dictionary_file"] = security.readable(bus.users_file)
+    if usrpwd:
+        put("transport/auth/usrpwd", usrpwd)
+    if router and bus.acl_file is not None:
+        put("access_control", security.read_json(bus.acl_file))
+    tls = {}
+    if bus.tls_ca_file is not None:
+        tls["root_ca_certificate"] = security.readable(bus.tls_ca_file)
+    if router and bus.tls_listen_cert_file is not None:
+        tls |= {"listen_certificate": security.readable(bus.tls_listen_cert_file),
+                "listen_private_key": security.readable(bus.tls_listen_key_file)}
+    if bus.tls_cert_file is not None:
+        tls |= {"connect_certificate": security.readable(bus.tls_cert_file),
+                "connect_private_key": security.readable(bus.tls_key_file)}
+    if tls:
+        put("transport/link/tls", tls | {"enable_mtls": bus.tls_mutual})
     return conf
 
 
@@ -151,6 +243,7 @@ class Service:
         self.started_monotonic_s = time.monotonic()
         self.rx = self.tx = self.dropped = self.errors = 0
         self.last_error: str | None = None
+        self.recent_errors: deque = deque(maxlen=RECENT_ERRORS)
         self._queue: queue.Queue = queue.Queue(maxsize=bus.queue_len)
         self._stop = threading.Event()
         self._timers: list[list] = []  # [period_s, next_s, fn]
@@ -175,24 +268,24 @@ class Service:
             take (tested in the callback: the others are not even queued).
         """
         item = (kind, handler)
+        limit = self.bus.max_payload_bytes
         if latest:
             box = _Latest()
 
             def on_sample(sample, box=box):
+                if self._too_big(sample, limit):
+                    return
                 with box.lock:
                     box.payload = (str(sample.key_expr), sample.payload.to_bytes())
                     notify = not box.pending
                     box.pending = True
                 if notify:
                     self._enqueue((item, box))
-        elif accept is not None:
-            def on_sample(sample):
-                key_s = str(sample.key_expr)
-                if accept(key_s):
-                    self._enqueue((item, (key_s, sample.payload.to_bytes())))
         else:
             def on_sample(sample):
-                self._enqueue((item, (str(sample.key_expr), sample.payload.to_bytes())))
+                key_s = str(sample.key_expr)
+                if (accept is None or accept(key_s)) and not self._too_big(sample, limit):
+                    self._enqueue((item, (key_s, sample.payload.to_bytes())))
         sub = self.session.declare_subscriber(key, on_sample)
         self._declared.append(sub)
         return sub
@@ -218,12 +311,19 @@ class Service:
         """Run ``handler(*args)`` on the loop (for I/O threads such as a serial reader)."""
         self._enqueue(("call", handler, args))
 
+    def _too_big(self, sample, limit: int) -> bool:
+        n = len(sample.payload)
+        if n <= limit:
+            return False
+        self.count_dropped(f"{sample.key_expr}: payload of {n} bytes beyond "
+                           f"max_payload_bytes {limit}")
+        return True
+
     def _enqueue(self, item):
         try:
             self._queue.put_nowait(item)
         except queue.Full:
-            self.dropped += 1
-            self.last_error = "inbound queue full"
+            self.count_dropped("inbound queue full")
 
     # ---- outputs ------------------------------------------------------
     def publisher(self, key: str, kind: str, sensor_stream: bool = True) -> Publisher:
@@ -237,11 +337,19 @@ class Service:
 
     def count_error(self, reason: str):
         self.errors += 1
-        self.last_error = reason
+        self.note(reason)
 
     def count_dropped(self, reason: str, n: int = 1):
         self.dropped += n
+        self.note(reason)
+
+    def note(self, reason: str):
+        """Say ``reason`` in ``last_error`` without counting it (a time reset)."""
         self.last_error = reason
+        recent = self.recent_errors
+        if reason in recent:  # a flood of one reason must not push the others out
+            recent.remove(reason)
+        recent.append(reason)
 
     def add_status(self, fn: Callable[[], dict]):
         """Merge the fields ``fn()`` returns into every status message (extensions)."""
@@ -256,7 +364,8 @@ class Service:
             "status", t=now_s, src_ns=time.monotonic_ns(), service=self.name,
             host=socket.gethostname(), pid=os.getpid(),
             uptime_s=now_s - self.started_monotonic_s, rx=self.rx, tx=self.tx,
-            dropped=self.dropped, errors=self.errors, last_error=self.last_error, **extras)
+            dropped=self.dropped, errors=self.errors, last_error=self.last_error,
+            recent_errors=list(self.recent_errors), **extras)
 
     def publish_status(self):
         self._status_pub.put(self.status_message())
