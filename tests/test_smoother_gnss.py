@@ -36,12 +36,13 @@ def test_noise_is_hdop_times_uere_given_nmea_fix_without_accuracies():
 
 def test_noise_follows_the_receiver_given_h_acc_v_acc_whatever_the_hdop():
     s = SmootherSettings()
-    for h_acc, v_acc in ((0.02, 0.03), (3.0, 5.0)):   # an RTK fix, an autonomous one
-        white_var, slow = position_noise(gps(h_acc_m=h_acc, v_acc_m=v_acc), s)
-        acc = np.array([h_acc, h_acc, v_acc])
-        # the white and slow parts together are the receiver's whole error
-        assert white_var + slow ** 2 == pytest.approx(acc ** 2, rel=0.05)
-        assert np.all(np.sqrt(white_var) >= s.gps_acc_min_std_m)
+    # an autonomous fix: the white and slow parts together are its whole error
+    white_var, slow = position_noise(gps(h_acc_m=3.0, v_acc_m=5.0), s)
+    assert white_var + slow ** 2 == pytest.approx(np.array([3.0, 3.0, 5.0]) ** 2)
+    # an RTK fix: the slow part follows it, the white one stops at the floor
+    white_var, slow = position_noise(gps(h_acc_m=0.02, v_acc_m=0.03), s)
+    assert slow == pytest.approx(np.array([0.02, 0.02, 0.03]) * math.sqrt(0.96))
+    assert np.sqrt(white_var) == pytest.approx([s.gps_acc_min_std_m] * 3)
     # the same fix with and without hdop: the receiver's figure decides
     with_hdop, _ = position_noise(gps(h_acc_m=0.5, v_acc_m=0.8), s)
     msg = gps(h_acc_m=0.5, v_acc_m=0.8)
