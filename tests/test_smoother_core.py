@@ -98,8 +98,8 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     gps_diag = [d for d in result.diags if d["source"] == "gps"]
     n_epochs = int(truth.t_s[-1]) + 1  # 1 Hz receiver
     # the last fix waits for a keyframe after it: the run ends first; the first
-    # two waited for the first rest window to be judged, the second then
-    # initialised (two records)
+    # waited for the first rest window to be judged and is left unused (the
+    # second initialises)
     assert len({d["t"] for d in gps_diag}) == n_epochs - 1
     for d in gps_diag:
         messages.validate("diag", d)
@@ -111,7 +111,7 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     assert c["gps_received"] == n_epochs
     assert c["gps_used"] + c["gps_down_weighted"] + c["gps_rejected_gate"] + c["gps_no_fix"] \
         == n_epochs - 2
-    assert c["gps_waiting"] == 2
+    assert c["gps_waiting"] == 1
     assert c["vel_used"] > 150
 
 
