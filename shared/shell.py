@@ -10,7 +10,9 @@ ride along in ``status`` (field ``counters``).  What stays per service is wiring
 core, and anything beyond publishing (the heading service's calibration
 queryable and file).
 
-``serve`` is the whole ``main()`` of an estimator service.
+``serve`` is the whole ``main()`` of an estimator service; for a service
+whose settings carry a ``state`` (``shared.state.StateFileSettings``) it
+also keeps the core's state file.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from shared.navigator import Handover
 from shared.pipeline import Pipeline
 from shared.profile import ServiceConfig, service_config
 from shared.runtime import Service, service_args
+from shared.state import StateFileSettings, StateKeeper
 
 # Published on change, not per sample: they may drop under congestion.
 LATEST_VALUE_KINDS = ("calib_mag", "nav_origin", "nav_claim")
@@ -142,6 +145,9 @@ def serve(name: str, description: str, settings_cls, make_core: Callable,
         CoreShell(service, core, config)
     else:
         wire(service, core, config, args)
+    state = getattr(config.settings, "state", None)
+    if isinstance(state, StateFileSettings):
+        StateKeeper(service, core, state)
     service.run()
 
 

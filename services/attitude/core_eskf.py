@@ -41,6 +41,7 @@ Joseph form, symmetrised; tests check it against ``shared.kalman``.
 
 from __future__ import annotations
 
+import bisect
 import math
 
 from shared import G0_M_S2
@@ -49,6 +50,7 @@ from shared.core import Core, Result
 from shared.frames import level_from_specific_force
 from shared.rest import MOTION, REST, RestSegment, RestWindow
 from shared.schedule import Inputs
+from shared.state import age_reason, state_record
 
 from .common import SampleRejected, TimeGuard, attitude_message
 from .heading_aid import HeadingAid, YawObservation
@@ -60,6 +62,7 @@ EPS = slice(0, 3)  # attitude error in NED, rad
 BG = slice(3, 6)   # gyro bias error, rad/s
 _EPS0 = EPS.start
 _BG0 = BG.start
+UNCOMPENSATED_TILT_STD_RAD = 0.5  # a level from specific force with no omega x v (rad)
 
 
 class VelocityInput:
@@ -156,10 +159,52 @@ class EskfCore(Core):
         self._gate_failed_s = 0.0  # time since the last fused correction, all gated
         self._innov_excess_var = 0.0  # running mean of the innovation power beyond S, rad^2
         self._innov_mean = [0.0, 0.0]  # slow running mean of the innovation, rad
+        self._restored: dict | None = None  # a state file's state, checked at the first sample
+        self._restart: RestartLevelling | None = None
         self._reset_window()
 
     def counters(self) -> dict:
         return dict(self.counters_)
+
+    # ---- state file (shared.state) ------------------------------------
+    def snapshot(self) -> dict | None:
+        """Gyro bias (and its covariance block) and the levelling's accelerometer bias."""
+        if not self.aligned or self._time.t_s is None:
+            return None
+        return state_record("attitude", self._time.t_s, gyro_bias=list(self.bias_b_rad_s),
+                            gyro_bias_var=[row[BG] for row in self.P[BG]],
+                            acc_bias=list(self.acc_bias_b_m_s2))
+
+    def restore(self, state: dict):
+        self._restored = state
+
+    def _check_restored(self, t_s: float):
+        """At the first sample: a fresh state starts the restart levelling, else why not."""
+        state, self._restored = self._restored, None
+        s = self.settings
+        reason = age_reason(state, "attitude", t_s, s.state_max_age_s)
+        if reason is None:
+            try:
+                bias = tuple(float(v) for v in state["gyro_bias"])
+                acc_bias = tuple(float(v) for v in state["acc_bias"])
+                var = [[float(v) for v in row] for row in state["gyro_bias_var"]]
+                if len(bias) != 3 or len(acc_bias) != 3 or [len(r) for r in var] != [3, 3, 3]:
+                    raise ValueError
+                if not all(map(math.isfinite, bias + acc_bias + tuple(sum(var, [])))):
+                    raise ValueError
+            except (KeyError, TypeError, ValueError):
+                reason = "malformed"
+        if reason is not None:
+            self.counters_[f"state_ignored_{reason}"] = (
+                self.counters_.get(f"state_ignored_{reason}", 0) + 1)
+            return
+        age_s = t_s - state["t"]
+        for i in range(3):  # the bias walked on while the service was down
+            var[i][i] += self._qb * age_s
+        self.bias_b_rad_s = bias
+        self.acc_bias_b_m_s2 = acc_bias
+        self._restart = RestartLevelling(var)
+        self.counters_["state_restored"] = self.counters_.get("state_restored", 0) + 1
 
     # ---- inputs -------------------------------------------------------
     def on_gps(self, gps: dict, res: Result):
@@ -167,6 +212,9 @@ class EskfCore(Core):
 
     def on_nav(self, nav: dict, res: Result):
         self.velocity.on_nav(nav)
+        if self._restart is not None:  # any navigator's speed, to level a restart with
+            vn, ve, vd = nav["vel_ned"]
+            self._restart.add_speed(nav["t"], math.sqrt(vn * vn + ve * ve + vd * vd))
 
     def on_time_reset(self, msg: dict, res: Result):
         """The IMU clock jumped: a new time base; the attitude itself carries on."""
@@ -231,7 +279,10 @@ class EskfCore(Core):
         acc = imu["acc"]
         gyr = imu["gyr"]
         if not self.aligned:
-            res.emit("attitude", self._start(imu, acc, gyr, res))
+            if self._restored is not None:
+                self._check_restored(imu["t"])
+            start = self._restart_levelling if self._restart is not None else self._start
+            res.emit("attitude", start(imu, acc, gyr, dt, res))
             return
         self._rest_update(imu, acc, gyr, res)
         if dt is None:  # the first sample after a time reset: nothing to integrate over
@@ -274,11 +325,77 @@ class EskfCore(Core):
             self.heading_aid.record_yaw(imu["t"], yaw)
         q_out = (qw, qx, qy, qz) if qw >= 0.0 else (-qw, -qx, -qy, -qz)
         res.emit("attitude", attitude_message(imu, roll, pitch, yaw, q_out, self.std,
-                                              self.bias_b_rad_s, True))
+                                              self.bias_b_rad_s, self._tilt_known()))
         res.emit("diag", diag)
 
+    def _tilt_known(self) -> bool:
+        """``aligned`` as published: the filter runs and roll and pitch are known."""
+        return max(self.std[0], self.std[1]) <= self.settings.aligned_max_tilt_std_rad
+
     # ---- start-up -----------------------------------------------------
-    def _start(self, imu: dict, acc, gyr, res: Result) -> dict:
+    def _restart_levelling(self, imu: dict, acc, gyr, dt, res: Result) -> dict:
+        """Restart with a fresh state file: level in motion with the known gyro bias.
+
+        From the first sample the body's turn relative to its attitude then
+        is integrated with the known bias, and the specific force is summed
+        in that first body frame, with the sums ``omega x e_x`` and ``e_x``
+        that the kinematic acceleration ``a_b = [dV/dt, wz V, -wy V]``
+        (thesis eq. 2.20) is made of (``RestartLevelling``).  A navigator's
+        ``nav`` gives V and dV/dt over the interval its speeds cover (the
+        specific force averaged over that same interval): the tilt is known
+        to ``restart_tilt_std_rad``.  No navigator heard by ``restart_wait_s``
+        (its ``nav`` comes a schedule hold and its own latency late): with GPS
+        speed alone (no dV/dt) the tilt std is ``motion_tilt_std_rad``; with
+        no velocity, the level of the specific force alone.  The attitude now
+        is that tilt carried by the turn since; yaw unknown until the heading
+        (``heading_aiding``).
+        """
+        s, lev, vel = self.settings, self._restart, self.velocity
+        ab = self.acc_bias_b_m_s2
+        lev.add(imu["t"], acc[0] - ab[0], acc[1] - ab[1], acc[2] - ab[2], gyr,
+                self.bias_b_rad_s, dt)
+        span_s = lev.span_s
+        nav = lev.from_nav(s.restart_window_s) if s.centripetal else None
+        gps = s.centripetal and not lev.speeds and imu["t"] - vel.t_s <= vel.stale_s
+        if nav is not None:
+            q, tilt_std, how = nav, s.restart_tilt_std_rad, "a navigator's speed and its change"
+        elif gps and span_s >= s.restart_wait_s:  # a navigator's nav may still be on its way
+            q, tilt_std, how = lev.attitude(lev.t_first, lev.t_last, vel.speed_m_s, 0.0), \
+                s.motion_tilt_std_rad, f"GPS speed {vel.speed_m_s:.1f} m/s"
+        elif span_s >= s.restart_wait_s:
+            q, tilt_std, how = lev.attitude(lev.t_first, lev.t_last, 0.0, 0.0), \
+                UNCOMPENSATED_TILT_STD_RAD, "no velocity at hand"
+        else:
+            q = lev.attitude(lev.t_first, lev.t_last, vel.speed_m_s if gps else 0.0, 0.0)
+            roll, pitch, _ = quat_euler(*q)
+            # Honest meanwhile: without a velocity a turn's centripetal
+            # acceleration tilts the average by the bank angle.
+            std = s.motion_tilt_std_rad if gps else UNCOMPENSATED_TILT_STD_RAD
+            return attitude_message(imu, roll, pitch, 0.0, q, (std, std, math.pi),
+                                    self.bias_b_rad_s, False)
+        self._restart = None
+        self.q = q
+        P = [[0.0] * N_STATES for _ in range(N_STATES)]
+        P[_EPS0][_EPS0] = P[_EPS0 + 1][_EPS0 + 1] = tilt_std ** 2
+        if s.heading_aiding:  # yaw unknown until the heading speaks
+            P[_EPS0 + 2][_EPS0 + 2] = math.pi ** 2
+        for i in range(3):
+            for j in range(3):
+                P[_BG0 + i][_BG0 + j] = lev.bias_var[i][j]
+        self.P = P
+        self.aligned = True
+        self.start_verdict = "restart"
+        self._refresh_std()
+        self._reset_window()
+        roll, pitch, yaw = quat_euler(*self.q)
+        res.emit("diag", diag_record(
+            imu["t"], imu["src_ns"], "start", fused=True, attempt=False,
+            reason=f"restart from the state file: levelled in motion over {span_s:.2f} s "
+                   f"with {how}"))
+        return attitude_message(imu, roll, pitch, yaw, self.q, self.std, self.bias_b_rad_s,
+                                self._tilt_known())
+
+    def _start(self, imu: dict, acc, gyr, dt, res: Result) -> dict:
         """Start-up: the first ``rest.window_s`` of samples decides how to align.
 
         At rest (the field fixed in the body: ``shared.rest``) the window's
@@ -340,7 +457,8 @@ class EskfCore(Core):
         res.emit("diag", diag_record(imu["t"], imu["src_ns"], "start", fused=True,
                                      reason=f"aligned {'at rest' if verdict == REST else verdict}"
                                             f": {why}", attempt=False))
-        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s, True)
+        return attitude_message(imu, roll, pitch, 0.0, self.q, self.std, self.bias_b_rad_s,
+                                self._tilt_known())
 
     def _window_add(self, imu: dict, acc, gyr) -> bool:
         """Add the sample (and the speed at hand) to the rest window: is it full?"""
@@ -556,3 +674,88 @@ class EskfCore(Core):
     def _refresh_std(self):
         _, pitch, yaw = quat_euler(*self.q)
         self.std = euler_std(self.P, pitch, yaw)
+
+
+class RestartLevelling:
+    """Sums of a restart's levelling in motion (``EskfCore._restart_levelling``).
+
+    Per IMU sample: its ``t``, ``q_rel`` (the body then relative to the body
+    at the first sample, the known bias removed from the rates) and the
+    running sums, in that first frame, of the specific force (``f``), of
+    ``omega x e_x`` (``w``: ``omega x v = V omega x e_x`` with ``v_b = [V, 0,
+    0]``) and of ``e_x`` (``x``: an along-track acceleration ``a`` adds
+    ``a e_x``), so that any interval's mean is a difference.
+    ``speeds``: (t, speed) of the navigators' ``nav``: a navigator's velocity
+    comes at the IMU rate, so its change over an interval is the along-track
+    acceleration then (a vehicle accelerating at 1.5 m/s^2 tilts a level
+    from specific force alone by 9 deg).
+    ``bias_var``: the restored gyro bias covariance (3x3, rad^2/s^2).
+    """
+
+    __slots__ = ("q_rel", "rows", "speeds", "bias_var")
+
+    def __init__(self, bias_var):
+        self.q_rel = (1.0, 0.0, 0.0, 0.0)
+        self.rows: list = []  # (t, q_rel, f sum, w sum, x sum, n)
+        self.speeds: list = []
+        self.bias_var = bias_var
+
+    @property
+    def t_first(self) -> float:
+        return self.rows[0][0]
+
+    @property
+    def t_last(self) -> float:
+        return self.rows[-1][0]
+
+    @property
+    def span_s(self) -> float:
+        return self.t_last - self.t_first
+
+    def add(self, t_s, fx, fy, fz, gyr, bias, dt):
+        wx, wy, wz = gyr[0] - bias[0], gyr[1] - bias[1], gyr[2] - bias[2]
+        if dt is not None and self.rows:
+            self.q_rel = unit_product(self.q_rel, rotvec_quat(wx * dt, wy * dt, wz * dt))
+        C = quat_to_dcm(*self.q_rel)
+        f, w, x, n = ([0.0] * 3, [0.0] * 3, [0.0] * 3, 0) if not self.rows else \
+            (list(self.rows[-1][2]), list(self.rows[-1][3]), list(self.rows[-1][4]),
+             self.rows[-1][5])
+        for i in range(3):
+            r = C[3 * i: 3 * i + 3]
+            f[i] += r[0] * fx + r[1] * fy + r[2] * fz
+            w[i] += r[1] * wz - r[2] * wy  # C (omega x e_x), omega x e_x = [0, wz, -wy]
+            x[i] += r[0]
+        self.rows.append((t_s, self.q_rel, f, w, x, n + 1))
+
+    def add_speed(self, t_s: float, speed_m_s: float):
+        if self.rows and t_s >= self.t_first:
+            self.speeds.append((t_s, speed_m_s))
+
+    def from_nav(self, min_span_s: float):
+        """q_nb now from the navigators' speeds over the interval they cover (at least
+        ``min_span_s``), or None."""
+        sp = self.speeds
+        if len(sp) < 2 or sp[-1][0] - sp[0][0] < min_span_s:
+            return None
+        (ta, va), (tb, vb) = sp[0], sp[-1]
+        accel = (vb - va) / (tb - ta)
+        return self.attitude(ta, tb, sum(v for _, v in sp) / len(sp), accel)
+
+    def attitude(self, t_a: float, t_b: float, speed_m_s: float, accel_m_s2: float):
+        """q_nb now (yaw of the first frame taken as 0) from the mean over [t_a, t_b] of the
+        specific force less ``[accel, wz V, -wy V]``."""
+        rows = self.rows
+        ia = bisect.bisect_left(rows, t_a, key=_row_t)
+        ib = bisect.bisect_right(rows, t_b, key=_row_t) - 1
+        before = rows[ia - 1] if ia > 0 else (None, None, [0.0] * 3, [0.0] * 3, [0.0] * 3, 0)
+        last = rows[max(ib, ia)]
+        n = last[5] - before[5]
+        f = [((fb - fa) - speed_m_s * (wb - wa) - accel_m_s2 * (xb - xa)) / n
+             for fa, fb, wa, wb, xa, xb in zip(before[2], last[2], before[3], last[3],
+                                               before[4], last[4])]
+        roll0, pitch0 = level_from_specific_force(f)
+        return unit_product(euler_quat(roll0, pitch0, 0.0), self.q_rel)
+
+
+def _row_t(row) -> float:
+    return row[0]

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass
 
 from shared.rest import RestSettings
+from shared.state import StateFileSettings
 
 MODES = ("eskf", "seed")
 
@@ -55,7 +56,31 @@ class AttitudeSettings:
             ambiguous one (the ITG-3200's zero-rate offset reaches 40 deg/s:
             nothing is assumed about it).
         motion_tilt_std_rad: roll/pitch 1 sigma after a start in motion (the
-            window's mean specific force less the centripetal term).
+            window's mean specific force less the centripetal term), and
+            after a restart levelled with GPS speed alone.
+        aligned_max_tilt_std_rad: ``attitude.aligned`` is true once the
+            filter runs and its roll and pitch std are both below this.
+        state: the state file (``shared.state``, table ``[attitude.state]``):
+            gyro bias and its covariance, the accelerometer bias of the
+            levelling at rest.  A restart with a fresh one
+            (``state_max_age_s`` of data time: a bias is still good minutes
+            later, its variance grown by the random walk over the age) levels in
+            motion at once, without the start-up window's verdict: the body
+            turns are integrated with the known bias from the first sample,
+            the specific force less ``omega x v`` is averaged in that
+            rotating frame over the interval a navigator's ``nav`` speeds
+            cover (at least ``restart_window_s``: their change is the
+            along-track acceleration), or over ``restart_wait_s`` with GPS
+            speed alone when no navigator speaks, and the tilt is that
+            average's; the yaw comes from
+            the heading service (``heading_aiding``).  The attitude itself
+            is not taken from the file: it is stale by the time of the
+            restart.
+        state_max_age_s, restart_window_s, restart_wait_s,
+        restart_tilt_std_rad: see ``state``; the last is the tilt's 1 sigma
+            after a restart levelled with a navigator's speed and its change
+            (what their errors leave: 0.2 m/s at 0.4 rad/s, 0.1 m/s^2 of
+            acceleration, about 1 deg).
         gyr_scale_std: gyro scale-factor and misalignment error (fraction):
             attitude variance grows by ``(gyr_scale_std * angle turned)^2``
             per window.  Keeps S honest in fast rotations, where the
@@ -139,6 +164,12 @@ class AttitudeSettings:
     rest: RestSettings = RestSettings()
     gyr_bias_unknown_std_rad_s: float = math.radians(15.0)
     motion_tilt_std_rad: float = 0.1
+    aligned_max_tilt_std_rad: float = 0.05
+    state: StateFileSettings = StateFileSettings()
+    state_max_age_s: float = 600.0
+    restart_window_s: float = 0.5
+    restart_tilt_std_rad: float = 0.02
+    restart_wait_s: float = 1.5
     gyr_scale_std: float = 0.005
     tilt_init_std_rad: float = 0.02
     acc_vrw_m_s_rt_s: float = 0.0055
@@ -174,7 +205,8 @@ class AttitudeSettings:
             raise ValueError("need 0 < dt_min_s < dt_max_s")
         positive = ("gate_chi2", "gyr_arw_rad_rt_s", "gyr_bias_rw_rad_s_rt_s",
                     "gyr_bias_unknown_std_rad_s",
-                    "motion_tilt_std_rad", "tilt_init_std_rad",
+                    "motion_tilt_std_rad", "tilt_init_std_rad", "aligned_max_tilt_std_rad",
+                    "state_max_age_s", "restart_window_s", "restart_tilt_std_rad", "restart_wait_s",
                     "acc_vrw_m_s_rt_s",
                     "acc_reject_m_s2", "acc_innov_time_s", "acc_innov_mean_time_s",
                     "acc_update_period_s", "gate_reset_s", "velocity_stale_s",

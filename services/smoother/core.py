@@ -65,6 +65,7 @@ from shared.earth import C_ne, LocalFrame
 from shared.frames import wrap_pi
 from shared.navigator import NavigatorCore, nav_message
 from shared.schedule import Inputs
+from shared.state import age_reason, state_record
 
 SOURCE = "smoother"
 ZERO_RATE_ACC_FREE_M_S2 = 1.0e3
@@ -127,6 +128,7 @@ class SmootherCore(NavigatorCore):
         self._unmodelled_cov_n_m2 = np.diag(
             (unmodelled_m * np.array([1.0, 1.0, settings.gps_vertical_factor])) ** 2)
         self._imu_t: float | None = None
+        self._restored: dict | None = None  # a state file's state, checked at the first sample
         self._attitude: dict | None = None
         self._heading: dict | None = None
         self._reset_graph()
@@ -138,6 +140,32 @@ class SmootherCore(NavigatorCore):
 
     def counters(self) -> dict:
         return dict(self.counters_)
+
+    def snapshot(self) -> dict | None:
+        """The origin (``shared.state``): a restart keeps the one in force."""
+        if self.origin is None or self._imu_t is None:
+            return None
+        return state_record(SOURCE, self._imu_t, origin=list(self.origin))
+
+    def restore(self, state: dict):
+        self._restored = state
+
+    def _check_restored(self, t_s: float):
+        state, self._restored = self._restored, None
+        reason = age_reason(state, SOURCE, t_s, self.settings.origin_max_age_s)
+        try:
+            origin = tuple(float(v) for v in state["origin"])
+            if len(origin) != 3 or not all(np.isfinite(origin)):
+                raise ValueError
+        except (KeyError, TypeError, ValueError):
+            reason = reason or "malformed"
+        if reason is not None:
+            key = f"state_ignored_{reason}"
+            self.counters_[key] = self.counters_.get(key, 0) + 1
+            return
+        if self.frame is None:
+            self.set_origin(*origin)
+            self.counters_["state_origin_kept"] = 1
 
     def set_origin(self, lat0_deg: float, lon0_deg: float, alt0_m: float):
         """Fix the NED origin nav is published in (WGS-84 deg, m MSL); once only."""
@@ -171,6 +199,7 @@ class SmootherCore(NavigatorCore):
     def adopt(self, origin: tuple[float, float, float], nav: dict, res: Result):
         """The active navigator's origin: nav is published in its frame (the graph
         carries on in its own)."""
+        self._restored = None  # the active navigator's origin is the one in force
         if tuple(origin) != self.origin:
             self._publish_in(origin)
 
@@ -209,6 +238,8 @@ class SmootherCore(NavigatorCore):
 
     def on_imu(self, msg: dict, res: Result):
         t = msg["t"]
+        if self._restored is not None:
+            self._check_restored(t)
         acc_b = np.asarray(msg["acc"], float)
         gyr_b = np.asarray(msg["gyr"], float)
         dt = None if self._imu_t is None else t - self._imu_t
@@ -268,6 +299,11 @@ class SmootherCore(NavigatorCore):
         if msg["fix"] == 0 or msg["lat"] is None:
             self.counters_["gps_no_fix"] += 1
             out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="no fix", attempt=False))
+            return
+        if self._restored is not None:  # a state file's origin, checked at the first sample
+            self.counters_["gps_waiting"] += 1
+            out.emit("diag", diag_record(t, msg["src_ns"], "gps", reason="waiting for the "
+                                         "state file's origin to be checked", attempt=False))
             return
         if self._graph_frame is None:
             self._graph_frame = self.frame or LocalFrame(msg["lat"], msg["lon"], msg["alt"])

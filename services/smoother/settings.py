@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 from shared import G0_M_S2
 from shared.rest import RestSettings
+from shared.state import StateFileSettings
 
 
 @dataclass(frozen=True)
@@ -128,6 +129,10 @@ class SmootherSettings:
         gps_vel_down_std_m_s: the velocity factor's sigma in down (loose: GPS
             speed and course say nothing about it).
         lever_arm_b_m: GPS antenna position in the body frame (FRD), m.
+        state: the state file (``shared.state``, table ``[smoother.state]``):
+            the NED origin.  A restarted smoother keeps an origin younger
+            than ``origin_max_age_s`` (data time; the one subscribers use) and
+            initialises from the next good fix in it, as at any start.
 
     The receiver's own accuracies (``gps`` fields ``h_acc_m``, ``v_acc_m``,
     ``speed_acc_m_s``, ``course_acc_rad``; u-blox, MAVLink):
@@ -217,6 +222,8 @@ class SmootherSettings:
     gps_acc_white_var_share: float = 0.04
     gps_acc_min_std_m: float = 0.05
     gps_acc_vel_min_std_m_s: float = 0.02
+    state: StateFileSettings = StateFileSettings()
+    origin_max_age_s: float = 600.0
 
     origin_lat_deg: float | None = None
     origin_lon_deg: float | None = None
@@ -237,7 +244,8 @@ class SmootherSettings:
                     "gps_gate_max_gap_s",
                     "gps_huber_k", "gps_bias_tau_s",
                     "gps_vel_std_m_s", "gps_vel_gate_chi2",
-                    "gps_vel_down_std_m_s", "gps_acc_min_std_m", "gps_acc_vel_min_std_m_s")
+                    "gps_vel_down_std_m_s", "gps_acc_min_std_m", "gps_acc_vel_min_std_m_s",
+                    "origin_max_age_s")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
