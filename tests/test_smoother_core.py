@@ -98,7 +98,8 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     gps_diag = [d for d in result.diags if d["source"] == "gps"]
     n_epochs = int(truth.t_s[-1]) + 1  # 1 Hz receiver
     # the last fix waits for a keyframe after it: the run ends first; the first
-    # waited for the alignment before it initialised (two records)
+    # waited for the first rest window to be judged and is left unused (the
+    # second initialises)
     assert len({d["t"] for d in gps_diag}) == n_epochs - 1
     for d in gps_diag:
         messages.validate("diag", d)
@@ -109,7 +110,7 @@ def test_every_epoch_has_a_decision_given_heli_when_run(heli):
     c = core.counters()
     assert c["gps_received"] == n_epochs
     assert c["gps_used"] + c["gps_down_weighted"] + c["gps_rejected_gate"] + c["gps_no_fix"] \
-        == n_epochs - 1
+        == n_epochs - 2
     assert c["gps_waiting"] == 1
     assert c["vel_used"] > 150
 
@@ -334,19 +335,19 @@ def test_restarts_from_next_fix_given_imu_gap_when_stream_resumes():
     assert sum(d["reason"] == "initial position prior" for d in result.diags) == 2
 
 
-def test_waits_for_adopted_origin_given_standby_when_fixes_arrive_first():
+def test_nav_in_the_adopted_frame_given_standby_when_fixes_arrive_first():
     imu, gps = rest_stream(4.0)
     core = SmootherCore(SmootherSettings())  # standby: no origin of its own
     items = merge_by_time(imu=imu, gps=gps)
-    first = steps(core, items[:150])
-    assert not core.initialised
-    assert any(d["reason"] == "waiting for the active navigator's origin"
-               for d in diags_of(first))
+    first = steps(core, items[:250])
+    assert core.initialised  # in the frame of its first fix
+    assert not any(kind == "nav_origin" for r in first for kind, _ in r.out)
     core.adopt((-0.2101, -78.49, 2800.0), {}, Result())  # the active navigator's, 11 m south
-    outs = steps(core, items[150:])
-    assert sum(kind == "nav_origin" for r in outs for kind, _ in r.out) == 1
+    outs = steps(core, items[250:])
+    assert not any(kind == "nav_origin" for r in outs for kind, _ in r.out)
     # pos_ned in the adopted frame: the vehicle sits 11 m north of that origin
     assert navs_of(outs)[-1]["pos_ned"][0] == pytest.approx(11.1, abs=0.5)
+    assert navs_of(outs)[-1]["lat"] == pytest.approx(-0.21, abs=1e-5)
     with pytest.raises(RuntimeError, match="cannot move"):
         core.set_origin(0.0, 0.0, 0.0)
 
@@ -409,16 +410,15 @@ def test_compass_corrects_a_wrong_start_yaw_given_heading_factors_when_climbing(
         assert not heading_diag
 
 
-@pytest.mark.parametrize("std_rad", [0.6, 0.1])
-def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerating(std_rad):
+def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerating():
     """Heli: the only heading is at the alignment, uncalibrated and 29 deg off.
-    With its sigma (uncalibrated_heading_std_rad 0.6) the first accelerations
-    (35-50 s) bring the yaw within 2 deg; taken as a calibrated compass's
-    (0.1, the contrast) the prior holds it degrees off for the rest of the run."""
+    It is a first guess only (the yaw is not aligned by it): the in-motion
+    alignment at the first accelerations (35-50 s) brings the yaw within
+    2 deg."""
     truth = make_truth("heli", seed=0, duration_s=45.0)
     errors = SensorErrors()
     imu = imu_messages(simulate_imu(truth, errors, seed=0), truth)
-    core = smoother(SmootherSettings(uncalibrated_heading_std_rad=std_rad))
+    core = smoother(SmootherSettings())
     true_yaw = np.array([math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
                          for w, x, y, z in truth.q_nb])
     yaw_err = []
@@ -435,7 +435,8 @@ def test_uncalibrated_compass_start_left_to_gps_given_29_deg_off_when_accelerati
             if msg["t"] > 50.0:
                 yaw_err.append(abs(math.remainder(nav["yaw"] - true_yaw[k], math.tau)))
     worst_deg = math.degrees(max(yaw_err))
-    assert (worst_deg < 2.0) == (std_rad > 0.3), worst_deg
+    assert worst_deg < 2.0, worst_deg
+    assert core.counters()["yaw_alignments"] == 1
 
 
 @pytest.mark.parametrize("max_gap_s, rejected", [(5.0, False), (1e9, True)])

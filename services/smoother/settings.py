@@ -10,6 +10,7 @@ import math
 from dataclasses import dataclass
 
 from shared import G0_M_S2
+from shared.rest import RestSettings
 from shared.state import StateFileSettings
 
 
@@ -51,10 +52,16 @@ class SmootherSettings:
         align_min_s: the alignment needs at least this span of IMU samples.
         init_fix_max_age_s: the fix that initialises must be this close to
             the latest IMU sample.
-        stationary_gyr_std_rad_s, stationary_acc_std_m_s2: the vehicle is
-            taken as at rest (with a GPS speed below min_course_speed_m_s)
-            when the spread of the gyro axes and of the specific-force
-            magnitude over the window stay below these.
+        rest: the rest test (``shared.rest.RestSettings``, table
+            ``[smoother.rest]``), run on every window of IMU samples (and
+            their field, and the GPS speed) until the smoother starts: only
+            a rest segment the field shows still (not just a quiet gyro: a
+            turn in place at a steady rate is as quiet) gives the gyro
+            bias, its mean over the segment, to the gyro's white noise over
+            it and the slowest turn the segment could miss
+            (``shared.rest.RestSegment``); it also zeroes the vertical
+            velocity and gives the vertical accelerometer bias.  In motion
+            or ambiguous nothing is tightened (``gyr_bias_std_rad_s``).
         attitude_std_rad: roll and pitch prior.
         heading_std_rad: yaw prior from ``ins/{vid}/heading`` (true heading,
             calibrated compass).
@@ -70,8 +77,8 @@ class SmootherSettings:
             yaw_align_std_rad.
         min_course_speed_m_s: below this speed the GPS course says nothing.
         acc_bias_std_m_s2, gyr_bias_std_rad_s: bias priors (gyro: when not
-            measured at rest).
-        gyr_bias_rest_std_rad_s: gyro bias prior when averaged at rest.
+            measured at rest; then about the attitude service's published
+            gyro bias when there is one, which says no sigma of its own).
         acc_bias_rest_std_m_s2: accelerometer bias prior along the vertical
             when at rest (from the specific force's magnitude).
         vel_std_m_s: velocity prior in down, and when at rest without GPS speed.
@@ -127,6 +134,21 @@ class SmootherSettings:
             than ``origin_max_age_s`` (data time; the one subscribers use) and
             initialises from the next good fix in it, as at any start.
 
+    The receiver's own accuracies (``gps`` fields ``h_acc_m``, ``v_acc_m``,
+    ``speed_acc_m_s``, ``course_acc_rad``; u-blox, MAVLink):
+    when a fix has them they are its noise instead of HDOP x UERE and
+    ``gps_vel_std_m_s`` (``services.smoother.gnss``)
+        gps_acc_white_var_share: the share of the variance the receiver
+            reports (its whole error) that is white from epoch to epoch; the
+            rest is the slow-error state's, whose sigma then follows the
+            receiver's figure.  0.04: the simulator's receiver (0.3 m of
+            1.53 m); with gps_bias_std_m 0 all of it is taken as white.
+        gps_acc_min_std_m: floor on that white sigma (an RTK fix claims
+            millimetres; at 5 mm the rtklib walk's fixes, 4-14 cm off the
+            prediction, were refused by the gate and the first outage ran
+            524 m off; at 5 cm 6.4 m, velocity extrapolation 19.4 m).
+        gps_acc_vel_min_std_m_s: floor on the speed accuracy.
+
     Heading (``ins/{vid}/heading``: calibrated, true north; once the yaw is aligned)
         heading_factor_period_s: at most one heading factor per this period
             (0: none).  The heading service's output is filtered and its
@@ -161,8 +183,7 @@ class SmootherSettings:
     align_window_s: float = 1.0
     align_min_s: float = 0.2
     init_fix_max_age_s: float = 0.5
-    stationary_gyr_std_rad_s: float = 0.02
-    stationary_acc_std_m_s2: float = 0.1
+    rest: RestSettings = RestSettings()
     attitude_std_rad: float = 0.1
     heading_std_rad: float = 0.1
     uncalibrated_heading_std_rad: float = 0.6
@@ -178,7 +199,6 @@ class SmootherSettings:
     min_course_speed_m_s: float = 2.0
     acc_bias_std_m_s2: float = 0.5
     gyr_bias_std_rad_s: float = 0.05
-    gyr_bias_rest_std_rad_s: float = 0.005
     acc_bias_rest_std_m_s2: float = 0.02
     vel_std_m_s: float = 5.0
     track_velocity_max_gap_s: float = 2.0
@@ -199,6 +219,9 @@ class SmootherSettings:
     gps_vel_gate_chi2: float = 13.82
     gps_vel_down_std_m_s: float = 100.0
     lever_arm_b_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    gps_acc_white_var_share: float = 0.04
+    gps_acc_min_std_m: float = 0.05
+    gps_acc_vel_min_std_m_s: float = 0.02
     state: StateFileSettings = StateFileSettings()
     origin_max_age_s: float = 600.0
 
@@ -214,13 +237,14 @@ class SmootherSettings:
                     "attitude_std_rad", "heading_std_rad", "uncalibrated_heading_std_rad",
                     "magnetic_heading_std_rad", "course_heading_std_rad", "loose_yaw_std_rad",
                     "yaw_align_dv_m_s", "yaw_align_window_s", "yaw_align_std_rad",
-                    "acc_bias_std_m_s2", "gyr_bias_std_rad_s", "gyr_bias_rest_std_rad_s",
+                    "acc_bias_std_m_s2", "gyr_bias_std_rad_s",
                     "acc_bias_rest_std_m_s2", "heading_factor_std_rad", "heading_gate_chi2",
                     "vel_std_m_s", "gps_uere_m", "gps_min_std_m", "gps_vertical_factor",
                     "gps_dgps_factor", "gps_default_hdop", "gps_gate_chi2", "gps_gate_timeout_s",
                     "gps_gate_max_gap_s",
                     "gps_huber_k", "gps_bias_tau_s",
-                    "gps_vel_std_m_s", "gps_vel_gate_chi2", "gps_vel_down_std_m_s",
+                    "gps_vel_std_m_s", "gps_vel_gate_chi2",
+                    "gps_vel_down_std_m_s", "gps_acc_min_std_m", "gps_acc_vel_min_std_m_s",
                     "origin_max_age_s")
         for name in positive:
             if not getattr(self, name) > 0:
@@ -228,6 +252,8 @@ class SmootherSettings:
         for name in ("gps_bias_std_m", "gps_unmodelled_std_m", "heading_factor_period_s"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
+        if not 0.0 < self.gps_acc_white_var_share < 1.0:
+            raise ValueError("gps_acc_white_var_share must be within (0, 1)")
         for name in ("lag_s", "loose_yaw_lag_s"):
             if getattr(self, name) * self.keyframe_rate_hz < 3:
                 raise ValueError(f"{name} must span at least 3 keyframes")
