@@ -219,5 +219,9 @@ class DrBase(NavigatorCore):
 
     def nav_message(self, t: float, src_ns: int) -> dict:
         """The ``nav`` message of the current state."""
-        return nav_message(t, src_ns, SOURCE, self._frame, self.pos_n_m, self.vel_n_m_s,
-                           self.pos_std_m, self.vel_std_m_s, self._q_prev)
+        return nav_message(t, src_ns, SOURCE, self._frame, self.published_pos_n_m(t),
+                           self.vel_n_m_s, self.pos_std_m, self.vel_std_m_s, self._q_prev)
+
+    def published_pos_n_m(self, t: float) -> np.ndarray:
+        """The position to publish at ``t`` (the default core holds it at stops)."""
+        return self.pos_n_m

@@ -8,12 +8,15 @@ the step history ``services.dr.history``; what both DR cores share
 
 Corrections
     * zero-velocity updates while the stationary detector
-      (``services.dr.detector``) says the vehicle stands; at the start of
+      (``services.dr.detector``) says the vehicle stands and nothing else
+      (the field turning in the body, a GPS speed) says it moves; at the start of
       motion the updates of the last ``zupt_rollback_s`` are undone (the
       detector needs its window to see a smooth start);
     * GPS speed and course as horizontal velocity, at the fix's own time;
     * odometer speed along body x, and optionally the non-holonomic
       constraint of a ground vehicle.
+    At a stop the published position holds still from the stop's first
+    quiet samples on (``services.dr.hold``).
     Every attempt yields a ``diag`` record; a source whose every attempt
     fails the gate for long enough resets the velocity onto it
     (``shared.aiding.RejectionTimer``).
@@ -25,8 +28,9 @@ import numpy as np
 
 from services.dr import aid_sources
 from services.dr.base import DrBase
-from services.dr.detector import StationaryDetector
+from services.dr.detector import RestEvidence, StationaryDetector
 from services.dr.history import Obs, Step
+from services.dr.hold import StopHold
 from services.dr.kalman import BIAS, BIAS_TILT, N_STATES, POS, VEL, YAW, gated_update
 from services.dr.mechanisation import G_N_M_S2, offset_jacobian, propagate, tilt_acc_n
 from services.dr.settings import DrSettings
@@ -56,6 +60,8 @@ class DrCore(DrBase):
             window, s.stationary_acc_std_m_s2, s.stationary_acc_change_m_s2,
             s.stationary_acc_mean_m_s2, round(s.stationary_acc_mean_window_s * s.imu_rate_hz),
             s.stationary_gyr_rad_s)
+        self.evidence = RestEvidence(s.rest, s.stationary_window_s)
+        self.hold = StopHold(s.stop_hold_max_speed_m_s, s.stop_hold_max_s, s.stop_release_s)
         self.stationary = False
         self._next_nhc_t_s = -np.inf
         self._last_zupt_t_s: float | None = None
@@ -84,6 +90,14 @@ class DrCore(DrBase):
 
     def _shift(self, shift_n_m: np.ndarray):
         self.x[POS] -= shift_n_m
+        self.hold.shift(shift_n_m)
+
+    def published_pos_n_m(self, t: float) -> np.ndarray:
+        return self.hold.published(t, self.x[POS])
+
+    def counters(self) -> dict:
+        return {**super().counters(), "stop_holds": self.hold.holds,
+                "stop_holds_released_unconfirmed": self.hold.released_unconfirmed}
 
     def _continue_from(self, pos_n_m, vel_n_m_s, pos_std_m):
         self.x[POS], self.x[VEL] = pos_n_m, vel_n_m_s
@@ -92,6 +106,7 @@ class DrCore(DrBase):
         self.P[VEL, :] = self.P[:, VEL] = 0.0
         self.P[POS, POS] = np.diag(np.square(pos_std))
         self.P[VEL, VEL] = np.eye(3) * self.settings.handover_vel_std_m_s ** 2
+        self.hold.clear()
 
     def _on_gap(self):
         self.detector.reset()
@@ -99,6 +114,8 @@ class DrCore(DrBase):
     def on_time_reset(self, msg: dict, res: Result):
         super().on_time_reset(msg, res)
         self.detector.reset()
+        self.evidence.clear()
+        self.hold.clear()
         self._obs.clear()
         self._zupt_timer.clear()
         self._speed_timer.clear()
@@ -108,6 +125,16 @@ class DrCore(DrBase):
         self._next_nhc_t_s = -np.inf
 
     # ---- aiding inputs ------------------------------------------------
+    def on_imu(self, imu: dict, res: Result):
+        if imu["mag"] is not None:
+            self.evidence.add_mag(imu["t"], imu["mag"])
+        super().on_imu(imu, res)
+
+    def on_gps(self, msg: dict, res: Result):
+        if msg["fix"] >= 1 and msg["speed"] is not None:
+            self.evidence.add_fix(msg["t"], msg["speed"])
+        super().on_gps(msg, res)
+
     def _gps_speed(self, msg: dict, res: Result):
         self._queue_obs(Obs(msg["t"], msg["src_ns"], "gps_speed", msg), res)
 
@@ -131,8 +158,9 @@ class DrCore(DrBase):
         offset_n = C_nb @ self.x[BIAS] - tilt_acc_n(self.x, -G_N_M_S2)
         offset_std = float(np.sqrt(np.trace(J @ self.P[BIAS_TILT, BIAS_TILT] @ J.T)))
         was_stationary = self.stationary
-        self.stationary = step.stationary = self.detector.step(
-            f_b, acc_n, offset_n, gyr_b, 3.0 * offset_std)
+        still = self.detector.step(f_b, acc_n, offset_n, gyr_b, 3.0 * offset_std)
+        moving_why = self.evidence.motion(t) if still or self.detector.quiet else None
+        self.stationary = step.stationary = still and moving_why is None
         if self.stationary:
             # A rest begins after motion longer than zupt_rollback_s; a
             # shorter "motion" is the detector flickering within the rest.
@@ -143,7 +171,32 @@ class DrCore(DrBase):
         if was_stationary and not self.stationary and s.zupt_rollback_s > 0:
             self._roll_back()
         self._correct(step, src_ns, res)
+        if s.stop_hold and s.use_zupt and s.zupt_position == "hold":
+            self._hold_at_stop(t, moving_why)
         step.pos_n_m, step.vel_n_m_s = self.pos_n_m.copy(), self.vel_n_m_s.copy()
+
+    def _hold_at_stop(self, t: float, moving_why: str | None):
+        """The published position through a stop (``services.dr.hold``).
+
+        While the stop is confirmed the filter's position is the held one:
+        the vehicle has stood there since the hold began, what the filter
+        integrated (and a GPS speed corrected) since was its velocity error.
+        The steps kept since then are moved with it, so a roll-back at the
+        start goes on from there.
+        """
+        confirmed = self.hold.confirmed
+        speed = float(np.linalg.norm(self.x[VEL]))
+        if not self.hold.step(t, self.x[POS], speed, self.detector.quiet, self.stationary,
+                              moving_why):
+            return
+        delta = self.hold.pos_n_m - self.x[POS]
+        if not confirmed:
+            for st in self.hist.steps:
+                if st.t_s > self.hold.since_s and st.x0 is not None:
+                    st.x0[POS] += delta
+                    if st.pos_n_m is not None:
+                        st.pos_n_m = st.pos_n_m + delta
+        self.x[POS] = self.hold.pos_n_m
 
     def _roll_back(self):
         """Undo the zero-velocity updates of the last ``zupt_rollback_s`` at a start.

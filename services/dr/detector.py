@@ -23,6 +23,16 @@ vehicle is at rest when, over the last ``stationary_window_s``,
 Like every IMU-only detector it cannot tell rest from perfectly smooth
 straight motion at constant speed; the filter's innovation gate rejects a
 zero-velocity observation the velocity estimate strongly contradicts.
+
+The same tests (but the change test) over the newest
+``stationary_acc_mean_window_s`` alone say ``quiet``: the vehicle may have
+stopped, a window's length before the whole window can say so.  The core
+holds its published position from then on (``services.dr.core``).
+
+``RestEvidence`` is what the IMU's quiet cannot tell: a turn in place at a
+steady rate is as quiet as rest when the gyro bias is wrong.  The
+magnetometer (the field turning in the body, ``shared.rest``) and a GPS fix
+inside the window with a speed above the rest speed say motion.
 """
 
 from __future__ import annotations
@@ -31,6 +41,8 @@ import math
 from collections import deque
 
 import numpy as np
+
+from shared.rest import RestSettings, RestWindow
 
 
 class StationaryDetector:
@@ -64,11 +76,13 @@ class StationaryDetector:
         self._f_norm: deque[float] = deque()
         self._w2: deque[float] = deque()
         self._a_n: deque[np.ndarray] = deque()
+        self.quiet = False
         self.reset()
 
     def step(self, f_b_m_s2: np.ndarray, acc_n_m_s2: np.ndarray, bias_n_m_s2: np.ndarray,
              gyr_b_rad_s: np.ndarray, acc_tol_m_s2: float = 0.0) -> bool:
-        """Add one sample; True when the whole window is at rest.
+        """Add one sample; True when the whole window is at rest (``quiet``
+        then says whether its newest ``mean_window`` samples are).
 
         Parameters
         ----------
@@ -92,8 +106,15 @@ class StationaryDetector:
         self._sum_w2 += w2
         self._sum_a += a
         self._sum_a_new += a
+        self._sum_f_new += f
+        self._sum_f2_new += f * f
+        self._sum_w2_new += w2
         if len(self._a_n) > self.mean_window:
             self._sum_a_new -= self._a_n[-1 - self.mean_window]
+            f_old = self._f_norm[-1 - self.mean_window]
+            self._sum_f_new -= f_old
+            self._sum_f2_new -= f_old * f_old
+            self._sum_w2_new -= self._w2[-1 - self.mean_window]
         if len(self._f_norm) > self.window:
             f_old = self._f_norm.popleft()
             self._sum_f -= f_old
@@ -101,6 +122,15 @@ class StationaryDetector:
             self._sum_w2 -= self._w2.popleft()
             self._sum_a -= self._a_n.popleft()
         n = len(self._f_norm)
+        self.quiet = False
+        if len(self._f_norm) >= self.mean_window:
+            m = self.mean_window
+            mean_f_new = self._sum_f_new / m
+            acc_std_new = math.sqrt(max(self._sum_f2_new / m - mean_f_new * mean_f_new, 0.0))
+            acc_mean_new = float(np.linalg.norm(self._sum_a_new / m - bias_n_m_s2))
+            self.quiet = (acc_std_new < self.acc_std_m_s2
+                          and acc_mean_new < self.acc_mean_m_s2 + acc_tol_m_s2
+                          and self._sum_w2_new / m < self.gyr_rad_s ** 2)
         if n < self.window:
             return False
         mean_f = self._sum_f / n
@@ -121,4 +151,61 @@ class StationaryDetector:
         self._sum_f = self._sum_f2 = self._sum_w2 = 0.0
         self._sum_a = np.zeros(3)
         self._sum_a_new = np.zeros(3)
+        self._sum_f_new = self._sum_f2_new = self._sum_w2_new = 0.0
+        self.quiet = False
         self.acc_std = self.acc_change = self.acc_mean = self.gyr_rms = float("nan")
+
+
+class RestEvidence:
+    """What says motion when the IMU is quiet (module docstring).
+
+    Parameters
+    ----------
+    settings : shared.rest.RestSettings
+        ``mag_turn_rad`` and ``speed_m_s`` are used.
+    window_s : float
+        The detector's window: the field and the fixes inside it are judged.
+    """
+
+    def __init__(self, settings: RestSettings, window_s: float):
+        self.settings = settings
+        self.window_s = window_s
+        self._mag: deque[tuple[float, tuple]] = deque()
+        self._fix_t_s = -math.inf
+        self._fix_speed_m_s = 0.0
+        self._field_t_s = -math.inf  # when the field was last judged
+        self._field_why: str | None = None
+
+    def add_mag(self, t_s: float, mag_b_uT):
+        """A field sample (any units, raw or calibrated: a turn moves both)."""
+        self._mag.append((t_s, tuple(mag_b_uT)))
+        while self._mag and self._mag[0][0] < t_s - self.window_s:
+            self._mag.popleft()
+
+    def add_fix(self, t_s: float, speed_m_s: float):
+        """A GPS fix's speed at its own time."""
+        if t_s >= self._fix_t_s:
+            self._fix_t_s, self._fix_speed_m_s = t_s, speed_m_s
+
+    def motion(self, t_s: float) -> str | None:
+        """Why the vehicle moves within the window ending at ``t_s``, or None
+        when nothing says so.  The field is judged at most every
+        ``JUDGE_FIELD_EVERY_S``."""
+        if self._fix_t_s >= t_s - self.window_s and self._fix_speed_m_s > self.settings.speed_m_s:
+            return f"GPS speed {self._fix_speed_m_s:.2f} m/s"
+        if t_s - self._field_t_s >= self.JUDGE_FIELD_EVERY_S:
+            self._field_t_s = t_s
+            window = RestWindow(self.settings)
+            window.mag = [(t, m) for t, m in self._mag if t >= t_s - self.window_s]
+            turn = window.field_turn_rad()
+            self._field_why = (f"the field turned {math.degrees(turn[0]):.2f} deg in the body"
+                               if turn is not None and turn[0] > turn[1] else None)
+        return self._field_why
+
+    JUDGE_FIELD_EVERY_S = 0.05
+
+    def clear(self):
+        self._mag.clear()
+        self._fix_t_s = -math.inf
+        self._field_t_s = -math.inf
+        self._field_why = None

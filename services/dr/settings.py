@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+from shared.rest import RestSettings
+
 MODES = ("default", "seed")
 ZUPT_POSITION = ("hold", "onset", "always")
 
@@ -68,6 +70,19 @@ class DrSettings:
             this long means the velocity estimate is wrong (say, it was
             integrated before the yaw was known): horizontal velocity is reset
             to the GPS velocity and position variance widened.
+        stop_hold: with ``use_zupt`` and ``zupt_position`` "hold", hold the published position
+            from the first quiet samples of a stop (``services.dr.hold``):
+            the detector's window is not waited for.
+        stop_hold_max_speed_m_s: a hold starts (and is kept) only while the
+            filter's speed is below this.
+        stop_hold_max_s: a hold the detector has not confirmed after this long
+            is released.
+        stop_release_s: a released hold returns to the filter's position over
+            this time (no step in the published position).
+        rest: what says motion when the IMU is quiet (``shared.rest.RestSettings``,
+            table ``[dr.rest]``: ``mag_turn_rad``, the field turning in the
+            body over the detector's window, and ``speed_m_s``, a GPS speed
+            inside it): a turn in place is no stop, whatever the gyro bias.
         zupt_rollback_s: when the vehicle starts moving, the zero-velocity
             updates of up to this long before are undone (the detector sees a
             smooth start late); 0 turns it off.
@@ -125,6 +140,11 @@ class DrSettings:
     zupt_vel_std_m_s: float = 0.01
     zupt_position: str = "hold"
     zupt_rollback_s: float = 1.0
+    stop_hold: bool = True
+    stop_hold_max_speed_m_s: float = 0.5
+    stop_hold_max_s: float = 1.0
+    stop_release_s: float = 0.5
+    rest: RestSettings = RestSettings()
     zupt_reset_after_s: float = 1.0
     speed_reset_after_s: float = 5.0
     gate_chi2_by_dof: tuple[float, float, float] = (15.13, 18.42, 21.11)
@@ -163,7 +183,8 @@ class DrSettings:
                     "stationary_acc_mean_m_s2", "stationary_acc_mean_window_s",
                     "stationary_gyr_rad_s", "acc_noise_std_m_s2",
                     "tilt_corr_time_s", "initial_vel_std_m_s", "initial_acc_bias_std_m_s2",
-                    "zupt_vel_std_m_s", "zupt_reset_after_s", "speed_reset_after_s",
+                    "zupt_vel_std_m_s", "zupt_reset_after_s", "stop_hold_max_speed_m_s",
+                    "stop_hold_max_s", "stop_release_s", "speed_reset_after_s",
                     "gps_speed_std_m_s",
                     "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
                     "handover_vel_std_m_s", "imu_rate_hz", "seed_lowpass_hz",
