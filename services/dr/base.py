@@ -41,6 +41,16 @@ from .mechanisation import mid_quat
 SOURCE = "dr"
 
 
+def good_for_origin(fix: dict, settings: DrSettings) -> bool:
+    """Whether a fix (``fix`` >= 1) is good enough to be the origin: the
+    receiver's own horizontal accuracy when it reports one (UBX, MAVLink),
+    else its HDOP (NMEA); a fix that reports neither is taken as it is."""
+    h_acc_m = fix.get("h_acc_m")
+    if h_acc_m is not None:
+        return h_acc_m <= settings.origin_max_h_acc_m
+    return fix["hdop"] is None or fix["hdop"] <= settings.origin_max_hdop
+
+
 class DrBase(NavigatorCore):
     """The shared part of both dead-reckoning cores (module docstring).
 
@@ -89,8 +99,7 @@ class DrBase(NavigatorCore):
         s = self.settings
         if msg["fix"] < 1:
             return
-        if (self.origin is None and self._may_pick_origin and msg["hdop"] is not None
-                and msg["hdop"] <= s.origin_max_hdop
+        if (self.origin is None and self._may_pick_origin and good_for_origin(msg, s)
                 and None not in (msg["lat"], msg["lon"], msg["alt"])):
             self._origin_from_fix(msg, res)
         if s.use_gps_speed and msg["speed"] is not None:

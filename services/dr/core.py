@@ -168,11 +168,16 @@ class DrCore(DrBase):
                 self._stationary_since_s = t
             self._stationary_last_s = t
         self.hist.append(step)
-        if was_stationary and not self.stationary and s.zupt_rollback_s > 0:
-            self._roll_back()
+        if (was_stationary and not self.stationary and s.zupt_rollback_s > 0
+                and self._last_zupt_t_s is not None
+                and t - self._last_zupt_t_s <= s.zupt_rollback_s):
+            self._roll_back()  # (only when there are zero-velocity updates to undo)
         self._correct(step, src_ns, res)
         if s.stop_hold and s.use_zupt and s.zupt_position == "hold":
-            self._hold_at_stop(t, moving_why)
+            # a fix before the hold began says nothing about the stop
+            since_s = self.hold.since_s if self.hold.holding else t
+            quiet = self.hold.holding or self.detector.quiet or self.stationary
+            self._hold_at_stop(t, self.evidence.motion(t, since_s) if quiet else None)
         step.pos_n_m, step.vel_n_m_s = self.pos_n_m.copy(), self.vel_n_m_s.copy()
 
     def _hold_at_stop(self, t: float, moving_why: str | None):

@@ -187,11 +187,13 @@ class RestEvidence:
         if t_s >= self._fix_t_s:
             self._fix_t_s, self._fix_speed_m_s = t_s, speed_m_s
 
-    def motion(self, t_s: float) -> str | None:
+    def motion(self, t_s: float, since_s: float | None = None) -> str | None:
         """Why the vehicle moves within the window ending at ``t_s``, or None
-        when nothing says so.  The field is judged at most every
+        when nothing says so.  ``since_s``: a fix counts only from then on
+        (default: the window's start).  The field is judged at most every
         ``JUDGE_FIELD_EVERY_S``."""
-        if self._fix_t_s >= t_s - self.window_s and self._fix_speed_m_s > self.settings.speed_m_s:
+        since_s = t_s - self.window_s if since_s is None else since_s
+        if self._fix_t_s >= since_s and self._fix_speed_m_s > self.settings.speed_m_s:
             return f"GPS speed {self._fix_speed_m_s:.2f} m/s"
         if t_s - self._field_t_s >= self.JUDGE_FIELD_EVERY_S:
             self._field_t_s = t_s

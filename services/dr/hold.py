@@ -8,14 +8,17 @@ up to 9 cm while the vehicle stood (``tests/bench/bench_stops.py``).
 
 ``StopHold`` holds the published position from the first sample whose
 newest few samples are quiet (the detector's ``quiet``) while the filter's
-speed is low, and nothing says motion (``RestEvidence``):
+speed is low, or that the detector says is at rest whatever the filter's
+speed (its zero-velocity updates are refused until the velocity reset), and
+nothing says motion (``RestEvidence``):
 
-* the detector confirms the stop: the filter's position is set to the held
+* the detector confirms the stop with the filter slow: the filter's position is set to the held
   one (the vehicle stood there since the hold began; what the filter
   integrated since was its velocity error) and kept there for as long as
   the stop lasts;
 * the hold is not confirmed within ``max_unconfirmed_s``, or the quiet or
-  the low speed ends first: the vehicle did not stop.  The published
+  the low speed ends first: the vehicle did not stop (and the same quiet
+  stretch starts no new hold).  The published
   position returns to the filter's over ``release_s``, linearly: no step,
   an apparent speed of at most the gap over ``release_s`` on top;
 * the stop ends: the filter goes on from the held position; whatever the
@@ -57,6 +60,7 @@ class StopHold:
         self.confirmed = False
         self._offset_n_m = np.zeros(3)  # published minus filter at the release
         self._release_t_s = -np.inf
+        self._armed = True
         self.holds = 0
         self.released_unconfirmed = 0
 
@@ -83,20 +87,27 @@ class StopHold:
         quiet, stationary: the detector's tests; moving_why: evidence of
         motion (``RestEvidence.motion``), None when there is none.
         """
-        slow = speed_m_s < self.max_speed_m_s and moving_why is None
+        if not quiet:
+            self._armed = True
+        slow = speed_m_s < self.max_speed_m_s
+        # The detector's stop with a fast filter: its zero-velocity updates are
+        # refused until the velocity is reset (``zupt_reset_after_s``); held
+        # meanwhile, confirmed once the filter agrees.
+        calm = moving_why is None and (stationary or quiet and slow)
         if self.pos_n_m is None:
-            if not ((quiet or stationary) and slow):
+            if not calm or not (stationary or self._armed):
                 return False
             self.pos_n_m = self.published(t_s, pos_n_m)
             self.since_s, self.confirmed = t_s, False
             self.holds += 1
-        if stationary and slow:
+        if stationary and slow and moving_why is None:
             self.confirmed = True
             return True
         if not self.confirmed:
-            if quiet and slow and t_s - self.since_s <= self.max_unconfirmed_s:
+            if calm and t_s - self.since_s <= self.max_unconfirmed_s:
                 return False
             self.released_unconfirmed += 1
+            self._armed = False  # the same quiet stretch starts no new hold
         self._release(t_s, pos_n_m)
         return False
 

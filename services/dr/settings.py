@@ -73,10 +73,12 @@ class DrSettings:
         stop_hold: with ``use_zupt`` and ``zupt_position`` "hold", hold the published position
             from the first quiet samples of a stop (``services.dr.hold``):
             the detector's window is not waited for.
-        stop_hold_max_speed_m_s: a hold starts (and is kept) only while the
-            filter's speed is below this.
-        stop_hold_max_s: a hold the detector has not confirmed after this long
-            is released.
+        stop_hold_max_speed_m_s: a hold starts on the newest samples' quiet
+            only while the filter's speed is below this (on the detector's
+            whole window whatever it is), and is confirmed only below it.
+        stop_hold_max_s: a hold not confirmed after this long is released
+            (above ``zupt_reset_after_s`` plus the detector's window: a stop
+            whose zero-velocity updates are refused is confirmed by the reset).
         stop_release_s: a released hold returns to the filter's position over
             this time (no step in the published position).
         rest: what says motion when the IMU is quiet (``shared.rest.RestSettings``,
@@ -91,9 +93,11 @@ class DrSettings:
     Origin
         origin_lat_deg, origin_lon_deg, origin_alt_m: configured origin of
             the NED frame (all three or none); the vehicle starts there.
-            Without it, the first GPS fix with ``fix >= 1`` and
-            ``hdop <= origin_max_hdop`` sets it (the vehicle is there at the
-            fix time).
+            Without it, the first good GPS fix sets it (the vehicle is there
+            at the fix time): ``fix >= 1`` and the receiver's own horizontal
+            accuracy ``h_acc_m <= origin_max_h_acc_m`` when it reports one
+            (UBX, MAVLink), else ``hdop <= origin_max_hdop``; a fix with
+            neither is taken.
     Speed aiding (default mode)
         use_gps_speed: fuse GPS speed and course as horizontal velocity.
         gps_speed_std_m_s, gps_course_std_rad: their 1 sigma.
@@ -142,7 +146,7 @@ class DrSettings:
     zupt_rollback_s: float = 1.0
     stop_hold: bool = True
     stop_hold_max_speed_m_s: float = 0.5
-    stop_hold_max_s: float = 1.0
+    stop_hold_max_s: float = 1.5
     stop_release_s: float = 0.5
     rest: RestSettings = RestSettings()
     zupt_reset_after_s: float = 1.0
@@ -152,6 +156,7 @@ class DrSettings:
     origin_lon_deg: float | None = None
     origin_alt_m: float | None = None
     origin_max_hdop: float = 3.0
+    origin_max_h_acc_m: float = 5.0
     use_gps_speed: bool = True
     gps_speed_std_m_s: float = 0.1
     gps_course_std_rad: float = 0.02
@@ -184,6 +189,7 @@ class DrSettings:
                     "stationary_gyr_rad_s", "acc_noise_std_m_s2",
                     "tilt_corr_time_s", "initial_vel_std_m_s", "initial_acc_bias_std_m_s2",
                     "zupt_vel_std_m_s", "zupt_reset_after_s", "stop_hold_max_speed_m_s",
+                    "origin_max_h_acc_m",
                     "stop_hold_max_s", "stop_release_s", "speed_reset_after_s",
                     "gps_speed_std_m_s",
                     "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
