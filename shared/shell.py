@@ -4,8 +4,9 @@
 message to the service's ``shared.pipeline.Pipeline`` (limits, schedule,
 core: the same object the offline runner uses) and publishes what the core
 returns on the keys of its output kinds; dropped inputs are counted in
-``status`` with their reason, and the pipeline's counters ride along in
-``status`` (field ``counters``).  What stays per service is wiring: which
+``status`` with their reason, a time reset is said in its ``last_error``
+(and counted in ``schedule_time_resets``), and the pipeline's counters
+ride along in ``status`` (field ``counters``).  What stays per service is wiring: which
 core, and anything beyond publishing (the heading service's calibration
 queryable and file).
 
@@ -91,9 +92,11 @@ class CoreShell:
         self._after.setdefault(kind, []).append(fn)
 
     def handle(self, res: Result):
-        """Count what the core dropped, publish what it produced."""
+        """Count what the core dropped, say what the input path did, publish the output."""
         for reason in res.dropped:
             self.service.count_dropped(reason)
+        for note in res.notes:
+            self.service.note(note)
         for kind, msg in res.out:
             self.publish(kind, msg)
 
@@ -140,3 +143,15 @@ def serve(name: str, description: str, settings_cls, make_core: Callable,
     else:
         wire(service, core, config, args)
     service.run()
+
+
+def serve_navigator(name: str, description: str, settings_cls, make_core: Callable, argv=None):
+    """``serve`` for a navigator: ``--standby`` and the handover (``shared.navigator``)."""
+    serve(name, description, settings_cls, lambda settings, args: make_core(settings),
+          add_args=lambda p: p.add_argument(
+              "--standby", action="store_true",
+              help="start silent, adopt the active navigator's origin and state, "
+                   "take over nav when ready"),
+          wire=lambda service, core, config, args: CoreShell(
+              service, core, config, Handover(core, args.standby, config.navigator)),
+          argv=argv)
