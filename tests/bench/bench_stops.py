@@ -24,8 +24,9 @@ Figures per seed, then their median and worst over the seeds:
 * ``moving_rms_m``: horizontal RMS error while the truth moves (a hold must
   not cost accuracy on the move);
 * ``max_unexplained_step_cm``: the largest step of the published position
-  beyond what its published velocity explains (``|dp - v dt|``), while the
-  vehicle stands or within 1 s of a standstill.
+  beyond what its published velocity explains (``|dp - v dt|``) while the
+  vehicle stands (``..._near_cm``: also within 1 s before and after: the
+  corrections of the braking and of the start, which no hold changes).
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import multiprocessing
 import time
 import warnings
 from pathlib import Path
@@ -52,7 +54,8 @@ from tests.bench.bench_robust import VID, recording
 REPO = Path(__file__).resolve().parents[2]
 RESULTS = REPO / "tests" / "bench" / "results"
 MIN_STOP_S = 2.0
-FIGURES = ("standing_cm", "stop_err_m", "moving_rms_m", "max_unexplained_step_cm")
+FIGURES = ("standing_cm", "stop_err_m", "moving_rms_m", "max_unexplained_step_cm",
+           "max_unexplained_step_near_cm")
 
 
 def brake_sources(seed: int, draw_errors: bool = False) -> tuple[Truth, list]:
@@ -91,20 +94,23 @@ def score(truth: Truth, navs: list[dict]) -> dict:
     vel = np.array([m["vel_ned"] for m in navs])
     k = np.clip(np.round((t - truth.t_s[0]) * truth.imu_rate_hz).astype(int), 0, len(truth) - 1)
     err = np.hypot(*(pos - truth.pos_n_m[k])[:, :2].T)
-    standing, stop_err, near = [], [], np.zeros(len(t), bool)
+    standing, stop_err = [], []
+    near, still = np.zeros(len(t), bool), np.zeros(len(t), bool)
     for a, b in standstills(truth):
         inside = (t >= a) & (t <= b)
         p = pos[inside]
         standing.append(100.0 * float(np.linalg.norm(p - p[0], axis=1).max()))
         stop_err.append(float(err[inside][-1]))
         near |= (t >= a - 1.0) & (t <= b + 1.0)
+        still |= inside
     step = np.diff(pos, axis=0) - 0.5 * (vel[1:] + vel[:-1]) * np.diff(t)[:, None]
-    unexplained = np.linalg.norm(step, axis=1)[near[1:]]
+    unexplained = np.linalg.norm(step, axis=1)
     moving = ~truth.stationary[k]
     return {"standing_cm": max(standing), "standing_each_cm": standing,
             "stop_err_m": max(stop_err),
             "moving_rms_m": math.sqrt(float(np.mean(err[moving] ** 2))),
-            "max_unexplained_step_cm": 100.0 * float(unexplained.max()),
+            "max_unexplained_step_cm": 100.0 * float(unexplained[still[1:] & still[:-1]].max()),
+            "max_unexplained_step_near_cm": 100.0 * float(unexplained[near[1:]].max()),
             "t_increasing": bool(np.all(np.diff(t) > 0))}
 
 
@@ -117,43 +123,58 @@ def summarise(per_seed: list[dict], key: str) -> dict:
     return out
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--seeds", type=int, default=10)
-    p.add_argument("--first", type=int, default=0)
-    p.add_argument("--draw-errors", action="store_true", help="board errors drawn per seed")
-    args = p.parse_args(argv)
+def run_seed(job: tuple[int, bool]) -> dict:
+    """One seed, held and unheld (a worker's job)."""
     warnings.filterwarnings("ignore", message=".*blackout zone")
-    per_seed, t0 = [], time.perf_counter()
-    print(f"{'seed':>4} {'held cm':>8} {'unheld cm':>9} {'held stop m':>11} "
-          f"{'unheld stop m':>13} {'held rms m':>10} {'unheld rms m':>12}")
-    for seed in range(args.first, args.first + args.seeds):
-        truth, sources = brake_sources(seed, args.draw_errors)
-        r = {"seed": seed, "held": score(truth, run_dr(sources, True)),
-             "unheld": score(truth, run_dr(sources, False))}
-        per_seed.append(r)
-        h, u = r["held"], r["unheld"]
-        print(f"{seed:4d} {h['standing_cm']:8.2f} {u['standing_cm']:9.2f} {h['stop_err_m']:11.2f} "
-              f"{u['stop_err_m']:13.2f} {h['moving_rms_m']:10.2f} {u['moving_rms_m']:12.2f}",
-              flush=True)
+    seed, draw_errors = job
+    truth, sources = brake_sources(seed, draw_errors)
+    return {"seed": seed, "held": score(truth, run_dr(sources, True)),
+            "unheld": score(truth, run_dr(sources, False))}
+
+
+def save(per_seed: list[dict], draw_errors: bool, t0: float):
+    """The summary so far, written after every seed (a run stopped early keeps it)."""
     held, unheld = summarise(per_seed, "held"), summarise(per_seed, "unheld")
     ratio = {name: {stat: (held[name][stat] / unheld[name][stat] if unheld[name][stat] else None)
                     for stat in ("median", "worst")} for name in FIGURES}
     result = {"scenario": "brake", "profile": "deploy/profiles/default.toml",
-              "board": "drawn per seed" if args.draw_errors else "default",
+              "board": "drawn per seed" if draw_errors else "default",
               "seeds": [r["seed"] for r in per_seed], "held": held,
               "unheld (stop_hold = false)": unheld, "held_over_unheld": ratio,
               "target_standing_cm": 5.0,
               "every_seed_below_target": all(r["held"]["standing_cm"] < 5.0 for r in per_seed),
               "per_seed": per_seed, "wall_s": time.perf_counter() - t0}
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    name = "stops_drawn_errors.json" if draw_errors else "stops.json"
+    (RESULTS / name).write_text(json.dumps(result, indent=1) + "\n")
+    return held, unheld, ratio
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--first", type=int, default=0)
+    p.add_argument("--draw-errors", action="store_true", help="board errors drawn per seed")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (the host has 2 cores)")
+    args = p.parse_args(argv)
+    per_seed, t0 = [], time.perf_counter()
+    print(f"{'seed':>4} {'held cm':>8} {'unheld cm':>9} {'held stop m':>11} "
+          f"{'unheld stop m':>13} {'held rms m':>10} {'unheld rms m':>12}")
+    jobs = [(seed, args.draw_errors) for seed in range(args.first, args.first + args.seeds)]
+    with multiprocessing.Pool(args.jobs) as pool:
+        for r in pool.imap(run_seed, jobs):
+            per_seed.append(r)
+            h, u = r["held"], r["unheld"]
+            print(f"{r['seed']:4d} {h['standing_cm']:8.2f} {u['standing_cm']:9.2f} "
+                  f"{h['stop_err_m']:11.2f} {u['stop_err_m']:13.2f} {h['moving_rms_m']:10.2f} "
+                  f"{u['moving_rms_m']:12.2f}", flush=True)
+            held, unheld, ratio = save(per_seed, args.draw_errors, t0)
     print()
     for name in FIGURES:
-        print(f"{name:24s} held median {held[name]['median']:7.3f} worst {held[name]['worst']:7.3f}"
-              f" | unheld median {unheld[name]['median']:7.3f} worst {unheld[name]['worst']:7.3f}"
-              f" | ratio {ratio[name]['median']:.3f} / {ratio[name]['worst']:.3f}")
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    name = "stops_drawn_errors.json" if args.draw_errors else "stops.json"
-    (RESULTS / name).write_text(json.dumps(result, indent=1) + "\n")
+        print(f"{name:28s} held median {held[name]['median']:7.3f} worst "
+              f"{held[name]['worst']:7.3f} | unheld median {unheld[name]['median']:7.3f} worst "
+              f"{unheld[name]['worst']:7.3f} | ratio {ratio[name]['median']:.3f} / "
+              f"{ratio[name]['worst']:.3f}")
     return 0
 
 
