@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from shared.rest import RestSettings
+from shared.state import StateFileSettings
 
 MODES = ("default", "seed")
 ZUPT_POSITION = ("hold", "onset", "always")
@@ -109,6 +110,19 @@ class DrSettings:
             ``nhc_period_s`` observe zero lateral and vertical body velocity
             (no sideslip, no leaving the ground).  Off for aircraft.
         nhc_vel_std_m_s: 1 sigma of those zero observations.
+    Restart (``services/dr/base.py``, "Restart")
+        state: the state file (``shared.state``, table ``[dr.state]``): the
+            origin, position, velocity and their std, the accelerometer bias.
+        resume_max_age_s: a state younger than this (data time at the first
+            IMU sample) is resumed from; an older one is ignored (counted).
+        origin_max_age_s: the origin of a state younger than this is still
+            the one in force: kept even when the rest is too old.
+        resume_acc_std_m_s2: 1 sigma of the acceleration in a restart's gap
+            while it is bridged by the saved velocity alone: the position std
+            grows by ``a gap^2 / 2`` (until the first GPS velocity bridges it:
+            ``services/dr/base.py``, "Restart").
+        resume_gps_std_m: position 1 sigma of a fix resumed from (per
+            axis) when the fix gives no ``h_acc_m``.
         handover_vel_std_m_s: velocity 1 sigma taken over from the other
             navigator at a handover (nav carries no velocity std).
     Seed mode (thesis section 5.4)
@@ -167,6 +181,11 @@ class DrSettings:
     nhc_period_s: float = 0.1
     nhc_vel_std_m_s: float = 0.1
     handover_vel_std_m_s: float = 0.2
+    state: StateFileSettings = StateFileSettings()
+    resume_max_age_s: float = 30.0
+    origin_max_age_s: float = 600.0
+    resume_acc_std_m_s2: float = 1.0
+    resume_gps_std_m: float = 3.0
     seed_calibration_s: float = 2.0
     seed_lowpass_hz: float = 5.0
     seed_highpass_hz: float = 0.05
@@ -193,7 +212,9 @@ class DrSettings:
                     "stop_hold_max_s", "stop_release_s", "speed_reset_after_s",
                     "gps_speed_std_m_s",
                     "gps_course_std_rad", "odom_speed_std_m_s", "nhc_period_s", "nhc_vel_std_m_s",
-                    "handover_vel_std_m_s", "imu_rate_hz", "seed_lowpass_hz",
+                    "handover_vel_std_m_s", "resume_acc_std_m_s2", "resume_max_age_s",
+                    "origin_max_age_s",
+                    "resume_gps_std_m", "imu_rate_hz", "seed_lowpass_hz",
                     "seed_highpass_hz", "seed_band_m_s")
         for name in positive:
             if not getattr(self, name) > 0:
