@@ -93,6 +93,16 @@ def bridge_displacement(v0_n_m_s: np.ndarray, v1_n_m_s: np.ndarray, gap_s: float
     return out
 
 
+def good_for_origin(fix: dict, settings: DrSettings) -> bool:
+    """Whether a fix (``fix`` >= 1) is good enough to be the origin: the
+    receiver's own horizontal accuracy when it reports one (UBX, MAVLink),
+    else its HDOP (NMEA); a fix that reports neither is taken as it is."""
+    h_acc_m = fix.get("h_acc_m")
+    if h_acc_m is not None:
+        return h_acc_m <= settings.origin_max_h_acc_m
+    return fix["hdop"] is None or fix["hdop"] <= settings.origin_max_hdop
+
+
 class DrBase(NavigatorCore):
     """The shared part of both dead-reckoning cores (module docstring).
 
@@ -278,8 +288,7 @@ class DrBase(NavigatorCore):
         if self._bridge is not None:
             self._bridge_gap(msg)
         if (self.origin is None and self._may_pick_origin and self._restored is None
-                and msg["hdop"] is not None
-                and msg["hdop"] <= s.origin_max_hdop
+                and good_for_origin(msg, s)
                 and None not in (msg["lat"], msg["lon"], msg["alt"])):
             self._origin_from_fix(msg, res)
         if s.use_gps_speed and msg["speed"] is not None:
@@ -439,5 +448,9 @@ class DrBase(NavigatorCore):
 
     def nav_message(self, t: float, src_ns: int) -> dict:
         """The ``nav`` message of the current state."""
-        return nav_message(t, src_ns, SOURCE, self._frame, self.pos_n_m, self.vel_n_m_s,
-                           self.pos_std_m, self.vel_std_m_s, self._q_prev)
+        return nav_message(t, src_ns, SOURCE, self._frame, self.published_pos_n_m(t),
+                           self.vel_n_m_s, self.pos_std_m, self.vel_std_m_s, self._q_prev)
+
+    def published_pos_n_m(self, t: float) -> np.ndarray:
+        """The position to publish at ``t`` (the default core holds it at stops)."""
+        return self.pos_n_m
