@@ -15,7 +15,7 @@ import numpy as np
 from shared import G0_M_S2, keys, messages
 from shared.offline import Run, merge_by_time, run_core
 from shared.pipeline import Pipeline
-from shared.profile import DEFAULT_PROFILE, config_doc, load_profile
+from shared.profile import DEFAULT_PROFILE, config_doc, dump_toml, load_profile
 from shared.replay import pipelines
 
 SIM_GPS_ARRIVAL_S = 0.30
@@ -171,3 +171,58 @@ def sim_arrivals(imu, gps=(), odom=()) -> list[tuple[str, dict]]:
     """Simulated source messages in the order the deployed services receive them:
     each at its own ``t``, ``gps`` ``SIM_GPS_ARRIVAL_S`` later."""
     return merge_by_time({"gps": SIM_GPS_ARRIVAL_S}, imu=imu, gps=gps, odom=odom)
+
+
+def estimators_profile(navigator: str) -> str:
+    """The default profile's estimators and settings, ``navigator`` the navigator, without
+    the simulator and acquisition (``ins replay`` is the source), as TOML."""
+    prof = load_profile(DEFAULT_PROFILE)
+    prof["profile"] = {"description": "the default estimators, fed by ins replay",
+                       "services": ["router", "attitude", "heading", navigator],
+                       "navigator": navigator}
+    return dump_toml(prof)
+
+
+def replay_into_deploy(recording, run_dir, navigator: str, speed: str,
+                       outputs=("attitude", "heading", "nav"), vid: str = keys.DEFAULT_VID
+                       ) -> dict[str, list[dict]]:
+    """A recording's imu and gps through ``deploy/up`` (the default estimators) and
+    ``ins replay --speed SPEED``: what the estimators published, once every output
+    has stopped growing."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from shared.runtime import BusSettings, open_session
+    from tests.conftest import REPO, free_tcp_port, wait_for
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    profile = run_dir / "estimators.toml"
+    profile.write_text(estimators_profile(navigator))
+    router = f"tcp/127.0.0.1:{free_tcp_port()}"
+    env = os.environ | {"INS_RUN_DIR": str(run_dir / "run")}
+    subprocess.run([str(REPO / "deploy" / "up"), str(profile), "--router", router], env=env,
+                   cwd=REPO, check=True, timeout=180, capture_output=True)
+    session = open_session(BusSettings(router=router))
+    taps = {kind: Tap(session, keys.of_kind(vid, kind)) for kind in outputs}
+    try:
+        subprocess.run([sys.executable, "-m", "shared.cli", "replay", str(recording),
+                        "--speed", speed, "--router", router, "--only", keys.imu(vid),
+                        "--only", keys.gps(vid)],
+                       env=env, cwd=REPO, check=True, timeout=600, capture_output=True)
+        last = {kind: -1 for kind in outputs}
+
+        def settled():
+            now = {kind: len(tap) for kind, tap in taps.items()}
+            done = now == last
+            last.update(now)
+            return done
+        wait_for(lambda: (time.sleep(1.0), settled())[1], timeout_s=60, what="outputs settled")
+        return {kind: tap.messages(kind) for kind, tap in taps.items()}
+    finally:
+        for tap in taps.values():
+            tap.close()
+        session.close()
+        subprocess.run([str(REPO / "deploy" / "down")], env=env, cwd=REPO, timeout=120,
+                       capture_output=True)

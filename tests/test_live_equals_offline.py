@@ -32,10 +32,6 @@ by far.
 from __future__ import annotations
 
 import math
-import os
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -43,12 +39,10 @@ import pytest
 
 from shared import frames, keys, messages, replay
 from shared.earth import LocalFrame
-from shared.profile import dump_toml, load_profile
 from shared.recording import read_recording
-from shared.runtime import BusSettings, open_session
 from tests import broad
-from tests.conftest import REPO, data_dir, free_tcp_port, wait_for
-from tests.helpers import Tap
+from tests.conftest import REPO, data_dir
+from tests.helpers import replay_into_deploy
 
 pytestmark = pytest.mark.timeout(900)
 
@@ -61,49 +55,10 @@ TOL_DEG = 0.02
 TOL_M = 0.02
 
 
-def profile_toml() -> str:
-    """The default profile's estimators and settings, without the simulator and acquisition
-    (``ins replay`` is the source)."""
-    prof = load_profile("default")
-    prof["profile"] = {"description": "the default estimators, fed by ins replay",
-                       "services": ["router", "attitude", "heading", "dr"], "navigator": "dr"}
-    return dump_toml(prof)
-
-
 def live(recording: Path, run_dir: Path) -> dict[str, list[dict]]:
     """The recording through ``deploy/up`` and ``ins replay --speed max``: what the
     estimators published."""
-    profile = run_dir / "live.toml"
-    profile.write_text(profile_toml())
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
-    env = os.environ | {"INS_RUN_DIR": str(run_dir / "run")}
-    t0 = time.monotonic()
-    subprocess.run([str(REPO / "deploy" / "up"), str(profile), "--router", router], env=env,
-                   cwd=REPO, check=True, timeout=180, capture_output=True)
-    session = open_session(BusSettings(router=router))
-    taps = {kind: Tap(session, keys.of_kind(keys.DEFAULT_VID, kind)) for kind in OUTPUTS}
-    try:
-        cmd = [sys.executable, "-m", "shared.cli", "replay", str(recording), "--speed", "max",
-               "--router", router, "--only", keys.imu(keys.DEFAULT_VID),
-               "--only", keys.of_kind(keys.DEFAULT_VID, "gps")]
-        t1 = time.monotonic()
-        subprocess.run(cmd, env=env, cwd=REPO, check=True, timeout=240, capture_output=True)
-        print(f"deploy/up {t1 - t0:.1f} s, ins replay {time.monotonic() - t1:.1f} s")
-        last = {kind: -1 for kind in OUTPUTS}
-
-        def settled():  # every output stopped growing
-            now = {kind: len(tap) for kind, tap in taps.items()}
-            done = now == last
-            last.update(now)
-            return done
-        wait_for(lambda: (time.sleep(1.0), settled())[1], timeout_s=60, what="outputs settled")
-        return {kind: tap.messages(kind) for kind, tap in taps.items()}
-    finally:
-        for tap in taps.values():
-            tap.close()
-        session.close()
-        subprocess.run([str(REPO / "deploy" / "down")], env=env, cwd=REPO, timeout=120,
-                       capture_output=True)
+    return replay_into_deploy(recording, run_dir, "dr", "max")
 
 
 def offline(recording: Path) -> dict[str, list[dict]]:
