@@ -21,6 +21,16 @@ def zero_velocity(vel_n_m_s: np.ndarray, std_m_s: float):
     return vel_n_m_s.copy(), H, np.eye(3) * std_m_s ** 2
 
 
+def receiver_velocity_std(fix: dict, speed_std_m_s: float, course_std_rad: float
+                          ) -> tuple[float, float]:
+    """(speed, course) 1 sigma of a fix: the receiver's own accuracies
+    (``speed_acc_m_s``, ``course_acc_rad``: UBX, MAVLink) where it gives them,
+    the settings' where not (NMEA)."""
+    speed_acc, course_acc = fix.get("speed_acc_m_s"), fix.get("course_acc_rad")
+    return (speed_acc if speed_acc else speed_std_m_s,
+            course_acc if course_acc else course_std_rad)
+
+
 def gps_velocity(vel_n_m_s: np.ndarray, speed_m_s: float, course_rad: float | None,
                  speed_std_m_s: float, course_std_rad: float, min_course_speed_m_s: float):
     """Horizontal velocity from GPS speed and course: (2,), (2, 13), (2, 2).

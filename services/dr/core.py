@@ -304,8 +304,10 @@ class DrCore(DrBase):
         vel, C_nb = self.hist.state_at(obs.t_s, self.x[VEL])
         if obs.source == "gps_speed":
             msg = obs.msg
+            speed_std, course_std = aid_sources.receiver_velocity_std(
+                msg, s.gps_speed_std_m_s, s.gps_course_std_rad)
             innov, H, R = aid_sources.gps_velocity(
-                vel, msg["speed"], msg["course"], s.gps_speed_std_m_s, s.gps_course_std_rad,
+                vel, msg["speed"], msg["course"], speed_std, course_std,
                 s.gps_min_course_speed_m_s)
         else:
             innov, H, R = aid_sources.odometer(vel, C_nb, obs.msg["speed"], s.odom_speed_std_m_s)

@@ -101,7 +101,8 @@ class DrSettings:
             neither is taken.
     Speed aiding (default mode)
         use_gps_speed: fuse GPS speed and course as horizontal velocity.
-        gps_speed_std_m_s, gps_course_std_rad: their 1 sigma.
+        gps_speed_std_m_s, gps_course_std_rad: their 1 sigma when the fix does not
+            give the receiver's own (``speed_acc_m_s``, ``course_acc_rad``).
         gps_min_course_speed_m_s: below it the course is meaningless and the
             observation is "horizontal velocity within ``speed`` of zero".
         use_odometry: fuse ``odom`` speed along body x.

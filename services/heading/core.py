@@ -339,7 +339,9 @@ class HeadingCore(Core):
         # The course is of the fix's time; the vehicle has turned since (22 deg/s
         # in the heli's turns, and a fix is 0.1-0.5 s old when it arrives).
         z = wrap_2pi(course - (self.declination_rad() or 0.0) + self._turned_since(msg["t"]))
-        std = math.hypot(s.gps_course_std_m_s / speed, s.gps_course_min_std_rad)
+        course_acc = msg.get("course_acc_rad")  # the receiver's own (UBX, MAVLink)
+        std = math.hypot(course_acc if course_acc else s.gps_course_std_m_s / speed,
+                         s.gps_course_min_std_rad)
         return [self._correct(msg, "gps_course", z, std * std)]
 
     def _imu(self, msg: dict) -> list:

@@ -102,7 +102,8 @@ class HeadingSettings:
     GPS course fallback
         gps_min_speed_m_s: course over ground is used above this speed.
         gps_course_std_m_s: velocity noise; the course 1 sigma is this over
-            the speed (plus ``gps_course_min_std_rad``).
+            the speed (plus ``gps_course_min_std_rad``), or the receiver's
+            own ``course_acc_rad`` when the fix gives it.
         gps_max_age_s: a fix older than this (against IMU time) is ignored.
         gps_reset_s: course rejected by the gate this long: reset onto it.
         mag_timeout_s: no compass fused for this long means the compass is
