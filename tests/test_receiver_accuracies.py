@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import math
 
-
 from services.dr import make_core as make_dr
 from services.dr.aid_sources import receiver_velocity_std
 from services.dr.settings import DrSettings
