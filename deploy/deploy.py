@@ -149,6 +149,7 @@ def plan(args) -> dict:
     unknown = sorted(set(services) - set(KNOWN_SERVICES))
     if unknown:
         raise DeployError(f"profile {args.profile}: unknown services {unknown}")
+    check_installed(services, args.profile)  # before anything else is asked of the user
     doc = profile.config_doc(prof)
     sec = dict(prof.get("security", {}))
     bus = doc.setdefault("bus", {})
@@ -326,7 +327,6 @@ def check_installed(services: list[str], profile: str):
 
 def cmd_up(args) -> int:
     p = plan(args)
-    check_installed(p["services"], p["profile"])
     rd = run_dir()
     if supervisord_pid():
         raise DeployError(f"already running (run dir {rd}); deploy/down first")

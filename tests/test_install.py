@@ -82,6 +82,7 @@ def test_deploy_says_which_extras_a_profile_needs_and_refuses_without_them(tmp_p
     assert need == {"default": "hmi", "vehicle": "", "ground": "hmi,smoother", "ubx": "hmi",
                     "mavlink": "hmi,mavlink"}
     assert deploy_without_gtsam("extras", "ground").stdout.strip() == "hmi,smoother"
-    up = deploy_without_gtsam("up", "ground", "--router", "tcp/127.0.0.1:1")
+    up = deploy_without_gtsam("up", "ground", "--router", "tcp/127.0.0.1:1", "--uplink",
+                              "tcp/127.0.0.1:2")
     assert up.returncode == 1 and "'smoother' (gtsam)" in up.stderr, up.stderr
     assert not (tmp_path / "run").exists()  # refused before anything started

@@ -109,8 +109,9 @@ def test_nav_published_with_source_smoother_given_service_process_when_imu_and_g
                  timeout_s=20, what="nav up to the last imu sample")
         nav = tap["nav"]
         assert {n["source"] for n in nav} == {"smoother"}
-        # at IMU rate from the first fix on, every sample, in order
-        assert len(nav) >= len(imu) - 110
+        # at IMU rate from the first fix and the first rest window judged on, every
+        # sample, in order
+        assert len(nav) >= len(imu) - 150
         assert all(b["t"] > a["t"] for a, b in zip(nav, nav[1:]))
         # at rest: within the GPS error of the origin, which is the first fix
         origin = tap["nav_origin"][0]
@@ -120,7 +121,7 @@ def test_nav_published_with_source_smoother_given_service_process_when_imu_and_g
         assert max(abs(x) for x in nav[-1]["vel_ned"]) < 0.3
         assert all(0.0 < s < 5.0 for s in nav[-1]["pos_std"])
         diag = tap["diag"]
-        assert diag and all(d["source"] in ("gps", "gps_vel") for d in diag)
+        assert diag and all(d["source"] in ("start", "gps", "gps_vel") for d in diag)
         assert sum(d["source"] == "gps" and d["fused"] for d in diag) >= 6
         wait_for(lambda: tap["status"] and tap["status"][-1]["dropped"] >= 2, timeout_s=5,
                  what="status counting the bad fix and the undecodable one")

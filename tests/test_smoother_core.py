@@ -247,11 +247,13 @@ def test_late_fix_attached_and_too_old_fix_dropped_given_delayed_sentences_when_
     imu, gps = rest_stream(30.0)
     settings = SmootherSettings(lag_s=5.0)
     core = SmootherCore(settings)
-    items = merge_by_time(imu=imu, gps=gps[:10])
-    late = gps_msg(112.5, -0.21, -78.49, 2800.0)      # 2 s late: within the lag
-    too_old = gps_msg(104.0 + 0.01, -0.21, -78.49, 2800.0)  # 10.5 s late: beyond it
+    # the receiver falls silent after 104 s; at 114.5 s two delayed fixes arrive, in
+    # order (the schedule drops a fix older than the last one before any core sees it)
+    items = merge_by_time(imu=imu, gps=gps[:5])
+    too_old = gps_msg(104.0 + 0.01, -0.21, -78.49, 2800.0)  # 10.5 s late: beyond the lag
+    late = gps_msg(112.5, -0.21, -78.49, 2800.0)      # 2 s late: within it
     at = next(i for i, (_, m) in enumerate(items) if m["t"] > 114.5)
-    items[at:at] = [("gps", late), ("gps", too_old)]
+    items[at:at] = [("gps", too_old), ("gps", late)]
     result = nav_arrays(run_core(core, items), LocalFrame(-0.21, -78.49, 2800.0))
     late_diag = [d for d in result.diags if d["t"] == 112.5]
     assert late_diag and late_diag[0]["fused"]

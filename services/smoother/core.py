@@ -68,7 +68,6 @@ from shared.schedule import Inputs
 from shared.state import age_reason, state_record
 
 SOURCE = "smoother"
-ZERO_RATE_ACC_FREE_M_S2 = 1.0e3
 """The accelerometer part's sigma in a zero-rate factor on a ConstantBias: none."""
 COUNTERS = (
     "imu_used", "imu_dropped", "resets", "keyframes", "gps_received", "gps_used",
@@ -76,7 +75,6 @@ COUNTERS = (
     "gps_no_fix", "gps_dropped_bad",
     "gps_dropped_stale", "gps_waiting", "vel_used", "vel_rejected_gate", "vel_gate_timeouts",
     "yaw_alignments", "heading_used", "heading_rejected_gate", "heading_dropped_stale",
-    "zero_rate_updates",
 )
 """``SmootherCore.counters``: every GPS epoch ends used, down-weighted, rejected by
 the gate, without fix, dropped bad or dropped stale (older than the lag);
@@ -251,9 +249,7 @@ class SmootherCore(NavigatorCore):
             self.counters_["resets"] += 1
             res.drop(f"imu gap {dt:.3f} s: smoother reset")
             self._reset_graph()
-        if self._rest.add(t, msg["acc"], msg["gyr"], msg.get("mag")) and self.initialised:
-            if self._rest.zero_rate is not None:
-                self._zero_rates.append((self._rest.zero_rate, msg["src_ns"]))
+        self._rest.add(t, msg["acc"], msg["gyr"], msg.get("mag"))
         if not self.initialised:
             self._align.append((t, acc_b, gyr_b))
             while self._align and self._align[0][0] < t - self.settings.align_window_s:
@@ -379,7 +375,6 @@ class SmootherCore(NavigatorCore):
         self._smoother = None
         self._align: deque = deque()
         self._rest = alignment.RestTest(self.settings)
-        self._zero_rates: list = []  # (ZeroRate, src_ns) waiting for the next keyframe
         self._init_fix: Fix | None = None
         self._prev_fix: Fix | None = None
         self._last_vel_fix: Fix | None = None  # the latest fix with a velocity, once running
@@ -671,25 +666,6 @@ class SmootherCore(NavigatorCore):
             out.emit("diag", decision.diag(t, msg["src_ns"], "heading"))
         self._heading_pending = waiting
 
-    def _zero_rate_factors(self, k: int, graph, out: Result):
-        """Zero-rate updates: each window judged at rest since the last keyframe
-        (``alignment.RestTest``, the field fixed in the body: a quiet gyro is
-        not enough) measures the gyro bias of keyframe ``k`` (at most one
-        keyframe interval after the window's end), to its mean's sigma.  Only
-        the rate: a steady straight cruise, the field fixed in the body too,
-        is not at rest in velocity."""
-        for zr, src_ns in self._zero_rates:
-            sigmas = np.array([ZERO_RATE_ACC_FREE_M_S2] * 3 + [zr.std_rad_s] * 3)
-            graph.add(gtsam.PriorFactorConstantBias(
-                B(k), gtsam.imuBias.ConstantBias(np.zeros(3), zr.gyr_b_rad_s),
-                gtsam.noiseModel.Diagonal.Sigmas(sigmas)))
-            self.counters_["zero_rate_updates"] += 1
-            innov = self._bias.gyroscope() - zr.gyr_b_rad_s
-            out.emit("diag", diag_record(zr.t_s, src_ns, "zaru", innov.tolist(),
-                                         [zr.std_rad_s ** 2] * 3, 0.0, True,
-                                         f"zero-rate update: at rest ({self._rest.reason})"))
-        self._zero_rates.clear()
-
     def _gauss_markov(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """The receiver's slow error over dt_s: g(t + dt) = b g(t) + w; (b (3,), var(w) (3,)).
 
@@ -730,7 +706,6 @@ class SmootherCore(NavigatorCore):
             self._slow_std_kf_n_m = self._slow_std_n_m
         self._gps_factors(graph, out)
         self._heading_factors(graph, out)
-        self._zero_rate_factors(k, graph, out)
         self._smoother.update(graph, values, stamps)
         self._kf_t.append(t)
         self.counters_["keyframes"] += 1
