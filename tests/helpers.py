@@ -188,7 +188,8 @@ def replay_into_deploy(recording, run_dir, navigator: str, speed: str,
                        ) -> dict[str, list[dict]]:
     """A recording's imu and gps through ``deploy/up`` (the default estimators) and
     ``ins replay --speed SPEED``: what the estimators published, once every output
-    has stopped growing."""
+    has stopped growing, and under ``"status"`` each service's last status by name
+    (its counters say what its input schedule had to do: late, unpaired)."""
     import os
     import subprocess
     import sys
@@ -206,6 +207,7 @@ def replay_into_deploy(recording, run_dir, navigator: str, speed: str,
                    cwd=REPO, check=True, timeout=180, capture_output=True)
     session = open_session(BusSettings(router=router))
     taps = {kind: Tap(session, keys.of_kind(vid, kind)) for kind in outputs}
+    status = Tap(session, keys.status(vid, "*"))
     try:
         subprocess.run([sys.executable, "-m", "shared.cli", "replay", str(recording),
                         "--speed", speed, "--router", router, "--only", keys.imu(vid),
@@ -219,9 +221,10 @@ def replay_into_deploy(recording, run_dir, navigator: str, speed: str,
             last.update(now)
             return done
         wait_for(lambda: (time.sleep(1.0), settled())[1], timeout_s=60, what="outputs settled")
-        return {kind: tap.messages(kind) for kind, tap in taps.items()}
+        return ({kind: tap.messages(kind) for kind, tap in taps.items()}
+                | {"status": {m["service"]: m for m in status.messages("status")}})
     finally:
-        for tap in taps.values():
+        for tap in (*taps.values(), status):
             tap.close()
         session.close()
         subprocess.run([str(REPO / "deploy" / "down")], env=env, cwd=REPO, timeout=120,

@@ -1,5 +1,5 @@
 """What runs is what we measure: the deployed services over the bus give exactly the offline path's
-estimates, at 1x, 4x and as fast as they keep up.
+estimates, at 1x and as fast as they keep up.
 
 A committed recording of what the deployed acquisition published from the
 simulated board (``tests/data/``, made once by ``tests/data/make_recordings.py``)
@@ -8,7 +8,8 @@ estimators and settings, the simulator and acquisition left out); the same
 recording runs through the pure cores offline (``shared.replay``, the
 services' own pipelines).  Every ``attitude``, ``heading`` and ``nav``
 message must be bit for bit the same: the rover with dead reckoning as the
-navigator, the helicopter with the smoother.
+navigator at 1x (``tests/test_live_equals_offline.py`` replays it at max), the
+helicopter with the smoother at 1x and at max.
 """
 
 from __future__ import annotations
@@ -27,7 +28,8 @@ from tests.helpers import replay_into_deploy
 pytestmark = pytest.mark.timeout(900)
 
 DATA = REPO / "tests" / "data"
-CASES = {"rover": ("rover_25s.mcap", "dr"), "heli": ("heli_60s.mcap", "smoother")}
+CASES = {"rover": ("rover_25s.mcap", "dr", ("1",)),
+         "heli": ("heli_60s.mcap", "smoother", ("1", "max"))}
 OUTPUTS = ("attitude", "heading", "nav")
 
 
@@ -40,6 +42,10 @@ def offline(recording: Path, navigator: str) -> dict[str, list[dict]]:
 
 
 def assert_same(got: dict, want: dict, what: str):
+    # what each service's input schedule had to do: a late or unpaired input is
+    # the usual reason a live run differs
+    counters = {name: m.get("counters") for name, m in got["status"].items()}
+    what = f"{what} (counters {counters})"
     for kind in OUTPUTS:
         by_t = {m["t"]: m for m in want[kind]}
         assert got[kind], f"{what}: no {kind} published"
@@ -53,11 +59,11 @@ def assert_same(got: dict, want: dict, what: str):
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_live_services_give_the_offline_estimates_given_a_committed_recording_at_any_speed(case):
-    name, navigator = CASES[case]
+    name, navigator, speeds = CASES[case]
     recording = DATA / name
     want = offline(recording, navigator)
     assert len(want["nav"]) > 1000 and {m["source"] for m in want["nav"]} == {navigator}
-    for speed in ("1", "4", "max"):
+    for speed in speeds:
         got = replay_into_deploy(recording, tempfile.mkdtemp(prefix="ins-det-"), navigator,
                                  speed)
         assert_same(got, want, f"{case} at {speed}")

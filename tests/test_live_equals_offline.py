@@ -19,7 +19,7 @@ every benchmark runs).  The figures of both must agree:
 Tolerance: 0.02° on every angle RMS and 0.02 m on the position RMS, and
 every live message equal to the offline one of the same ``t``.  The input
 schedule makes each estimate independent of the bus's latency
-(``tests/test_determinism.py`` checks bit-identity at 1x, 4x and max), so
+(``tests/test_determinism.py`` checks bit-identity at 1x and max), so
 the only difference allowed is the end: the live run may stop up to 5
 messages short (their partners are the recording's last inputs; offline
 flushes what it holds).  5 of the more than 2,000 scored samples here, each
