@@ -10,6 +10,7 @@ import time
 from pathlib import Path
 
 import pytest
+from filelock import FileLock
 
 from shared.runtime import BusSettings, open_session
 
@@ -32,6 +33,15 @@ def wait_for(predicate, timeout_s: float = 10.0, interval_s: float = 0.02, what:
             return value
         time.sleep(interval_s)
     raise AssertionError(f"timed out after {timeout_s} s waiting for {what or predicate}")
+
+
+def pytest_collection_modifyitems(items):
+    """The costliest modules first (their ``cost_s`` marker), so that the workers
+    finish together instead of one starting a long module at the end."""
+    def cost(item) -> float:
+        mark = item.get_closest_marker("cost_s")
+        return -float(mark.args[0]) if mark else 0.0
+    items.sort(key=cost)  # stable: the order within a module and among the rest is kept
 
 
 def data_dir(name: str) -> Path:
@@ -70,13 +80,24 @@ def session(bus):
 
 
 @pytest.fixture(scope="session")
-def default_recording(tmp_path_factory) -> Path:
+def default_recording(tmp_path_factory, worker_id) -> Path:
     """A recording of the deployed default profile (every service, simulated rover), ~20 s.
 
     ``deploy/up`` on free loopback ports in a run dir of its own; the
-    profile's recorder writes the file; ``deploy/down`` closes it.
+    profile's recorder writes the file; ``deploy/down`` closes it.  Made once
+    per test run: the test workers share it (a file lock in their common
+    temporary folder).
     """
-    run_dir = tmp_path_factory.mktemp("deployed") / "run"
+    base = tmp_path_factory.getbasetemp()
+    common = base if worker_id == "master" else base.parent
+    with FileLock(common / "default_recording.lock"):
+        made = sorted((common / "default_recording" / "run" / "recordings").glob("*.mcap"))
+        if made:
+            return made[0]
+        return _record_default(common / "default_recording" / "run")
+
+
+def _record_default(run_dir: Path) -> Path:
     env = os.environ | {"INS_RUN_DIR": str(run_dir)}
     up = subprocess.run([str(REPO / "deploy" / "up"), "--router",
                          f"tcp/127.0.0.1:{free_tcp_port()}", "--hmi",

@@ -173,17 +173,20 @@ def sim_arrivals(imu, gps=(), odom=()) -> list[tuple[str, dict]]:
     return merge_by_time({"gps": SIM_GPS_ARRIVAL_S}, imu=imu, gps=gps, odom=odom)
 
 
-def estimators_profile(navigator: str) -> str:
-    """The default profile's estimators and settings, ``navigator`` the navigator, without
-    the simulator and acquisition (``ins replay`` is the source), as TOML."""
+def estimators_profile(navigator: str | None) -> str:
+    """The default profile's estimators and settings, ``navigator`` the navigator (None:
+    attitude and heading only), without the simulator and acquisition (``ins replay``
+    is the source), as TOML."""
     prof = load_profile(DEFAULT_PROFILE)
     prof["profile"] = {"description": "the default estimators, fed by ins replay",
-                       "services": ["router", "attitude", "heading", navigator],
-                       "navigator": navigator}
+                       "services": ["router", "attitude", "heading"]}
+    if navigator is not None:
+        prof["profile"] |= {"services": ["router", "attitude", "heading", navigator],
+                            "navigator": navigator}
     return dump_toml(prof)
 
 
-def replay_into_deploy(recording, run_dir, navigator: str, speed: str,
+def replay_into_deploy(recording, run_dir, navigator: str | None, speed: str,
                        outputs=("attitude", "heading", "nav"), vid: str = keys.DEFAULT_VID
                        ) -> dict[str, list[dict]]:
     """A recording's imu and gps through ``deploy/up`` (the default estimators) and

@@ -84,6 +84,11 @@ class Deployment:
         with self._lock:
             return [m for _, m in self.log[suffix]]
 
+    def arrivals(self, suffix: str) -> list[tuple[float, dict]]:
+        """(host monotonic arrival time, s; message) of every message kept."""
+        with self._lock:
+            return list(self.log[suffix])
+
     def sim_time(self) -> float | None:
         """Seconds since the simulated scenario began (its truth's first ``t``)."""
         truth = self.messages("truth/nav")
@@ -265,7 +270,9 @@ def score_nav(dep: Deployment, kill: dict, truth: Truth, horizon_s: float = 10.0
     sigma_h = np.hypot(std[:, 0], std[:, 1])
     window = t_a <= t_back + horizon_s
     ts = [m["t"] for m in nav]
-    origin_times = [o["t"] for o in after_origins]
+    # the origin is republished once a second of wall time: its rate is by arrival
+    # (its t is the navigator's data time, which lags the wall on a loaded host)
+    origin_times = [a for a, o in dep.arrivals("nav/origin") if t_kill < o["t"] <= t_end]
     return {
         "back": True,
         "source": nav[i]["source"],

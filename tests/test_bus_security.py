@@ -24,7 +24,7 @@ from shared import keys, messages, security
 from shared.runtime import BusSettings, open_session
 from tests.conftest import REPO, free_tcp_port, wait_for
 
-pytestmark = pytest.mark.timeout(180)
+pytestmark = [pytest.mark.timeout(180), pytest.mark.cost_s(45)]
 
 VID = "sec0"
 

@@ -18,7 +18,7 @@ import pytest
 
 from tests.conftest import REPO, free_tcp_port
 
-pytestmark = pytest.mark.timeout(400)
+pytestmark = [pytest.mark.timeout(400), pytest.mark.cost_s(130)]
 
 
 def _deploy(env, *args, timeout=120):

@@ -15,7 +15,7 @@ import pytest
 from tests.conftest import free_tcp_port
 from tests.test_deploy import _deploy, _tap
 
-pytestmark = pytest.mark.timeout(240)
+pytestmark = [pytest.mark.timeout(240), pytest.mark.cost_s(30)]
 
 
 def test_ubx_receiver_runs_end_to_end_given_the_ubx_profile(tmp_path):

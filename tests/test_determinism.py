@@ -1,5 +1,5 @@
 """What runs is what we measure: the deployed services over the bus give exactly the offline path's
-estimates, at 1x and as fast as they keep up.
+estimates, at 1x, 4x and as fast as they keep up.
 
 A committed recording of what the deployed acquisition published from the
 simulated board (``tests/data/``, made once by ``tests/data/make_recordings.py``)
@@ -9,7 +9,7 @@ recording runs through the pure cores offline (``shared.replay``, the
 services' own pipelines).  Every ``attitude``, ``heading`` and ``nav``
 message must be bit for bit the same: the rover with dead reckoning as the
 navigator at 1x (``tests/test_live_equals_offline.py`` replays it at max), the
-helicopter with the smoother at 1x and at max.
+helicopter with the smoother at 4x and at max.
 """
 
 from __future__ import annotations
@@ -25,11 +25,11 @@ from shared.profile import config_doc, load_profile
 from tests.conftest import REPO
 from tests.helpers import replay_into_deploy
 
-pytestmark = pytest.mark.timeout(900)
+pytestmark = [pytest.mark.timeout(900), pytest.mark.cost_s(110)]
 
 DATA = REPO / "tests" / "data"
 CASES = {"rover": ("rover_25s.mcap", "dr", ("1",)),
-         "heli": ("heli_60s.mcap", "smoother", ("1", "max"))}
+         "heli": ("heli_60s.mcap", "smoother", ("4", "max"))}
 OUTPUTS = ("attitude", "heading", "nav")
 
 

@@ -22,6 +22,8 @@ from services.sim.truth import Truth, quat_to_dcm, quat_to_euler, rotate
 from shared import messages
 from shared.offline import merge_by_time, run_core
 
+pytestmark = pytest.mark.cost_s(60)
+
 GPS_LATENCY_S = 0.15
 """NMEA arrives after its fix: the stream delivers gps this late."""
 TRUTH_ATT_STD_RAD = 1e-3

@@ -16,14 +16,17 @@ from shared.core import Result
 from shared.frames import euler_to_quat
 from tests.bench.bench_stops import brake_sources, run_dr, score
 
+pytestmark = pytest.mark.cost_s(30)
+
 RATE_HZ = 100.0
 FIELD_N_UT = np.array([20.0, 1.0, 35.0])
 
 
-@pytest.fixture(scope="module", params=[1, 2])
-def braking(request):
-    """A seed's hard braking (the default board) through the deployed profile."""
-    truth, sources = brake_sources(request.param)
+@pytest.fixture(scope="module")
+def braking():
+    """One seed's hard braking from 2-5 m/s (the default board) through the deployed
+    profile (``tests/bench/bench_stops.py`` scores ten)."""
+    truth, sources = brake_sources(1)
     return truth, score(truth, run_dr(sources))
 
 

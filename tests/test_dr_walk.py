@@ -13,6 +13,8 @@ from shared.offline import merge_by_time, run_services
 from shared.profile import config_doc, load_profile
 from tests.conftest import data_dir
 
+pytestmark = pytest.mark.cost_s(40)
+
 GPS_HOLD_S = 0.3
 
 

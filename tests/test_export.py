@@ -18,7 +18,7 @@ from shared import keys
 from shared.recording import read_recording
 from tests.conftest import REPO
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.cost_s(31)]
 
 
 def _ins(*args):

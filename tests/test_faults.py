@@ -29,7 +29,7 @@ from shared.board import ImuFrame, encode_frame
 from shared.runtime import BusSettings, open_session
 from tests.conftest import REPO, free_tcp_port, wait_for
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.cost_s(55)]
 
 
 def _deploy(env, *args, timeout=120):

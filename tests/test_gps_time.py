@@ -27,6 +27,8 @@ from shared import keys, messages
 from tests.conftest import REPO, data_dir, wait_for
 from tests.test_acq_gps import _time_of_day
 
+pytestmark = pytest.mark.cost_s(60)
+
 SIM_LATENCY_S = 0.05  # the simulated receiver's output latency (PlayerSettings default)
 
 

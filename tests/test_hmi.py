@@ -43,7 +43,7 @@ from selenium.webdriver.chrome.service import Service as DriverService  # noqa: 
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.common.keys import Keys  # noqa: E402
 
-pytestmark = pytest.mark.timeout(120)
+pytestmark = [pytest.mark.timeout(120), pytest.mark.cost_s(35)]
 
 VID = "hmitest"
 OPERATOR, PASSWORD = "alice", "correct horse battery"

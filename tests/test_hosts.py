@@ -34,7 +34,7 @@ from shared.profile import dump_toml
 from shared.recording import read_recording
 from tests.conftest import REPO, wait_for
 
-pytestmark = pytest.mark.timeout(600)
+pytestmark = [pytest.mark.timeout(600), pytest.mark.cost_s(55)]
 
 VEHICLE_IP, GROUND_UP_IP, GROUND_LAN_IP, LAPTOP_IP = "10.231.1.1", "10.231.1.2", "10.231.2.1", \
     "10.231.2.2"

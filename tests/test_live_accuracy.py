@@ -16,7 +16,7 @@ import pytest
 
 from tests.bench.bench_live import load, record_live, score
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.cost_s(95)]
 
 
 def test_default_system_tracks_the_truth_given_the_simulated_rover_when_deployed(tmp_path):

@@ -3,15 +3,18 @@
 Two recordings go through the deployed estimators twice: live (``deploy/up``
 with the default profile's estimators and settings, a real router, the
 services as processes; ``ins replay --speed max`` publishes the recording)
-and offline (``shared.replay.replay_offline`` with the default profile: what
-every benchmark runs).  The figures of both must agree:
+and offline (the same services' pipelines with the default profile, through
+``shared.offline.run_services``: what every benchmark runs).  The figures of
+both must agree:
 
 * a BROAD trial (``../shared/data/broad``, ``tests.broad``: real IMU and
   magnetometer, optical truth), the first 45 s of trial 07 (fast rotation:
   26.5 s at rest, then 18.5 s of movement), converted to a recording;
   BROAD's own inclination and heading RMSE of ``attitude`` and the heading
   service's RMSE (the issue "What runs is what we measure" measured 21.2°
-  over the bus where the offline benchmark gave 1.9-6.8° on this trial);
+  over the bus where the offline benchmark gave 1.9-6.8° on this trial),
+  attitude and heading only (BROAD has no GPS: a navigator's figure would
+  be the IMU's integration alone);
 * the committed simulator recording ``tests/data/rover_25s.mcap``: roll,
   pitch and yaw RMS of ``attitude`` and the horizontal RMS of dead
   reckoning's ``nav`` against the recording's ``truth/nav``.
@@ -19,7 +22,7 @@ every benchmark runs).  The figures of both must agree:
 Tolerance: 0.02° on every angle RMS and 0.02 m on the position RMS, and
 every live message equal to the offline one of the same ``t``.  The input
 schedule makes each estimate independent of the bus's latency
-(``tests/test_determinism.py`` checks bit-identity at 1x and max), so
+(``tests/test_determinism.py`` checks bit-identity at 1x, 4x and max), so
 the only difference allowed is the end: the live run may stop up to 5
 messages short (their partners are the recording's last inputs; offline
 flushes what it holds).  5 of the more than 2,000 scored samples here, each
@@ -38,13 +41,15 @@ import numpy as np
 import pytest
 
 from shared import frames, keys, messages, replay
+from shared.offline import run_services
+from shared.profile import config_doc, load_profile
 from shared.earth import LocalFrame
 from shared.recording import read_recording
 from tests import broad
 from tests.conftest import REPO, data_dir
 from tests.helpers import replay_into_deploy
 
-pytestmark = pytest.mark.timeout(900)
+pytestmark = [pytest.mark.timeout(900), pytest.mark.cost_s(130)]
 
 BROAD_TRIAL = "07_undisturbed_fast_rotation_B"
 BROAD_SLICE_S = 45.0
@@ -55,23 +60,30 @@ TOL_DEG = 0.02
 TOL_M = 0.02
 
 
-def live(recording: Path, run_dir: Path) -> dict[str, list[dict]]:
+def live(recording: Path, run_dir: Path, navigator: str | None) -> dict[str, list[dict]]:
     """The recording through ``deploy/up`` and ``ins replay --speed max``: what the
     estimators published."""
-    return replay_into_deploy(recording, run_dir, "dr", "max")
+    return replay_into_deploy(recording, run_dir, navigator, "max", outputs=outputs(navigator))
 
 
-def offline(recording: Path) -> dict[str, list[dict]]:
-    runs = replay.replay_offline(recording, None, profile="default")
-    return {"attitude": runs["attitude"].of("attitude"), "heading": runs["heading"].of("heading"),
-            "nav": runs["dr"].of("nav")}
+def outputs(navigator: str | None) -> tuple[str, ...]:
+    return OUTPUTS if navigator else OUTPUTS[:2]
+
+
+def offline(recording: Path, navigator: str | None) -> dict[str, list[dict]]:
+    doc = config_doc(load_profile("default"))
+    pipes = replay.pipelines(doc, ["attitude", "heading"] + ([navigator] if navigator else []),
+                             navigator)
+    runs = run_services(pipes, [(k, m) for k, m, _ in replay.source_messages(recording)])
+    out = {"attitude": runs["attitude"].of("attitude"), "heading": runs["heading"].of("heading")}
+    return out | ({"nav": runs[navigator].of("nav")} if navigator else {})
 
 
 def differences(got: dict, want: dict) -> dict:
     """Per output: how many live and offline messages, and the ``t`` of the live ones
     that differ from the offline one of the same ``t`` (or have none)."""
     out = {}
-    for kind in OUTPUTS:
+    for kind in want:
         by_t = {m["t"]: m for m in want[kind]}
         out[kind] = {"live": len(got[kind]), "offline": len(want[kind]),
                      "differ_t": [m["t"] for m in got[kind] if by_t.get(m["t"]) != m]}
@@ -97,10 +109,10 @@ def test_live_gives_the_offline_figures_given_a_broad_trial(tmp_path):
     trial = broad.Trial(full.name, full.imu[:n], full.q_true[:n], full.scored[:n], full.fs_hz)
     recording = tmp_path / "broad.mcap"
     broad.write_recording(trial, recording)
-    want_msgs = offline(recording)
+    want_msgs = offline(recording, None)
     want = broad_figures(trial, want_msgs)
     assert want["missing"] == 0 and math.isfinite(want["heading_service_deg"]), want
-    got_msgs = live(recording, tmp_path)
+    got_msgs = live(recording, tmp_path, None)
     got = broad_figures(trial, got_msgs)
     diff = differences(got_msgs, want_msgs)
     print(f"BROAD {BROAD_TRIAL} first {BROAD_SLICE_S:g} s: live {got}, offline {want}; "
@@ -135,10 +147,10 @@ def sim_figures(recording: Path, out: dict) -> dict:
 
 
 def test_live_gives_the_offline_figures_given_a_simulator_recording(tmp_path):
-    want_msgs = offline(SIM_RECORDING)
+    want_msgs = offline(SIM_RECORDING, "dr")
     want = sim_figures(SIM_RECORDING, want_msgs)
     assert want["attitude_n"] > 2000 and want["nav_n"] > 1000, want
-    got_msgs = live(SIM_RECORDING, tmp_path)
+    got_msgs = live(SIM_RECORDING, tmp_path, "dr")
     got = sim_figures(SIM_RECORDING, got_msgs)
     diff = differences(got_msgs, want_msgs)
     print(f"rover_25s: live {got}, offline {want}; "

@@ -28,6 +28,8 @@ from shared import G0_M_S2, keys, messages  # noqa: E402
 from tests.conftest import REPO, free_tcp_port, wait_for  # noqa: E402
 from tests.test_acq_service import Pty, Tap  # noqa: E402
 
+pytestmark = pytest.mark.cost_s(28)
+
 BOOT_US = 123_456_789  # the controller has been up a while
 
 

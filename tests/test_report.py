@@ -20,7 +20,7 @@ import pytest
 
 from tests.conftest import REPO
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.cost_s(55)]
 
 PLOTS = ("plot-attitude", "plot-heading", "plot-track", "plot-mag", "plot-innov-attitude",
          "plot-innov-heading", "plot-innov-dr", "plot-services", "plot-latency", "plot-truth")

@@ -21,7 +21,7 @@ import pytest
 
 from tests.restarts import Deployment, Truth, score_attitude, score_nav
 
-pytestmark = pytest.mark.timeout(420)
+pytestmark = [pytest.mark.timeout(420), pytest.mark.cost_s(165)]
 
 # (scenario, sim time of the attitude kill): rover straight at 2 m/s before
 # its first turn (36-41 s) which the navigator's restart then meets; heli at

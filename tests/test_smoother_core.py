@@ -21,6 +21,8 @@ from shared.offline import merge_by_time, run_core
 from tests.conftest import data_dir
 from tests.helpers import nav_arrays, replay_navigator
 
+pytestmark = pytest.mark.cost_s(65)
+
 
 def smoother(settings: SmootherSettings) -> SmootherCore:
     """A smoother core that may take its origin from its own fix (it is alone)."""

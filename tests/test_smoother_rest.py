@@ -25,7 +25,8 @@ from shared.offline import merge_by_time, run_services
 from shared.profile import config_doc, load_profile
 from shared.rest import AMBIGUOUS, MOTION, REST
 
-pytestmark = pytest.mark.timeout(1200)  # each spin through three services: minutes on a loaded host
+# each spin through three services: minutes on a loaded host
+pytestmark = [pytest.mark.timeout(1200), pytest.mark.cost_s(90)]
 
 ITG3200_NOISE_RAD_S = math.radians(0.05)  # what a rest of seconds leaves of its 0.38 deg/s rms
 
