@@ -41,9 +41,9 @@ import numpy as np
 import pytest
 
 from shared import frames, keys, messages, replay
+from shared.earth import LocalFrame
 from shared.offline import run_services
 from shared.profile import config_doc, load_profile
-from shared.earth import LocalFrame
 from shared.recording import read_recording
 from tests import broad
 from tests.conftest import REPO, data_dir
