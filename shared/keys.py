@@ -54,6 +54,12 @@ def status(vid: str, service: str) -> str:
     return _key(vid, "status", service)
 
 
+def progress(vid: str, service: str) -> str:
+    """Data time an estimator has handled its inputs up to (project extension: what
+    ``ins replay`` paces itself by, ``shared.shell``)."""
+    return _key(vid, "progress", service)
+
+
 def alive(vid: str, service: str) -> str:
     return _key(vid, "alive", service)
 
@@ -100,7 +106,7 @@ def kind_of(key: str) -> str | None:
         return "nav_origin"
     if rest == ["nav", "claim"]:
         return "nav_claim"
-    if len(rest) == 2 and rest[0] in ("diag", "status", "truth"):
+    if len(rest) == 2 and rest[0] in ("diag", "status", "truth", "progress"):
         return rest[0] if rest[0] != "truth" else f"truth_{rest[1]}"
     if rest == ["calib", "mag"]:
         return "calib_mag"
@@ -113,11 +119,12 @@ _BY_KIND = {"imu": imu, "imu_raw": imu_raw, "gps": gps, "attitude": attitude,
 
 
 def of_kind(vid: str, kind: str, service: str | None = None) -> str:
-    """The key messages of ``kind`` travel on (``diag`` and ``status`` need the ``service``)."""
-    if kind in ("diag", "status"):
+    """The key messages of ``kind`` travel on (``diag``, ``status`` and ``progress`` need
+    the ``service``)."""
+    if kind in ("diag", "status", "progress"):
         if service is None:
             raise ValueError(f"the {kind} key needs a service name")
-        return diag(vid, service) if kind == "diag" else status(vid, service)
+        return {"diag": diag, "status": status, "progress": progress}[kind](vid, service)
     try:
         return _BY_KIND[kind](vid)
     except KeyError:

@@ -98,6 +98,9 @@ SCHEMAS: dict[str, dict[str, Field]] = {
     "truth_nav": {"pos_ned": V3, "vel_ned": V3, "q": V4, "roll": F, "pitch": F, "yaw": F},
     "truth_imu": {"seq": I, "acc": V3, "gyr": V3, "mag": V3},
     "odom": {"speed": F},
+    # t: the data time up to which the service has handled its inputs and
+    # published what they gave (keys.progress).
+    "progress": {"service": S},
     "nav_claim": {"source": S},
     # Magnetometer calibration of the heading service (queryable and updates
     # on keys.calib_mag): m_cal = soft_iron @ (m_raw - hard_iron_uT), soft_iron

@@ -4,15 +4,17 @@ Live (``replay_live``)
     Publishes every recorded message on its key, paced by the recorder's
     receive times over ``speed`` (``None``: as fast as the services keep
     up).  At any speed it never runs more than ``window_s`` of data time
-    ahead of the estimators it watches (their ``attitude``, ``heading`` and
-    ``nav`` outputs): the services then see every input in time, within the
-    input schedule's hold (``shared.schedule``), which is what makes a
-    replay at 4x or flat out give the estimates of one at 1x; and nothing
-    piles up in a service's inbound queue, so nothing is lost.  A watched
-    output that stops advancing for ``stall_s`` of wall time (5 s: its
-    service does not answer this input, or went away; a busy host pauses a
-    live one for a second or more) stops being waited for until it speaks
-    again: the wall clock paces the replay, it never changes an estimate.
+    ahead of any estimator alive on the bus, by the ``progress`` each
+    publishes (``shared.shell``: the data time up to which it has handled
+    its inputs, from its first sample on, a navigator's start-up included):
+    the services then see every input in time, within the input schedule's
+    hold (``shared.schedule``), which is what makes a replay at 4x or flat
+    out give the estimates of one at 1x; and nothing piles up in a
+    service's inbound queue, so nothing is lost.  An estimator whose
+    progress stops for ``stall_s`` of wall time (its service hung or went
+    away) stops being waited for until it moves again: the wall clock paces
+    the replay, it never changes an estimate.  Recorded ``progress`` is not
+    replayed (it paced the recording's own run).
 Offline (``replay_offline``)
     The recording's source messages (``imu``, ``gps``, ``odom``) run through
     the estimators of a profile, each the service's own pipeline
@@ -38,12 +40,11 @@ from shared.pipeline import Pipeline
 from shared.profile import config_doc, load_profile, service_config
 
 ESTIMATORS = ("attitude", "heading", "dr", "smoother")
-OUTPUT_OF = {"attitude": "attitude", "heading": "heading", "dr": "nav", "smoother": "nav"}
 NAVIGATORS = ("dr", "smoother")
 
 
 class _Watch:
-    """Latest data time of each watched output key (callbacks only store).
+    """Latest data time of each watched ``progress`` key (callbacks only store).
 
     Every key is waited for from the first sample sent (``start``), before
     its own first message too (a replay that ran ahead until each estimator
@@ -94,13 +95,13 @@ class _Watch:
 
 
 def watched_keys(session: zenoh.Session, vids: set[str]) -> list[str]:
-    """The output keys of the estimators alive on the bus for these vehicles."""
+    """The ``progress`` keys of the estimators alive on the bus for these vehicles."""
     out = []
     for vid in sorted(vids):
         alive = {str(r.ok.key_expr).rsplit("/", 1)[-1]
                  for r in session.liveliness().get(keys.alive(vid, "*"), timeout=2.0)
                  if r.ok is not None}
-        out += sorted({keys.of_kind(vid, OUTPUT_OF[name]) for name in alive & set(ESTIMATORS)})
+        out += [keys.progress(vid, name) for name in ESTIMATORS if name in alive]
     return out
 
 
@@ -109,10 +110,10 @@ def replay_live(session: zenoh.Session, path: str | Path, speed: float | None = 
                 stop: threading.Event | None = None, progress: bool = False) -> int:
     """Publish the recording (module docstring); returns the number of messages sent."""
     stop = stop or threading.Event()
-    records = list(recording.read_recording(path, only=only))
+    records = [r for r in recording.read_recording(path, only=only)
+               if keys.kind_of(r[0]) != "progress"]
     vids = {k.split("/")[1] for k, _, _ in records if k.count("/") >= 2}
-    replayed = {k for k, _, _ in records}
-    watched = [k for k in watched_keys(session, vids) if k not in replayed]
+    watched = watched_keys(session, vids)
     watch = _Watch(watched)
     subs = [session.declare_subscriber(k, watch.on_sample) for k in watched]
     pubs: dict[str, zenoh.Publisher] = {}

@@ -152,6 +152,12 @@ class InputSchedule:
         self._t_source: dict[str, float] = {}  # t of the last source message taken, by kind
         self._n = 0
 
+    @property
+    def t_released(self) -> float | None:
+        """``t`` of the last driving sample released to the core (None: none yet, or
+        none since a time reset)."""
+        return self._t_released
+
     # ---- input --------------------------------------------------------
     def push(self, kind: str, msg: dict) -> list[tuple[str, dict]]:
         if kind == self.inputs.drive:

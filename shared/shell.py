@@ -33,6 +33,13 @@ from shared.state import StateFileSettings, StateKeeper
 # Published on change, not per sample: they may drop under congestion.
 LATEST_VALUE_KINDS = ("calib_mag", "nav_origin", "nav_claim")
 
+PROGRESS_PERIOD_S = 0.1
+"""Data time between two ``progress`` messages of a service (``keys.progress``: the
+``t`` up to which it has handled its inputs and published their outputs).  A
+replay at full speed paces itself by them (``shared.replay``), from the first
+sample on, also before a navigator's first ``nav``; less than the schedule's
+``hold_s`` minus the replay's window, so paced inputs are never late."""
+
 
 class CoreShell:
     """A core on the bus (module docstring).
@@ -64,6 +71,9 @@ class CoreShell:
             kind: service.publisher(keys.of_kind(vid, kind, name), kind,
                                     sensor_stream=kind not in LATEST_VALUE_KINDS)
             for kind in sorted(outputs)}
+        self._progress_pub = service.publisher(keys.progress(vid, name), "progress",
+                                               sensor_stream=True)
+        self._progress_t: float | None = None
         # One subscription for every input: Zenoh keeps the order of one
         # publisher's samples within a subscription, not across subscriptions,
         # and a recording's order (IMU and GPS from acquisition or a replay) is
@@ -89,6 +99,17 @@ class CoreShell:
             self.service.count_dropped(f"{key}: {exc}")
             return
         self.handle(self.pipeline.push(kind, msg))
+        self._progress()
+
+    def _progress(self):
+        # after the outputs: a subscriber that has the progress has what came before
+        t = self.pipeline.schedule.t_released
+        if t is None or (self._progress_t is not None
+                         and 0.0 <= t - self._progress_t < PROGRESS_PERIOD_S):
+            return
+        self._progress_t = t
+        self._progress_pub.put(messages.make("progress", t=t, src_ns=time.monotonic_ns(),
+                                             service=self.service.name))
 
     def after_publish(self, kind: str, fn: Callable[[dict], None]):
         """Call ``fn(msg)`` after each ``kind`` output is published (e.g. persist it)."""
