@@ -81,7 +81,8 @@ def session(bus):
 
 @pytest.fixture(scope="session")
 def default_recording(tmp_path_factory, worker_id) -> Path:
-    """A recording of the deployed default profile (every service, simulated rover), ~20 s.
+    """A recording of the deployed default profile (every service but the HMI, simulated
+    rover), ~20 s.
 
     ``deploy/up`` on free loopback ports in a run dir of its own; the
     profile's recorder writes the file; ``deploy/down`` closes it.  Made once
@@ -100,8 +101,7 @@ def default_recording(tmp_path_factory, worker_id) -> Path:
 def _record_default(run_dir: Path) -> Path:
     env = os.environ | {"INS_RUN_DIR": str(run_dir)}
     up = subprocess.run([str(REPO / "deploy" / "up"), "--router",
-                         f"tcp/127.0.0.1:{free_tcp_port()}", "--hmi",
-                         f"127.0.0.1:{free_tcp_port()}"],
+                         f"tcp/127.0.0.1:{free_tcp_port()}", "--without", "hmi"],
                         env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
     assert up.returncode == 0, up.stdout + up.stderr
     try:

@@ -41,12 +41,16 @@ KEPT = ("attitude", "nav", "nav/origin", "heading", "truth/nav", "diag/attitude"
 class Deployment:
     """``deploy/up`` of one scenario, and a log of the bus (module docstring)."""
 
-    def __init__(self, scenario: str, seed: int = 1, navigator: str = "dr"):
+    def __init__(self, scenario: str, seed: int = 1, navigator: str = "dr",
+                 without: tuple[str, ...] = ()):
         self.dir = Path(tempfile.mkdtemp(prefix=f"ins-restart-{scenario}-"))
         self.profile = self.dir / "restart.toml"
         self.profile.write_text(profile_toml(scenario, seed, navigator))
         self.router = f"tcp/127.0.0.1:{free_tcp_port()}"
         self.env = os.environ | {"INS_RUN_DIR": str(self.dir / "run")}
+        # services of the profile left out (``deploy/up --without``)
+        self.without = [a for name in without for a in ("--without", name)] + (
+            [] if "hmi" in without else ["--hmi", f"127.0.0.1:{free_tcp_port()}"])
         self.log: dict[str, list[tuple[float, dict]]] = {k: [] for k in KEPT}
         self._lock = threading.Lock()
         self._session = None
@@ -54,7 +58,7 @@ class Deployment:
 
     def __enter__(self):
         up = subprocess.run([str(REPO / "deploy" / "up"), str(self.profile), "--router",
-                             self.router, "--hmi", f"127.0.0.1:{free_tcp_port()}"],
+                             self.router, *self.without],
                             env=self.env, cwd=REPO, capture_output=True, text=True, timeout=180)
         if up.returncode != 0:
             raise RuntimeError(f"deploy/up failed:\n{up.stdout}\n{up.stderr}")

@@ -21,7 +21,8 @@ pytestmark = [pytest.mark.timeout(240), pytest.mark.cost_s(30)]
 def test_ubx_receiver_runs_end_to_end_given_the_ubx_profile(tmp_path):
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
-    up = _deploy(env, "up", "ubx", "--router", router, "--hmi", f"127.0.0.1:{free_tcp_port()}")
+    # the HMI and the recorder are not under test here
+    up = _deploy(env, "up", "ubx", "--router", router, "--without", "hmi", "--without", "recorder")
     assert up.returncode == 0, up.stdout + up.stderr
     try:
         samples = _tap(env, router, "ins/uav0/**", duration_s=12.0)

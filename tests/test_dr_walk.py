@@ -13,19 +13,22 @@ from shared.offline import merge_by_time, run_services
 from shared.profile import config_doc, load_profile
 from tests.conftest import data_dir
 
-pytestmark = pytest.mark.cost_s(40)
+pytestmark = pytest.mark.cost_s(15)
 
 GPS_HOLD_S = 0.3
+FIRST_S = 40.0  # the start is what is judged: the origin and the first placed nav
 
 
 @pytest.fixture(scope="module")
 def walk_without_hdop():
     """The walk's IMU and UBX fixes, the fixes without HDOP (NAV-PVT alone, or an
-    RTK solution: the receiver's accuracy is all there is), through attitude,
-    heading and dr of the deployed default profile."""
+    RTK solution: the receiver's accuracy is all there is), the first ``FIRST_S``
+    of them, through attitude, heading and dr of the deployed default profile."""
     folder = data_dir("rtklib_walk")
     imu = walk_imu_messages(folder)
-    gps = [dict(m, hdop=None) for m in walk_gps_messages(folder)]
+    t_end = imu[0]["t"] + FIRST_S
+    imu = [m for m in imu if m["t"] < t_end]
+    gps = [dict(m, hdop=None) for m in walk_gps_messages(folder) if m["t"] < t_end]
     doc = config_doc(load_profile("default"))
     runs = run_services(replay.pipelines(doc, ["attitude", "heading", "dr"], "dr"),
                         merge_by_time({"gps": GPS_HOLD_S}, imu=imu, gps=gps))

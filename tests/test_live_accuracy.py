@@ -7,7 +7,8 @@ on: dead reckoning with GPS speed stays within 2 % of the distance driven
 (after the origin fix's own error), the heading and the attitude agree with
 the truth, and no service drops anything once running.  The rover leaves after 12 s at
 rest, before the compass is calibrated: this is the start-up that once left
-dead reckoning 24 m off after 260 m.
+dead reckoning 24 m off after 260 m.  The HMI is left out: not under test here, it is
+a sixth of the deploy's CPU on a 2-core host (``bench_live`` runs everything).
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ pytestmark = [pytest.mark.timeout(300), pytest.mark.cost_s(95)]
 
 def test_default_system_tracks_the_truth_given_the_simulated_rover_when_deployed(tmp_path):
     path = tmp_path / "live.mcap"
-    record_live(80.0, "rover", 0, "dr", path, run_dir=tmp_path)
+    record_live(80.0, "rover", 0, "dr", path, run_dir=tmp_path, with_hmi=False)
     result = score(load(path))
     nav = result["nav"]
     assert nav["source"] == "dr" and nav["distance_m"] > 60.0, nav

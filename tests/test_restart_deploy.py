@@ -10,7 +10,8 @@ within 3 s of the restarted service being ready (its session open: the
 interpreter's start-up, seconds on a loaded host, is the bench's figure) in
 the same origin, its error 10 s later within twice
 the error before the kill; rates unchanged, ``t`` strictly increasing, one
-source.
+source.  The HMI and the recorder are left out: not under test here, they are a
+third of the deploy's CPU on a 2-core host (``bench_restart`` runs everything).
 """
 
 from __future__ import annotations
@@ -41,7 +42,7 @@ def _after_back(dep: Deployment, kill: dict, horizon_s: float):
 
 @pytest.mark.parametrize("scenario", sorted(CASES))
 def test_back_in_seconds_with_estimates_given_kill_9_of_attitude_then_dr_when_moving(scenario):
-    with Deployment(scenario) as dep:
+    with Deployment(scenario, without=("hmi", "recorder")) as dep:
         dep.wait_sim_time(CASES[scenario])
         att_kill = dep.kill("attitude")
         _after_back(dep, att_kill, ATTITUDE_HORIZON_S)

@@ -93,17 +93,17 @@ def profile_toml(scenario: str, seed: int, navigator: str) -> str:
 
 
 def record_live(seconds: float, scenario: str, seed: int, navigator: str, out: Path,
-                run_dir: Path | None = None) -> Path:
-    """deploy/up the profile in ``run_dir`` (default: a new temporary dir), wait
-    ``seconds``, deploy/down; the recorder's file is moved to ``out``.  Returns the
-    profile's path."""
+                run_dir: Path | None = None, with_hmi: bool = True) -> Path:
+    """deploy/up the profile in ``run_dir`` (default: a new temporary dir; the HMI left
+    out unless ``with_hmi``), wait ``seconds``, deploy/down; the recorder's file is
+    moved to ``out``.  Returns the profile's path."""
     run_dir = Path(tempfile.mkdtemp(prefix="ins-live-")) if run_dir is None else run_dir
     profile = run_dir / "live.toml"
     profile.write_text(profile_toml(scenario, seed, navigator))
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
     env = os.environ | {"INS_RUN_DIR": str(run_dir / "run")}
-    up = subprocess.run([str(REPO / "deploy" / "up"), str(profile), "--router", router,
-                         "--hmi", f"127.0.0.1:{free_tcp_port()}"],
+    hmi = ["--hmi", f"127.0.0.1:{free_tcp_port()}"] if with_hmi else ["--without", "hmi"]
+    up = subprocess.run([str(REPO / "deploy" / "up"), str(profile), "--router", router, *hmi],
                         env=env, cwd=REPO, capture_output=True, text=True, timeout=180)
     if up.returncode != 0:
         raise RuntimeError(f"deploy/up failed:\n{up.stdout}\n{up.stderr}")
