@@ -107,6 +107,7 @@ def test_nav_published_with_source_smoother_given_service_process_when_imu_and_g
                                                                                for b in bad]})
         wait_for(lambda: tap["nav"] and tap["nav"][-1]["t"] >= imu[-1]["t"] - 1e-9,
                  timeout_s=20, what="nav up to the last imu sample")
+        done_s = time.monotonic()  # (status t is the service's monotonic clock, this host's)
         nav = tap["nav"]
         assert {n["source"] for n in nav} == {"smoother"}
         # at IMU rate from the first fix and the first rest window judged on, every
@@ -123,8 +124,8 @@ def test_nav_published_with_source_smoother_given_service_process_when_imu_and_g
         diag = tap["diag"]
         assert diag and all(d["source"] in ("start", "gps", "gps_vel") for d in diag)
         assert sum(d["source"] == "gps" and d["fused"] for d in diag) >= 6
-        wait_for(lambda: tap["status"] and tap["status"][-1]["dropped"] >= 2, timeout_s=5,
-                 what="status counting the bad fix and the undecodable one")
+        wait_for(lambda: tap["status"] and tap["status"][-1]["t"] > done_s, timeout_s=5,
+                 what="a status from after the last nav")
         status = tap["status"][-1]
         assert status["dropped"] == 2
         assert status["counters"]["limits_rejected_gps"] == 1  # lat 95 deg: no receiver's
