@@ -144,18 +144,31 @@ def _check_scalar(name: str, kind: str, value):
     return value
 
 
+def _finite_floats(values) -> bool:
+    """Every element a float (not an int, bool or anything else) and finite: the
+    common case, checked at once; anything else goes element by element."""
+    return all(type(x) is float for x in values) and all(map(math.isfinite, values))
+
+
 def _check_field(name: str, spec: Field, value):
     if value is None:
         if spec.optional:
             return None
         raise MessageError(f"field {name!r}: required, got nil")
     if spec.length is None:
+        if spec.kind == "float" and type(value) is float and math.isfinite(value):
+            return value
         return _check_scalar(name, spec.kind, value)
     if not isinstance(value, (list, tuple)):
         raise MessageError(f"field {name!r}: expected a list, got {type(value).__name__}")
     if spec.length >= 0 and len(value) != spec.length:
         raise MessageError(f"field {name!r}: expected {spec.length} elements, got {len(value)}")
+    if spec.kind == "float" and _finite_floats(value):
+        return list(value)
     return [_check_scalar(f"{name}[{i}]", spec.kind, x) for i, x in enumerate(value)]
+
+
+_WITH_COMMON = {kind: COMMON | schema for kind, schema in SCHEMAS.items()}
 
 
 def validate(kind: str, msg) -> dict:
@@ -167,11 +180,11 @@ def validate(kind: str, msg) -> dict:
     """
     if not isinstance(msg, dict):
         raise MessageError(f"expected a map, got {type(msg).__name__}")
-    schema = SCHEMAS.get(kind)
+    schema = _WITH_COMMON.get(kind)
     if schema is None:
         raise MessageError(f"unknown message kind {kind!r}")
     out = dict(msg)
-    for name, spec in (COMMON | schema).items():
+    for name, spec in schema.items():
         if name not in msg:
             raise MessageError(f"field {name!r}: missing")
         out[name] = _check_field(name, spec, msg[name])
