@@ -46,16 +46,19 @@ def _processes_under(run_dir):
     return found
 
 
-@pytest.fixture
-def deployed(tmp_path):
+@pytest.fixture(scope="module")
+def deployed(tmp_path_factory):
+    """One deploy for the module's tests, in their order: the rates, the swaps, then
+    ``deploy/down`` itself (the last test takes it down)."""
+    run_dir = tmp_path_factory.mktemp("deployed") / "run"
     router = f"tcp/127.0.0.1:{free_tcp_port()}"
-    env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
+    env = os.environ | {"INS_RUN_DIR": str(run_dir)}
     hmi = f"127.0.0.1:{free_tcp_port()}"
     up = _deploy(env, "up", "--router", router, "--hmi", hmi)
     assert up.returncode == 0, up.stdout + up.stderr
     assert f"hmi: http://{hmi}/" in up.stdout
-    yield env, router, up.stdout, tmp_path / "run"
-    _deploy(env, "down")
+    yield env, router, up.stdout, run_dir
+    _deploy(env, "down")  # (already down unless a test failed before the last)
 
 
 def test_every_key_arrives_at_its_rate_given_default_profile_when_tapped_from_another_process(
@@ -127,15 +130,13 @@ def test_one_navigator_at_a_time_and_t_increasing_given_twenty_swaps_of_the_real
         assert pids_after[name] == pids_before[name], f"{name} was restarted by the swaps"
 
 
-def test_no_process_is_left_given_a_running_deploy_when_down(tmp_path):
-    router = f"tcp/127.0.0.1:{free_tcp_port()}"
-    env = os.environ | {"INS_RUN_DIR": str(tmp_path / "run")}
-    up = _deploy(env, "up", "--router", router, "--hmi", f"127.0.0.1:{free_tcp_port()}")
-    assert up.returncode == 0, up.stdout + up.stderr
-    assert len(_processes_under(tmp_path / "run")) >= 6
+def test_no_process_is_left_given_a_running_deploy_when_down(deployed):
+    """(after the swaps: the navigators they started go too)"""
+    env, _, _, run_dir = deployed
+    assert len(_processes_under(run_dir)) >= 6
     down = _deploy(env, "down")
     assert down.returncode == 0, down.stderr
     deadline = time.monotonic() + 10
-    while _processes_under(tmp_path / "run") and time.monotonic() < deadline:
+    while _processes_under(run_dir) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert _processes_under(tmp_path / "run") == []
+    assert _processes_under(run_dir) == []

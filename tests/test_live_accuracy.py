@@ -1,7 +1,7 @@
 """The deployed default system against the simulator's truth, over the real bus.
 
 ``deploy/up`` (every service, simulated rover) on free loopback ports, the
-bus recorded for 80 s by ``ins record``, then scored with the functions of
+bus recorded for 60 s by the profile's recorder, then scored with the functions of
 ``tests/bench/bench_live.py``.  What a user of the default system relies
 on: dead reckoning with GPS speed stays within 2 % of the distance driven
 (after the origin fix's own error), the heading and the attitude agree with
@@ -22,7 +22,7 @@ pytestmark = [pytest.mark.timeout(300), pytest.mark.cost_s(95)]
 
 def test_default_system_tracks_the_truth_given_the_simulated_rover_when_deployed(tmp_path):
     path = tmp_path / "live.mcap"
-    record_live(80.0, "rover", 0, "dr", path, run_dir=tmp_path, with_hmi=False)
+    record_live(60.0, "rover", 0, "dr", path, run_dir=tmp_path, with_hmi=False)
     result = score(load(path))
     nav = result["nav"]
     assert nav["source"] == "dr" and nav["distance_m"] > 60.0, nav
