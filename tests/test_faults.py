@@ -46,10 +46,11 @@ def _pid_of(run_dir: Path, module: str) -> int:
 
 
 class Tap:
-    """A running ``ins tap --json`` process; arrival times per key."""
+    """A running ``ins tap --json`` process; per key, each message's arrival (when this
+    process read its line) and its own ``t`` (host monotonic, as every ``t``)."""
 
     def __init__(self, env, router: str, keyexpr: str):
-        self.arrivals: dict[str, list[float]] = {}
+        self.arrivals: dict[str, list[tuple[float, float]]] = {}
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "shared.cli", "tap", keyexpr, "--json", "--router", router],
             env=env, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
@@ -58,11 +59,15 @@ class Tap:
 
     def _read(self):
         for line in self.proc.stdout:
-            key = json.loads(line)["key"]
-            self.arrivals.setdefault(key, []).append(time.monotonic())
+            sample = json.loads(line)
+            t = (sample.get("msg") or {}).get("t")
+            self.arrivals.setdefault(sample["key"], []).append(
+                (time.monotonic(), t if isinstance(t, (int, float)) else -float("inf")))
 
     def first_after(self, key: str, t: float) -> float | None:
-        return next((a for a in self.arrivals.get(key, []) if a > t), None)
+        """Arrival of the first message made after ``t`` (its own ``t`` later): one read
+        from the pipe late, made before, says nothing about the bus after ``t``."""
+        return next((a for a, made in self.arrivals.get(key, []) if made > t), None)
 
     def stop(self):
         self.proc.terminate()
