@@ -120,7 +120,7 @@ def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, d
             takers[kind].append(name)
     navigators = [name for name, p in pipelines.items() if p.handover is not None]
     waiting = dict(start_t_s or {})
-    running = set(pipelines) - set(waiting)
+    running: set[str] = set()
 
     def join(name: str, t: float | None = None):
         running.add(name)
@@ -156,7 +156,7 @@ def run_services(pipelines: dict[str, Pipeline], messages: Iterable[tuple[str, d
             run.stamp_ns[kind].append(now_ns)
             deliver(kind, msg, name)
 
-    for name in [n for n in pipelines if n in running]:
+    for name in [n for n in pipelines if n not in waiting]:
         join(name)
     for i, (kind, msg) in enumerate(messages):
         if stamp is not None:

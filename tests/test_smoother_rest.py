@@ -117,13 +117,12 @@ def test_rest_segment_gives_the_bias_and_a_turn_none_given_steady_gyro_when_judg
     feed(rest, 0.0, bias, 303)
     assert rest.verdict == REST
     assert abs(rest.bias.gyr_bias_b_rad_s[2] - bias) < 3.0 * rest.bias.std_rad_s
-    assert abs(rest.zero_rate.gyr_b_rad_s[2] - bias) < 3.0 * rest.zero_rate.std_rad_s
     one_window_std = rest.bias.std_rad_s
     feed(rest, 0.0, bias, 303, t0_s=3.03)  # the rest goes on: the bias is surer
     assert rest.bias.std_rad_s < one_window_std
     # then a turn: the verdict says motion, the bias of the rest stays
     feed(rest, math.radians(30.0), bias, 101, t0_s=6.06)
-    assert rest.verdict == MOTION and rest.zero_rate is None
+    assert rest.verdict == MOTION
     assert abs(rest.bias.gyr_bias_b_rad_s[2] - bias) < 3.0 * rest.bias.std_rad_s
 
 

@@ -109,25 +109,12 @@ class RestBias:
                           s.gyr_bias_rw_rad_s_rt_s * math.sqrt(max(t_s - self.t_end_s, 0.0)))
 
 
-@dataclass(frozen=True)
-class ZeroRate:
-    """A window judged at rest: t_s its end, gyr_b_rad_s (3,) its mean gyro,
-    std_rad_s that mean's 1-sigma as a measurement of the bias (the gyro's
-    white noise over the window and the slowest turn the rest so far could
-    miss)."""
-
-    t_s: float
-    gyr_b_rad_s: np.ndarray
-    std_rad_s: float
-
-
 class RestTest:
     """The rest test (``shared.rest``, the attitude service's) on every window of
     IMU samples (and the GPS speeds heard meanwhile).
 
     After each window judged: ``verdict``, ``reason`` (REST, MOTION or
-    AMBIGUOUS; None before the first window), ``zero_rate`` (a ``ZeroRate``
-    when at rest, else None) and ``bias``: the latest rest segment's
+    AMBIGUOUS; None before the first window) and ``bias``: the latest rest segment's
     ``RestBias`` (the gyro's mean summed over its consecutive windows at
     rest), or None before any window at rest.
     """
@@ -138,7 +125,6 @@ class RestTest:
         self.segment = RestSegment(s.rest)
         self.verdict: str | None = None
         self.reason = "no window judged yet"
-        self.zero_rate: ZeroRate | None = None
         self.bias: RestBias | None = None
         self._end_segment()
 
@@ -159,7 +145,6 @@ class RestTest:
         if not w.full(t):
             return False
         self.verdict, self.reason = w.verdict()
-        self.zero_rate = None
         if self.verdict != REST:
             self._end_segment()
         else:
@@ -168,9 +153,6 @@ class RestTest:
             if self.segment.u is not u_before:  # a new segment starts with this window
                 self._gyr_sum, self._n, self._t0 = np.zeros(3), 0, w.t0
             arw = self.settings.gyr_arw_rad_rt_s
-            mean = np.asarray(w.gyr) / w.n
-            self.zero_rate = ZeroRate(t, mean, math.sqrt(arw ** 2 / max(t - w.t0, 1e-3)
-                                                         + unseen_rate_std ** 2))
             self._gyr_sum += np.asarray(w.gyr)
             self._n += w.n
             std = math.sqrt(arw ** 2 / max(t - self._t0, 1e-3) + unseen_rate_std ** 2)

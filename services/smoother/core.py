@@ -68,7 +68,6 @@ from shared.schedule import Inputs
 from shared.state import age_reason, state_record
 
 SOURCE = "smoother"
-"""The accelerometer part's sigma in a zero-rate factor on a ConstantBias: none."""
 COUNTERS = (
     "imu_used", "imu_dropped", "resets", "keyframes", "gps_received", "gps_used",
     "gps_down_weighted", "gps_rejected_gate", "gps_gate_timeouts", "gps_ungated_after_gap",
